@@ -1,0 +1,15 @@
+//! gazeline: gaze-teleoperation recordings to datasets, and what gaze models remember.
+//!
+//! The data flow (see `docs/ARCHITECTURE.md`): [`readers`] turn device files into a
+//! [`session::Session`]; [`sync`] makes an [`episode::Episode`]; [`writers`] put it on disk.
+
+pub mod clock;
+pub mod episode;
+pub mod error;
+pub mod fsutil;
+pub mod geometry;
+pub mod readers;
+pub mod session;
+pub mod synth;
+
+pub use error::{Error, Result};

@@ -1,0 +1,1 @@
+//! Synthetic Replace-task sessions in real device formats (to be written).
