@@ -1,15 +1,22 @@
 //! gazeline: gaze-teleoperation recordings to datasets, and what gaze models remember.
 //!
 //! The data flow (see `docs/ARCHITECTURE.md`): [`readers`] turn device files into a
-//! [`session::Session`]; [`sync`] makes an [`episode::Episode`]; [`writers`] put it on disk.
+//! [`session::Session`]; [`sync`] makes an [`episode::Episode`]; [`segment`] and [`split`] label
+//! it; [`writers`] put it on disk as MCAP and Parquet; [`dataset`] keeps the manifest;
+//! [`ingest`] runs the whole chain over many sessions; [`synth`] makes sessions to test on.
 
 pub mod clock;
 pub mod episode;
 pub mod error;
 pub mod fsutil;
 pub mod geometry;
+pub mod ingest;
+pub mod progress;
 pub mod readers;
+pub mod segment;
 pub mod session;
+pub mod split;
+pub mod sync;
 pub mod synth;
 
 pub use error::{Error, Result};

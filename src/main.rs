@@ -1,1 +1,202 @@
-fn main() {}
+//! The `gazeline` command line: parses arguments, calls the library, prints one summary.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+use gazeline::ingest::{IngestOptions, Shard};
+use gazeline::sync::SyncOptions;
+
+#[derive(Parser)]
+#[command(
+    name = "gazeline",
+    version,
+    about = "Gaze-teleoperation recordings to MCAP/Parquet datasets",
+    long_about = "gazeline turns gaze-based teleoperation sessions (stereo frames, eye-tracker gaze, \
+                  UR5 states, each on its own clock) into fixed-rate episodes that Foxglove, Rerun, \
+                  pandas, DuckDB and LeRobot open.\n\nStart with `gazeline inspect sample_logs/<session>`."
+)]
+struct Cli {
+    /// More log output (-v debug, -vv trace); GAZELINE_LOG overrides.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    /// Only errors; no progress bars.
+    #[arg(short, long, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Write synthetic Replace-task sessions in real device formats.
+    #[command(after_help = "Example:\n  gazeline synth --out /tmp/sessions --sessions 40 --seed 1")]
+    Synth {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 3)]
+        sessions: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Describe a session folder, a device file, an MCAP episode or a dataset.
+    #[command(
+        after_help = "Examples:\n  gazeline inspect sample_logs/replace_s7_0000\n  gazeline inspect sample_logs/replace_s7_0000/gaze/gazedata.gz --json"
+    )]
+    Inspect {
+        path: PathBuf,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Convert sessions into a dataset of MCAP + Parquet episodes (with split and subtasks).
+    #[command(
+        after_help = "Examples:\n  gazeline ingest sample_logs --out /tmp/ds\n  gazeline ingest /data/sessions --out /data/ds --shard 3/8   # one share of a batch array"
+    )]
+    Ingest {
+        /// Session folders, or folders that contain session folders.
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Rate of the episode grid (frames per second).
+        #[arg(long, default_value_t = 5)]
+        fps: u32,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Take only a deterministic share K of N of the sessions.
+        #[arg(long)]
+        shard: Option<Shard>,
+        /// Longest gaze gap filled by interpolation, in seconds.
+        #[arg(long, default_value_t = 0.3)]
+        gaze_fill_max: f64,
+    },
+    /// Assign train/val sides by episode (stable when episodes are added).
+    #[command(after_help = "Example:\n  gazeline split /tmp/ds --val 0.1 --seed 0 --stratify green_plate")]
+    Split {
+        dataset: PathBuf,
+        #[arg(long, default_value_t = 0.1)]
+        val: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Stratify by an episode key (`green_plate` for Replace).
+        #[arg(long)]
+        stratify: Option<String>,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging(cli.verbose, cli.quiet);
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn init_logging(verbose: u8, quiet: bool) {
+    let default = match (quiet, verbose) {
+        (true, _) => "error",
+        (false, 0) => "info",
+        (false, 1) => "debug",
+        _ => "trace",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_env("GAZELINE_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .without_time()
+        .init();
+}
+
+fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    let progress = !cli.quiet;
+    match cli.command {
+        Command::Synth {
+            out,
+            sessions,
+            seed,
+        } => {
+            let dirs = gazeline::synth::generate(&out, sessions, seed)
+                .with_context(|| format!("writing synthetic sessions to {}", out.display()))?;
+            for d in &dirs {
+                println!("{}", d.display());
+            }
+            eprintln!(
+                "wrote {} synthetic Replace session(s) (seed {seed}) to {}",
+                dirs.len(),
+                out.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Inspect { path, json } => {
+            let report = gazeline::inspect::inspect(&path)
+                .with_context(|| format!("inspecting {}", path.display()))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{report}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Ingest {
+            inputs,
+            out,
+            fps,
+            jobs,
+            shard,
+            gaze_fill_max,
+        } => {
+            let opts = IngestOptions {
+                sync: SyncOptions {
+                    fps,
+                    gaze_fill_max_s: gaze_fill_max,
+                    ..SyncOptions::default()
+                },
+                jobs,
+                shard,
+                progress,
+                ..IngestOptions::default()
+            };
+            let summary = gazeline::ingest::run(&inputs, &out, &opts)
+                .with_context(|| format!("ingesting into {}", out.display()))?;
+            print!("{}", gazeline::ingest::render_summary(&summary));
+            Ok(if summary.failures.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(2)
+            })
+        }
+        Command::Split {
+            dataset,
+            val,
+            seed,
+            stratify,
+        } => {
+            let sides = gazeline::split::run(&dataset, val, seed, stratify.as_deref())
+                .with_context(|| format!("splitting {}", dataset.display()))?;
+            let n_val = sides
+                .values()
+                .filter(|s| **s == gazeline::split::Side::Val)
+                .count();
+            println!(
+                "split {}: {} train, {} val (seed {seed}{})",
+                dataset.display(),
+                sides.len() - n_val,
+                n_val,
+                stratify
+                    .map(|s| format!(", stratified by {s}"))
+                    .unwrap_or_default()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

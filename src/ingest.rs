@@ -1,0 +1,440 @@
+//! `gazeline ingest`: session folders -> a dataset folder of MCAP + Parquet episodes.
+//!
+//! Per session (in parallel): read -> sync -> segment -> write Parquet, MCAP, the episode entry
+//! and the accounting report. Then the split is assigned and `dataset.json` rebuilt from the
+//! episode entries present, so folders from several `--shard K/N` runs merge by copying.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::dataset::{self, EpisodeEntry, SourceFile};
+use crate::error::{Error, IoContext, Result};
+use crate::segment::{self, Segmentation, TaskDef};
+use crate::session::{Session, StreamReport, SESSION_FILE};
+use crate::split::Side;
+use crate::sync::{self, SyncOptions, SyncReport};
+use crate::writers;
+
+/// A deterministic share of the sessions: `--shard K/N` (1-based K).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    pub k: u32,
+    pub n: u32,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        let (k, n) = s
+            .split_once('/')
+            .ok_or_else(|| format!("expected K/N like 2/8, got {s:?}"))?;
+        let k: u32 = k.trim().parse().map_err(|_| format!("K in {s:?} is not a number"))?;
+        let n: u32 = n.trim().parse().map_err(|_| format!("N in {s:?} is not a number"))?;
+        if n == 0 || k == 0 || k > n {
+            return Err(format!("need 1 <= K <= N in --shard K/N, got {s:?}"));
+        }
+        Ok(Shard { k, n })
+    }
+}
+
+impl Shard {
+    /// Whether the session `id` belongs to this shard (by hash, so adding sessions never moves
+    /// another session to a different shard).
+    pub fn contains(&self, id: &str) -> bool {
+        crate::split::rank_key(0x5348_4152_44, id) % self.n as u64 == (self.k - 1) as u64
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct IngestOptions {
+    pub sync: SyncOptions,
+    pub jobs: Option<usize>,
+    pub shard: Option<Shard>,
+    pub val_fraction: f64,
+    pub split_seed: u64,
+    /// Show progress bars (off in tests).
+    pub progress: bool,
+}
+
+impl Default for IngestOptions {
+    fn default() -> Self {
+        IngestOptions {
+            sync: SyncOptions::default(),
+            jobs: None,
+            shard: None,
+            val_fraction: 0.1,
+            split_seed: 0,
+            progress: false,
+        }
+    }
+}
+
+/// Per-stream accounting in the episode report: every raw record is kept or dropped by the
+/// reader (with a reason); every kept one is written to the MCAP; some are used by frames.
+#[derive(Debug, Clone, Serialize)]
+pub struct StreamAccount {
+    #[serde(flatten)]
+    pub reader: StreamReport,
+    pub written_to_mcap: u64,
+    pub used_by_frames: u64,
+}
+
+/// `DATASET/reports/<episode>.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeReport {
+    pub episode: String,
+    pub session_dir: PathBuf,
+    pub streams: BTreeMap<String, StreamAccount>,
+    pub sync: SyncReport,
+    pub segmentation: Segmentation,
+    pub mcap_messages: BTreeMap<String, u64>,
+}
+
+/// The result of one ingest run.
+#[derive(Debug, Default)]
+pub struct IngestSummary {
+    pub dataset: PathBuf,
+    pub episodes: Vec<EpisodeSummary>,
+    pub failures: Vec<(PathBuf, Error)>,
+    pub skipped_by_shard: usize,
+    pub split_assigned: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct EpisodeSummary {
+    pub id: String,
+    pub frames: u64,
+    pub split: Option<Side>,
+    pub raw_records: u64,
+    pub raw_dropped: u64,
+    pub ticks_dropped: u64,
+    pub segmentation_warning: Option<String>,
+}
+
+/// Find session folders: each input is a session (has `session.toml`) or a parent of some.
+pub fn discover_sessions(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut found = Vec::new();
+    for input in inputs {
+        if input.join(SESSION_FILE).is_file() {
+            found.push(input.clone());
+            continue;
+        }
+        if !input.is_dir() {
+            return Err(Error::invalid(
+                input,
+                "not a session folder (no session.toml) nor a folder of sessions",
+            ));
+        }
+        let mut here: Vec<PathBuf> = std::fs::read_dir(input)
+            .at(input)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.join(SESSION_FILE).is_file())
+            .collect();
+        if here.is_empty() {
+            return Err(Error::invalid(
+                input,
+                "no session folders (with a session.toml) inside",
+            ));
+        }
+        here.sort();
+        found.extend(here);
+    }
+    found.sort();
+    found.dedup();
+    Ok(found)
+}
+
+/// Run ingest over `inputs` into `out`.
+pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<IngestSummary> {
+    let sessions = discover_sessions(inputs)?;
+    std::fs::create_dir_all(out.join("episodes")).at(out)?;
+    std::fs::create_dir_all(out.join("reports")).at(out)?;
+
+    // Read configs first: ids for the shard and split, strata from the annotations.
+    let mut selected = Vec::new();
+    let mut summary = IngestSummary {
+        dataset: out.to_path_buf(),
+        ..Default::default()
+    };
+    for dir in sessions {
+        match crate::session::SessionConfig::load(&dir) {
+            Ok(cfg) => {
+                if opts.shard.is_some_and(|s| !s.contains(&cfg.session_id)) {
+                    summary.skipped_by_shard += 1;
+                } else {
+                    selected.push((dir, cfg));
+                }
+            }
+            Err(e) => summary.failures.push((dir, e)),
+        }
+    }
+    let mut ids = BTreeMap::new();
+    for (dir, cfg) in &selected {
+        if let Some(other) = ids.insert(cfg.session_id.clone(), dir.clone()) {
+            return Err(Error::invalid(
+                dir,
+                format!(
+                    "session_id {:?} is also used by {}; session ids must be unique",
+                    cfg.session_id,
+                    other.display()
+                ),
+            ));
+        }
+    }
+
+    let bar = crate::progress::bar(selected.len() as u64, "ingest", opts.progress);
+    let work = || {
+        selected
+            .par_iter()
+            .map(|(dir, _)| {
+                let r = ingest_session(dir, out, opts);
+                bar.inc(1);
+                (dir.clone(), r)
+            })
+            .collect::<Vec<_>>()
+    };
+    let results = match opts.jobs {
+        Some(j) => rayon::ThreadPoolBuilder::new()
+            .num_threads(j.max(1))
+            .build()
+            .map_err(|e| Error::Usage(format!("cannot start {j} worker threads: {e}")))?
+            .install(work),
+        None => work(),
+    };
+    bar.finish_and_clear();
+    for (dir, r) in results {
+        match r {
+            Ok(ep) => summary.episodes.push(ep),
+            Err(e) => summary.failures.push((dir, e)),
+        }
+    }
+    summary.episodes.sort_by(|a, b| a.id.cmp(&b.id));
+
+    // A share of a sharded run leaves the split to `gazeline split` over the merged folder.
+    if opts.shard.is_none() {
+        let assigned = crate::split::run(out, opts.val_fraction, opts.split_seed, Some("green_plate"))?;
+        for ep in &mut summary.episodes {
+            ep.split = assigned.get(&ep.id).copied();
+        }
+        summary.split_assigned = true;
+    } else {
+        dataset::rebuild_manifest(out, None)?;
+    }
+    Ok(summary)
+}
+
+fn ingest_session(dir: &Path, out: &Path, opts: &IngestOptions) -> Result<EpisodeSummary> {
+    let session = Session::load(dir)?;
+    let (mut episode, sync_report) = sync::synchronize(&session, &opts.sync)?;
+    let task = match TaskDef::builtin(&session.config.task) {
+        Some(t) => t,
+        None => {
+            let path = dir.join(format!("{}.task.toml", session.config.task));
+            TaskDef::load(&path)?
+        }
+    };
+    let manual = session.annotations.as_ref().and_then(|a| {
+        (!a.subtask_start_s.is_empty()).then(|| segment::ManualStarts {
+            start_s: a.subtask_start_s.clone(),
+            start_frame: BTreeMap::new(),
+        })
+    });
+    let closure: Vec<(f64, f64)> = session
+        .gripper
+        .samples
+        .iter()
+        .map(|s| (s.t_session_s, session.config.robot.gripper.closure(s.raw)))
+        .collect();
+    let seg = segment::segment_episode(&mut episode, &task, &closure, manual.as_ref());
+    if let Some(w) = &seg.warning {
+        tracing::warn!("{}: {w}", episode.id);
+    }
+
+    let id = episode.id.clone();
+    let ep_dir = out.join("episodes");
+    let parquet_path = ep_dir.join(format!("{id}.parquet"));
+    let mcap_path = ep_dir.join(format!("{id}.mcap"));
+    let source_files = source_files(&session)?;
+    let stratum = session
+        .annotations
+        .as_ref()
+        .and_then(|a| a.scene.as_ref())
+        .map(|s| s.green_plate.clone());
+    // Keep the side this episode already has in the dataset (stable split).
+    let split = dataset::load_episode_entry(out, &id)
+        .ok()
+        .and_then(|e| e.split);
+
+    writers::parquet::write_episode(&parquet_path, &episode)?;
+    let meta = writers::mcap::EpisodeMeta {
+        split: split.map(|s| s.as_str().to_string()),
+        source_files: source_files
+            .iter()
+            .map(|f| (f.path.clone(), f.sha256.clone()))
+            .collect(),
+        session_toml: std::fs::read_to_string(dir.join(SESSION_FILE)).at(dir.join(SESSION_FILE))?,
+    };
+    let mcap_stats = writers::mcap::write_episode(&mcap_path, &session, &episode, &meta)?;
+
+    let account = |r: &StreamReport, written: u64, used: u64| StreamAccount {
+        reader: r.clone(),
+        written_to_mcap: written,
+        used_by_frames: used,
+    };
+    let topic = |t: &str| mcap_stats.messages.get(t).copied().unwrap_or(0);
+    let mut streams = BTreeMap::new();
+    streams.insert(
+        "camera".to_string(),
+        account(
+            &session.camera.report,
+            topic(writers::mcap::TOPIC_CAMERA_LEFT),
+            sync_report.camera_frames_used,
+        ),
+    );
+    streams.insert(
+        "gaze".to_string(),
+        account(
+            &session.gaze.report,
+            topic(writers::mcap::TOPIC_GAZE_RAW),
+            sync_report.gaze_samples_used,
+        ),
+    );
+    streams.insert(
+        "robot".to_string(),
+        account(
+            &session.robot.report,
+            topic(writers::mcap::TOPIC_JOINT_STATES),
+            sync_report.robot_samples_used,
+        ),
+    );
+    let report = EpisodeReport {
+        episode: id.clone(),
+        session_dir: dir.to_path_buf(),
+        streams,
+        sync: sync_report.clone(),
+        segmentation: seg.clone(),
+        mcap_messages: mcap_stats.messages.clone(),
+    };
+    let report_path = out.join("reports").join(format!("{id}.json"));
+    crate::fsutil::write_bytes_atomic(
+        &report_path,
+        (serde_json::to_string_pretty(&report).expect("report serializes") + "\n").as_bytes(),
+    )?;
+
+    let entry = EpisodeEntry {
+        id: id.clone(),
+        session_id: session.config.session_id.clone(),
+        frames: episode.frames.len() as u64,
+        duration_s: episode.duration_s(),
+        split,
+        stratum,
+        subtasks: episode.subtasks.clone(),
+        source_files,
+        mcap: PathBuf::from(format!("episodes/{id}.mcap")),
+        parquet: PathBuf::from(format!("episodes/{id}.parquet")),
+        report: PathBuf::from(format!("reports/{id}.json")),
+    };
+    dataset::write_episode_entry(out, &entry)?;
+
+    let raw_records = [&session.camera.report, &session.gaze.report, &session.robot.report]
+        .iter()
+        .map(|r| r.records)
+        .sum();
+    let raw_dropped = [&session.camera.report, &session.gaze.report, &session.robot.report]
+        .iter()
+        .map(|r| r.dropped_total())
+        .sum();
+    Ok(EpisodeSummary {
+        id,
+        frames: episode.frames.len() as u64,
+        split,
+        raw_records,
+        raw_dropped,
+        ticks_dropped: sync_report.ticks_dropped.values().sum(),
+        segmentation_warning: seg.warning,
+    })
+}
+
+/// The session's files with their hashes (relative paths, sorted), for provenance.
+fn source_files(session: &Session) -> Result<Vec<SourceFile>> {
+    let cfg = &session.config;
+    let mut files = vec![
+        PathBuf::from(SESSION_FILE),
+        cfg.camera.timestamps.clone(),
+        cfg.gaze.file.clone(),
+        cfg.robot.file.clone(),
+    ];
+    if let Some(g) = &cfg.robot.gripper.file {
+        files.push(g.clone());
+    }
+    files.sort();
+    files.dedup();
+    files
+        .into_iter()
+        .map(|rel| {
+            let (sha256, bytes) = dataset::sha256_file(&session.dir.join(&rel))?;
+            Ok(SourceFile {
+                path: rel,
+                sha256,
+                bytes,
+            })
+        })
+        .collect()
+}
+
+/// The one-screen summary printed at the end of `gazeline ingest`.
+pub fn render_summary(s: &IngestSummary) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let frames: u64 = s.episodes.iter().map(|e| e.frames).sum();
+    let records: u64 = s.episodes.iter().map(|e| e.raw_records).sum();
+    let dropped: u64 = s.episodes.iter().map(|e| e.raw_dropped).sum();
+    let ticks: u64 = s.episodes.iter().map(|e| e.ticks_dropped).sum();
+    let _ = writeln!(o, "dataset  {}", s.dataset.display());
+    let _ = writeln!(
+        o,
+        "episodes {} written, {} failed{}",
+        s.episodes.len(),
+        s.failures.len(),
+        if s.skipped_by_shard > 0 {
+            format!(", {} left to other shards", s.skipped_by_shard)
+        } else {
+            String::new()
+        }
+    );
+    let n_val = s
+        .episodes
+        .iter()
+        .filter(|e| e.split == Some(Side::Val))
+        .count();
+    if s.split_assigned {
+        let _ = writeln!(
+            o,
+            "split    {} train, {} val",
+            s.episodes.len() - n_val,
+            n_val
+        );
+    } else {
+        let _ = writeln!(
+            o,
+            "split    not assigned (sharded run): merge the shard folders, then `gazeline split {}`",
+            s.dataset.display()
+        );
+    }
+    let _ = writeln!(
+        o,
+        "frames   {frames}; raw records {records}, {dropped} dropped by readers, {ticks} grid ticks without a camera frame (see reports/)"
+    );
+    for e in &s.episodes {
+        if let Some(w) = &e.segmentation_warning {
+            let _ = writeln!(o, "warning  {}: {w}", e.id);
+        }
+    }
+    for (dir, err) in &s.failures {
+        let _ = writeln!(o, "FAILED   {}: {err}", dir.display());
+    }
+    o
+}
