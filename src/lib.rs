@@ -8,6 +8,7 @@ pub mod episode;
 pub mod error;
 pub mod fsutil;
 pub mod geometry;
+pub mod inspect;
 pub mod readers;
 pub mod session;
 pub mod synth;

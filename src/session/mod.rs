@@ -39,6 +39,9 @@ pub enum DropReason {
     UndecodableImage,
     /// A record cut off by the end of the file (truncated gzip or a partial last line).
     Truncated,
+    /// A well-formed record of another kind in the same file (a G3 line whose `type` is not
+    /// `"gaze"`): not a sample of this stream, counted so every record is accounted for.
+    NotGaze,
 }
 
 impl DropReason {
@@ -52,6 +55,7 @@ impl DropReason {
             DropReason::NoTimestamp => "no_timestamp",
             DropReason::UndecodableImage => "undecodable_image",
             DropReason::Truncated => "truncated",
+            DropReason::NotGaze => "not_gaze",
         }
     }
 }
@@ -97,6 +101,16 @@ impl StreamReport {
                 line,
                 message.as_ref()
             ));
+        }
+    }
+
+    /// Count a dropped record that is a file of its own (an image no timestamp row names); its
+    /// message is kept as `path: message`.
+    pub fn drop_file(&mut self, reason: DropReason, path: &Path, message: impl AsRef<str>) {
+        *self.dropped.entry(reason).or_insert(0) += 1;
+        if self.warnings.len() < MAX_WARNINGS_KEPT {
+            self.warnings
+                .push(format!("{}: {}", path.display(), message.as_ref()));
         }
     }
 

@@ -1,0 +1,751 @@
+//! `inspect`: what is in a session folder or a device file, in one screen (or as JSON).
+//!
+//! Every stream gets the same summary: how many samples, at which rate and jitter, over which
+//! time span (device clock and, in a session, session time), the gaps, and what was dropped and
+//! why. The format is found from the content ([`crate::readers::detect`]).
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::clock::ClockMap;
+use crate::error::{Error, Result};
+use crate::readers::{self, camera, gripper_csv, rtde, tobii_g3, DetectedFormat};
+use crate::session::{
+    CameraStream, DropReason, GazeStream, GripperStream, ImageEncoding, RobotStream, Session,
+    StreamReport,
+};
+
+/// An interval longer than this many median intervals is a gap.
+pub const GAP_FACTOR: f64 = 1.5;
+/// Streams that start later or end earlier than the video by more than this are reported.
+pub const SPAN_TOLERANCE_S: f64 = 0.5;
+/// Gaze validity below this fraction is reported as a problem.
+pub const LOW_VALIDITY: f64 = 0.8;
+
+/// What `inspect` found; one variant per kind of input.
+///
+/// Extension point: MCAP episodes, dataset folders, exports and models add their own variant
+/// (and a `Display` arm) here; [`inspect`] dispatches on [`DetectedFormat`].
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+#[allow(clippy::large_enum_variant)] // one report per command: its size does not matter
+pub enum InspectReport {
+    /// A session folder: all its streams and the problems between them.
+    Session(SessionInspect),
+    /// A single device file.
+    Stream(StreamInspect),
+    /// A single image file.
+    Image(ImageInspect),
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SessionInspect {
+    pub path: PathBuf,
+    pub session_id: String,
+    pub task: String,
+    /// The annotations file that was read, if any.
+    pub annotations: Option<PathBuf>,
+    /// camera, gaze, robot, gripper.
+    pub streams: Vec<StreamInspect>,
+    /// Summary problems of every stream and between streams, then the streams' warnings.
+    pub problems: Vec<String>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StreamKind {
+    Camera,
+    Gaze,
+    Robot,
+    Gripper,
+}
+
+impl StreamKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StreamKind::Camera => "camera",
+            StreamKind::Gaze => "gaze",
+            StreamKind::Robot => "robot",
+            StreamKind::Gripper => "gripper",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StreamInspect {
+    pub stream: StreamKind,
+    pub format: DetectedFormat,
+    pub file: PathBuf,
+    /// Samples kept (frames for the camera).
+    pub samples: u64,
+    /// Raw records seen: `records == samples + dropped total`.
+    pub records: u64,
+    pub dropped: BTreeMap<DropReason, u64>,
+    pub truncated: bool,
+    /// From the intervals between kept samples on the device clock.
+    pub rate: Option<RateStats>,
+    /// First and last kept sample on the device clock.
+    pub span_device_s: Option<Span>,
+    /// The same on session time (sessions only).
+    pub span_session_s: Option<Span>,
+    pub gaps: GapStats,
+    pub gaze: Option<GazeValidity>,
+    pub camera: Option<CameraFrameStats>,
+    pub robot: Option<RobotColumns>,
+    /// Problems found in this stream, in words.
+    pub problems: Vec<String>,
+    /// The reader's first warnings, as `file:line: message`.
+    pub warnings: Vec<String>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RateStats {
+    /// 1 / median interval.
+    pub rate_hz: f64,
+    pub median_interval_s: f64,
+    /// Standard deviation of the intervals that are not gaps, ms.
+    pub jitter_std_ms: f64,
+    /// Interquartile range of the intervals, ms (robust to gaps).
+    pub jitter_iqr_ms: f64,
+    pub min_interval_s: f64,
+    pub max_interval_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Span {
+    pub start_s: f64,
+    pub end_s: f64,
+    pub duration_s: f64,
+}
+
+impl Span {
+    fn new(start_s: f64, end_s: f64) -> Span {
+        Span {
+            start_s,
+            end_s,
+            duration_s: end_s - start_s,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct GapStats {
+    /// Intervals longer than this are gaps (`GAP_FACTOR` x the median).
+    pub threshold_s: f64,
+    pub count: u64,
+    pub largest: Option<Gap>,
+}
+
+/// The interval between two kept samples.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Gap {
+    pub duration_s: f64,
+    /// Device time of the sample before the gap.
+    pub start_device_s: f64,
+    /// Lines (1-based) of the samples before and after the gap.
+    pub from_line: u64,
+    pub to_line: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GazeValidity {
+    /// Samples with a gaze point / all kept samples.
+    pub valid_fraction: f64,
+    /// Samples with a point where the tracker saw that eye / all kept samples.
+    pub left_eye_fraction: f64,
+    pub right_eye_fraction: f64,
+    /// Samples with `"data":{}` (blink or track loss).
+    pub lost_samples: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CameraFrameStats {
+    pub first_index: u64,
+    pub last_index: u64,
+    /// Frame indices missing between kept frames (the camera, or a dropped row, skipped them).
+    pub dropped_by_camera: u64,
+    /// Places where the frame index jumps by more than one.
+    pub index_gaps: u64,
+    /// Whether the image folders were listed (false for a lone timestamp CSV).
+    pub images_checked: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RobotColumns {
+    pub columns: usize,
+    pub has_joints: bool,
+    pub has_gripper: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ImageInspect {
+    pub path: PathBuf,
+    pub encoding: ImageEncoding,
+    pub width_px: u32,
+    pub height_px: u32,
+    pub bytes: u64,
+}
+
+/// Inspect a session folder, its `session.toml`, or any single device file.
+pub fn inspect(path: &Path) -> Result<InspectReport> {
+    let format = readers::detect(path)?;
+    let id = ClockMap::IDENTITY;
+    match &format {
+        DetectedFormat::SessionDir | DetectedFormat::SessionFile => {
+            let session = readers::load_session(path)?;
+            Ok(InspectReport::Session(inspect_session(&session)))
+        }
+        DetectedFormat::CameraTimestamps => {
+            let dir = path.parent().unwrap_or(Path::new("."));
+            let (left, right) = (dir.join("left"), dir.join("right"));
+            let checked = left.is_dir() && right.is_dir();
+            let stream = if checked {
+                camera::read_camera(path, &left, &right, &id)?
+            } else {
+                camera::read_camera_timestamps(path, &id)?
+            };
+            let mut s = camera_inspect(&stream, format.clone(), checked, false);
+            if !checked {
+                s.problems
+                    .push("image folders not checked (no left/ and right/ next to the CSV)".into());
+            }
+            Ok(InspectReport::Stream(s))
+        }
+        DetectedFormat::TobiiG3 { .. } => {
+            let stream = tobii_g3::read_gazedata(path, &id)?;
+            Ok(InspectReport::Stream(gaze_inspect(
+                &stream,
+                format.clone(),
+                false,
+            )))
+        }
+        DetectedFormat::RtdeCsv => {
+            let stream = rtde::read_rtde(path, &id, None)?;
+            Ok(InspectReport::Stream(robot_inspect(
+                &stream,
+                format.clone(),
+                false,
+            )))
+        }
+        DetectedFormat::GripperCsv { columns } => {
+            let column = columns.first().cloned().unwrap_or_default();
+            let stream = gripper_csv::read_gripper_csv(path, &column, &id)?;
+            Ok(InspectReport::Stream(gripper_inspect(
+                &stream,
+                format.clone(),
+                false,
+            )))
+        }
+        DetectedFormat::Image { .. } => {
+            let img = readers::load_image(path)?;
+            Ok(InspectReport::Image(ImageInspect {
+                path: path.to_path_buf(),
+                encoding: img.encoding,
+                width_px: img.width_px,
+                height_px: img.height_px,
+                bytes: img.bytes.len() as u64,
+            }))
+        }
+        DetectedFormat::Mcap | DetectedFormat::DatasetDir => Err(Error::invalid(
+            path,
+            format!(
+                "{} found, but this build of inspect reads only sessions, device files and images",
+                format.describe()
+            ),
+        )),
+    }
+}
+
+/// Summarize a loaded session.
+pub fn inspect_session(session: &Session) -> SessionInspect {
+    let cam = camera_inspect(
+        &session.camera,
+        DetectedFormat::CameraTimestamps,
+        true,
+        true,
+    );
+    let gaze = gaze_inspect(
+        &session.gaze,
+        DetectedFormat::TobiiG3 {
+            gzip: is_gzip(&session.gaze.report.file),
+        },
+        true,
+    );
+    let robot = robot_inspect(&session.robot, DetectedFormat::RtdeCsv, true);
+    let gripper_format = if session.config.robot.gripper.file.is_some() {
+        DetectedFormat::GripperCsv {
+            columns: vec![session.config.robot.gripper.column.clone()],
+        }
+    } else {
+        DetectedFormat::RtdeCsv
+    };
+    let gripper = gripper_inspect(&session.gripper, gripper_format, true);
+
+    let mut problems = Vec::new();
+    // Coverage of the video by the other streams, in session time.
+    if let Some(video) = cam.span_session_s {
+        for s in [&gaze, &robot, &gripper] {
+            let name = match s.stream {
+                StreamKind::Gaze => "gaze",
+                StreamKind::Robot => "robot log",
+                StreamKind::Gripper => "gripper log",
+                StreamKind::Camera => "camera",
+            };
+            let Some(span) = s.span_session_s else {
+                problems.push(format!("{name} has no samples"));
+                continue;
+            };
+            if span.end_s < video.start_s || span.start_s > video.end_s {
+                problems.push(format!(
+                    "{name} ({:.3}..{:.3} s) and the video ({:.3}..{:.3} s) do not overlap in session time: check the clock offsets in session.toml",
+                    span.start_s, span.end_s, video.start_s, video.end_s
+                ));
+                continue;
+            }
+            let late = span.start_s - video.start_s;
+            if late > SPAN_TOLERANCE_S {
+                problems.push(format!("{name} starts {late:.1} s after the video"));
+            }
+            let early = video.end_s - span.end_s;
+            if early > SPAN_TOLERANCE_S {
+                problems.push(format!("{name} ends {early:.1} s before the video"));
+            }
+        }
+    } else {
+        problems.push("camera has no frames".into());
+    }
+    let streams = vec![cam, gaze, robot, gripper];
+    let mut all = Vec::new();
+    for s in &streams {
+        all.extend(
+            s.problems
+                .iter()
+                .map(|p| format!("{}: {p}", s.stream.as_str())),
+        );
+    }
+    all.extend(problems);
+    for s in &streams {
+        all.extend(s.warnings.iter().cloned());
+    }
+    let annotations = session.annotations.as_ref().map(|_| {
+        session.dir.join(
+            session
+                .config
+                .annotations
+                .clone()
+                .unwrap_or_else(|| crate::session::ANNOTATIONS_FILE.into()),
+        )
+    });
+    SessionInspect {
+        path: session.dir.clone(),
+        session_id: session.config.session_id.clone(),
+        task: session.config.task.clone(),
+        annotations,
+        streams,
+        problems: all,
+    }
+}
+
+fn is_gzip(path: &Path) -> bool {
+    readers::lines::head_bytes(path, 2).is_ok_and(|h| h == tobii_g3::GZIP_MAGIC)
+}
+
+/// Times (device, session) and lines of the kept samples, the common input of the summaries.
+struct Timeline {
+    device: Vec<f64>,
+    session: Vec<f64>,
+    lines: Vec<u64>,
+}
+
+fn base_inspect(
+    stream: StreamKind,
+    format: DetectedFormat,
+    report: &StreamReport,
+    t: &Timeline,
+    in_session: bool,
+) -> StreamInspect {
+    let (rate, gaps) = timing(&t.device, &t.lines);
+    let span = |v: &[f64]| match (v.first(), v.last()) {
+        (Some(&a), Some(&b)) => Some(Span::new(a, b)),
+        _ => None,
+    };
+    let mut problems = Vec::new();
+    if report.kept == 0 {
+        problems.push("no samples".to_string());
+    }
+    let dropped = report.dropped_total();
+    if dropped > 0 {
+        let reasons: Vec<String> = report
+            .dropped
+            .iter()
+            .map(|(r, n)| format!("{n} {}", r.as_str()))
+            .collect();
+        problems.push(format!(
+            "{dropped} of {} records dropped ({})",
+            report.records,
+            reasons.join(", ")
+        ));
+    }
+    if report.truncated {
+        problems.push("the file is truncated (its end is missing)".into());
+    }
+    if let Some(g) = gaps.largest {
+        problems.push(format!(
+            "{} gap{} longer than {:.1} ms; largest {:.1} ms between lines {} and {} (t = {:.3} s)",
+            gaps.count,
+            if gaps.count == 1 { "" } else { "s" },
+            gaps.threshold_s * 1e3,
+            g.duration_s * 1e3,
+            g.from_line,
+            g.to_line,
+            g.start_device_s
+        ));
+    }
+    StreamInspect {
+        stream,
+        format,
+        file: report.file.clone(),
+        samples: report.kept,
+        records: report.records,
+        dropped: report.dropped.clone(),
+        truncated: report.truncated,
+        rate,
+        span_device_s: span(&t.device),
+        span_session_s: if in_session { span(&t.session) } else { None },
+        gaps,
+        gaze: None,
+        camera: None,
+        robot: None,
+        problems,
+        warnings: report.warnings.clone(),
+    }
+}
+
+/// Rate, jitter and gaps from the kept sample times.
+fn timing(times: &[f64], lines: &[u64]) -> (Option<RateStats>, GapStats) {
+    let intervals: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    if intervals.is_empty() {
+        return (None, GapStats::default());
+    }
+    let mut sorted = intervals.clone();
+    sorted.sort_by(f64::total_cmp);
+    let q = |p: f64| quantile(&sorted, p);
+    let median = q(0.5);
+    let threshold = GAP_FACTOR * median;
+    // Jitter is the timing noise of the regular intervals; gaps are counted on their own.
+    let regular: Vec<f64> = intervals
+        .iter()
+        .copied()
+        .filter(|&d| d <= threshold)
+        .collect();
+    let n = regular.len().max(1) as f64;
+    let mean = regular.iter().sum::<f64>() / n;
+    let var = regular.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n;
+    let rate = RateStats {
+        rate_hz: if median > 0.0 { 1.0 / median } else { 0.0 },
+        median_interval_s: median,
+        jitter_std_ms: var.sqrt() * 1e3,
+        jitter_iqr_ms: (q(0.75) - q(0.25)) * 1e3,
+        min_interval_s: sorted.first().copied().unwrap_or(0.0),
+        max_interval_s: sorted.last().copied().unwrap_or(0.0),
+    };
+    let mut gaps = GapStats {
+        threshold_s: threshold,
+        ..Default::default()
+    };
+    for (i, &d) in intervals.iter().enumerate() {
+        if d > threshold {
+            gaps.count += 1;
+            if gaps.largest.is_none_or(|g| d > g.duration_s) {
+                gaps.largest = Some(Gap {
+                    duration_s: d,
+                    start_device_s: times[i],
+                    from_line: lines.get(i).copied().unwrap_or(0),
+                    to_line: lines.get(i + 1).copied().unwrap_or(0),
+                });
+            }
+        }
+    }
+    (Some(rate), gaps)
+}
+
+/// Linear-interpolated quantile of sorted values.
+fn quantile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let pos = p * (sorted.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = pos.ceil() as usize;
+    let frac = pos - lo as f64;
+    sorted[lo] + (sorted[hi] - sorted[lo]) * frac
+}
+
+fn camera_inspect(
+    stream: &CameraStream,
+    format: DetectedFormat,
+    images_checked: bool,
+    in_session: bool,
+) -> StreamInspect {
+    let t = Timeline {
+        device: stream.frames.iter().map(|f| f.t_left_device_s).collect(),
+        session: stream.frames.iter().map(|f| f.t_session_s).collect(),
+        lines: stream.frames.iter().map(|f| f.line).collect(),
+    };
+    let mut s = base_inspect(StreamKind::Camera, format, &stream.report, &t, in_session);
+    if let (Some(first), Some(last)) = (stream.frames.first(), stream.frames.last()) {
+        let mut dropped = 0;
+        let mut index_gaps = 0;
+        for w in stream.frames.windows(2) {
+            let step = w[1].frame_index.saturating_sub(w[0].frame_index);
+            if step > 1 {
+                dropped += step - 1;
+                index_gaps += 1;
+            }
+        }
+        if dropped > 0 {
+            s.problems.push(format!(
+                "{dropped} frame{} missing from frame_index {}..{} ({index_gaps} place{})",
+                if dropped == 1 { "" } else { "s" },
+                first.frame_index,
+                last.frame_index,
+                if index_gaps == 1 { "" } else { "s" }
+            ));
+        }
+        s.camera = Some(CameraFrameStats {
+            first_index: first.frame_index,
+            last_index: last.frame_index,
+            dropped_by_camera: dropped,
+            index_gaps,
+            images_checked,
+        });
+    }
+    s
+}
+
+fn gaze_inspect(stream: &GazeStream, format: DetectedFormat, in_session: bool) -> StreamInspect {
+    let t = Timeline {
+        device: stream.samples.iter().map(|g| g.t_device_s).collect(),
+        session: stream.samples.iter().map(|g| g.t_session_s).collect(),
+        lines: stream.samples.iter().map(|g| g.line).collect(),
+    };
+    let mut s = base_inspect(StreamKind::Gaze, format, &stream.report, &t, in_session);
+    let n = stream.samples.len();
+    if n > 0 {
+        let count = |f: &dyn Fn(&crate::session::GazeSample) -> bool| {
+            stream.samples.iter().filter(|g| f(g)).count()
+        };
+        let valid = count(&|g| g.point.is_some());
+        let left = count(&|g| g.point.is_some_and(|p| p.left_eye_seen));
+        let right = count(&|g| g.point.is_some_and(|p| p.right_eye_seen));
+        let v = GazeValidity {
+            valid_fraction: valid as f64 / n as f64,
+            left_eye_fraction: left as f64 / n as f64,
+            right_eye_fraction: right as f64 / n as f64,
+            lost_samples: (n - valid) as u64,
+        };
+        if v.valid_fraction < LOW_VALIDITY {
+            s.problems.push(format!(
+                "only {:.1}% of gaze samples have a gaze point",
+                v.valid_fraction * 100.0
+            ));
+        }
+        s.gaze = Some(v);
+    }
+    s
+}
+
+fn robot_inspect(stream: &RobotStream, format: DetectedFormat, in_session: bool) -> StreamInspect {
+    let t = Timeline {
+        device: stream.samples.iter().map(|r| r.t_device_s).collect(),
+        session: stream.samples.iter().map(|r| r.t_session_s).collect(),
+        lines: stream.samples.iter().map(|r| r.line).collect(),
+    };
+    let mut s = base_inspect(StreamKind::Robot, format, &stream.report, &t, in_session);
+    s.robot = Some(RobotColumns {
+        columns: stream.columns.len(),
+        has_joints: stream
+            .samples
+            .first()
+            .is_some_and(|r| r.joints_rad.is_some()),
+        has_gripper: stream.samples.iter().any(|r| r.gripper_raw.is_some()),
+    });
+    s
+}
+
+fn gripper_inspect(
+    stream: &GripperStream,
+    format: DetectedFormat,
+    in_session: bool,
+) -> StreamInspect {
+    let t = Timeline {
+        device: stream.samples.iter().map(|g| g.t_device_s).collect(),
+        session: stream.samples.iter().map(|g| g.t_session_s).collect(),
+        lines: stream.samples.iter().map(|g| g.line).collect(),
+    };
+    base_inspect(StreamKind::Gripper, format, &stream.report, &t, in_session)
+}
+
+/// How many problems the human summary lists before pointing to `--json`.
+const PROBLEMS_SHOWN: usize = 12;
+
+impl fmt::Display for InspectReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            InspectReport::Session(s) => s.fmt(f),
+            InspectReport::Stream(s) => {
+                writeln!(f, "{}: {}", s.format.describe(), s.file.display())?;
+                write_stream_table(f, std::slice::from_ref(s))?;
+                let problems: Vec<String> = s
+                    .problems
+                    .iter()
+                    .cloned()
+                    .chain(s.warnings.iter().cloned())
+                    .collect();
+                write_problems(f, &problems)
+            }
+            InspectReport::Image(i) => writeln!(
+                f,
+                "{} image: {} ({} x {} px, {} bytes)",
+                i.encoding.as_str(),
+                i.path.display(),
+                i.width_px,
+                i.height_px,
+                i.bytes
+            ),
+        }
+    }
+}
+
+impl fmt::Display for SessionInspect {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "session {} (task {}): {}",
+            self.session_id,
+            self.task,
+            self.path.display()
+        )?;
+        match &self.annotations {
+            Some(a) => writeln!(f, "annotations: {}", a.display())?,
+            None => writeln!(f, "annotations: none")?,
+        }
+        write_stream_table(f, &self.streams)?;
+        write_problems(f, &self.problems)
+    }
+}
+
+fn rate_text(s: &StreamInspect) -> String {
+    match s.rate {
+        None => "-".into(),
+        Some(r) => {
+            let unit = if s.stream == StreamKind::Camera {
+                "fps"
+            } else {
+                "Hz"
+            };
+            format!("{:.1} {unit} ±{:.2} ms", r.rate_hz, r.jitter_std_ms)
+        }
+    }
+}
+
+fn span_text(span: Option<Span>) -> String {
+    match span {
+        None => "-".into(),
+        Some(s) => format!("{:.3}..{:.3} ({:.3} s)", s.start_s, s.end_s, s.duration_s),
+    }
+}
+
+fn write_stream_table(f: &mut fmt::Formatter<'_>, streams: &[StreamInspect]) -> fmt::Result {
+    let in_session = streams.iter().any(|s| s.span_session_s.is_some());
+    write!(
+        f,
+        "  {:<8} {:>8} {:<22} {:<32}",
+        "stream", "samples", "rate (± jitter σ)", "device clock s"
+    )?;
+    if in_session {
+        write!(f, " {:<28}", "session s")?;
+    }
+    writeln!(f, " {:>5} {:>7}", "gaps", "dropped")?;
+    for s in streams {
+        write!(
+            f,
+            "  {:<8} {:>8} {:<22} {:<32}",
+            s.stream.as_str(),
+            s.samples,
+            rate_text(s),
+            span_text(s.span_device_s)
+        )?;
+        if in_session {
+            write!(f, " {:<28}", span_text(s.span_session_s))?;
+        }
+        writeln!(
+            f,
+            " {:>5} {:>7}",
+            s.gaps.count,
+            s.records.saturating_sub(s.samples)
+        )?;
+    }
+    for s in streams {
+        if let Some(g) = &s.gaze {
+            writeln!(
+                f,
+                "  gaze validity: {:.1}% (left eye {:.1}%, right eye {:.1}%), {} lost samples",
+                g.valid_fraction * 100.0,
+                g.left_eye_fraction * 100.0,
+                g.right_eye_fraction * 100.0,
+                g.lost_samples
+            )?;
+        }
+        if let Some(c) = &s.camera {
+            writeln!(
+                f,
+                "  camera frames: index {}..{}, {} missing in {} place{}",
+                c.first_index,
+                c.last_index,
+                c.dropped_by_camera,
+                c.index_gaps,
+                if c.index_gaps == 1 { "" } else { "s" }
+            )?;
+        }
+        if let Some(r) = &s.robot {
+            writeln!(
+                f,
+                "  robot columns: {}{}{}",
+                r.columns,
+                if r.has_joints { ", joints" } else { "" },
+                if r.has_gripper { ", gripper" } else { "" }
+            )?;
+        }
+        if !s.dropped.is_empty() {
+            let reasons: Vec<String> = s
+                .dropped
+                .iter()
+                .map(|(r, n)| format!("{} {n}", r.as_str()))
+                .collect();
+            writeln!(f, "  {} dropped: {}", s.stream.as_str(), reasons.join(", "))?;
+        }
+    }
+    Ok(())
+}
+
+fn write_problems(f: &mut fmt::Formatter<'_>, problems: &[String]) -> fmt::Result {
+    if problems.is_empty() {
+        return writeln!(f, "no problems found");
+    }
+    writeln!(f, "problems:")?;
+    for p in problems.iter().take(PROBLEMS_SHOWN) {
+        writeln!(f, "  - {p}")?;
+    }
+    if problems.len() > PROBLEMS_SHOWN {
+        writeln!(
+            f,
+            "  ... and {} more (--json lists them all)",
+            problems.len() - PROBLEMS_SHOWN
+        )?;
+    }
+    Ok(())
+}
