@@ -12,6 +12,7 @@ pub mod fsutil;
 pub mod geometry;
 pub mod ingest;
 pub mod progress;
+pub mod inspect;
 pub mod readers;
 pub mod segment;
 pub mod session;

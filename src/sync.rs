@@ -180,8 +180,8 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
                 continue;
             }
         };
-        let (image_left, enc_l, resized_l) = store_image(left, opts)?;
-        let (image_right, _, resized_r) = store_image(right, opts)?;
+        let (image_left, enc_l, resized_l) = store_image(left, &cf.left_path, opts)?;
+        let (image_right, _, resized_r) = store_image(right, &cf.right_path, opts)?;
         if resized_l || resized_r {
             report.frames_resized += 1;
         }
@@ -314,12 +314,16 @@ fn fill_actions(frames: &mut [Frame]) {
 
 /// Keep the source bytes when the frame already has the stored size; else resize and
 /// re-encode (JPEG q90, deterministic).
-fn store_image(img: LoadedImage, opts: &SyncOptions) -> Result<(Vec<u8>, ImageEncoding, bool)> {
-    if img.width == opts.width_px && img.height == opts.height_px {
+fn store_image(
+    img: LoadedImage,
+    path: &std::path::Path,
+    opts: &SyncOptions,
+) -> Result<(Vec<u8>, ImageEncoding, bool)> {
+    if img.width_px == opts.width_px && img.height_px == opts.height_px {
         return Ok((img.bytes, img.encoding, false));
     }
     let decoded = image::load_from_memory(&img.bytes)
-        .map_err(|e| Error::invalid(&img.path, format!("image does not decode: {e}")))?;
+        .map_err(|e| Error::invalid(path, format!("image does not decode: {e}")))?;
     let resized = decoded
         .resize_exact(
             opts.width_px,
@@ -330,7 +334,7 @@ fn store_image(img: LoadedImage, opts: &SyncOptions) -> Result<(Vec<u8>, ImageEn
     let mut out = Vec::new();
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90)
         .encode_image(&resized)
-        .map_err(|e| Error::invalid(&img.path, format!("re-encoding failed: {e}")))?;
+        .map_err(|e| Error::invalid(path, format!("re-encoding failed: {e}")))?;
     Ok((out, ImageEncoding::Jpeg, true))
 }
 
