@@ -78,9 +78,21 @@ impl Quat {
     pub fn to_matrix(self) -> [[f64; 3]; 3] {
         let [x, y, z, w] = self.normalized().0;
         [
-            [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
-            [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
-            [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+            [
+                1.0 - 2.0 * (y * y + z * z),
+                2.0 * (x * y - z * w),
+                2.0 * (x * z + y * w),
+            ],
+            [
+                2.0 * (x * y + z * w),
+                1.0 - 2.0 * (x * x + z * z),
+                2.0 * (y * z - x * w),
+            ],
+            [
+                2.0 * (x * z - y * w),
+                2.0 * (y * z + x * w),
+                1.0 - 2.0 * (x * x + y * y),
+            ],
         ]
     }
 
@@ -178,7 +190,8 @@ impl Quat {
 }
 
 /// The Euler convention gazeline writes into `dataset.json` next to the state names.
-pub const EULER_CONVENTION: &str = "rpy: R = Rz(yaw) * Ry(pitch) * Rx(roll), angles in rad, base frame";
+pub const EULER_CONVENTION: &str =
+    "rpy: R = Rz(yaw) * Ry(pitch) * Rx(roll), angles in rad, base frame";
 
 /// A rigid transform `target_from_source`: `p_target = rotation * p_source + translation`.
 #[derive(Debug, Clone, Copy, PartialEq)]

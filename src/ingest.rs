@@ -31,8 +31,14 @@ impl std::str::FromStr for Shard {
         let (k, n) = s
             .split_once('/')
             .ok_or_else(|| format!("expected K/N like 2/8, got {s:?}"))?;
-        let k: u32 = k.trim().parse().map_err(|_| format!("K in {s:?} is not a number"))?;
-        let n: u32 = n.trim().parse().map_err(|_| format!("N in {s:?} is not a number"))?;
+        let k: u32 = k
+            .trim()
+            .parse()
+            .map_err(|_| format!("K in {s:?} is not a number"))?;
+        let n: u32 = n
+            .trim()
+            .parse()
+            .map_err(|_| format!("N in {s:?} is not a number"))?;
         if n == 0 || k == 0 || k > n {
             return Err(format!("need 1 <= K <= N in --shard K/N, got {s:?}"));
         }
@@ -215,7 +221,8 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
 
     // A share of a sharded run leaves the split to `gazeline split` over the merged folder.
     if opts.shard.is_none() {
-        let assigned = crate::split::run(out, opts.val_fraction, opts.split_seed, Some("green_plate"))?;
+        let assigned =
+            crate::split::run(out, opts.val_fraction, opts.split_seed, Some("green_plate"))?;
         for ep in &mut summary.episodes {
             ep.split = assigned.get(&ep.id).copied();
         }
@@ -339,14 +346,22 @@ fn ingest_session(dir: &Path, out: &Path, opts: &IngestOptions) -> Result<Episod
     };
     dataset::write_episode_entry(out, &entry)?;
 
-    let raw_records = [&session.camera.report, &session.gaze.report, &session.robot.report]
-        .iter()
-        .map(|r| r.records)
-        .sum();
-    let raw_dropped = [&session.camera.report, &session.gaze.report, &session.robot.report]
-        .iter()
-        .map(|r| r.dropped_total())
-        .sum();
+    let raw_records = [
+        &session.camera.report,
+        &session.gaze.report,
+        &session.robot.report,
+    ]
+    .iter()
+    .map(|r| r.records)
+    .sum();
+    let raw_dropped = [
+        &session.camera.report,
+        &session.gaze.report,
+        &session.robot.report,
+    ]
+    .iter()
+    .map(|r| r.dropped_total())
+    .sum();
     Ok(EpisodeSummary {
         id,
         frames: episode.frames.len() as u64,

@@ -32,7 +32,9 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Write synthetic Replace-task sessions in real device formats.
-    #[command(after_help = "Example:\n  gazeline synth --out /tmp/sessions --sessions 40 --seed 1")]
+    #[command(
+        after_help = "Example:\n  gazeline synth --out /tmp/sessions --sessions 40 --seed 1"
+    )]
     Synth {
         #[arg(long)]
         out: PathBuf,
@@ -75,7 +77,9 @@ enum Command {
         gaze_fill_max: f64,
     },
     /// Assign train/val sides by episode (stable when episodes are added).
-    #[command(after_help = "Example:\n  gazeline split /tmp/ds --val 0.1 --seed 0 --stratify green_plate")]
+    #[command(
+        after_help = "Example:\n  gazeline split /tmp/ds --val 0.1 --seed 0 --stratify green_plate"
+    )]
     Split {
         dataset: PathBuf,
         #[arg(long, default_value_t = 0.1)]

@@ -249,25 +249,24 @@ pub fn segment_episode(
     episode.subtask_names = task.names();
     let events = find_events(closure_signal, &task.gripper);
     let mut warning = None;
-    let boundaries: Vec<SubtaskBoundary> = if let Some(m) = manual.filter(|m| {
-        !m.start_s.is_empty() || !m.start_frame.is_empty()
-    }) {
-        match manual_boundaries(episode, task, m) {
-            Ok(b) => b,
-            Err(msg) => {
-                warning = Some(msg);
-                Vec::new()
+    let boundaries: Vec<SubtaskBoundary> =
+        if let Some(m) = manual.filter(|m| !m.start_s.is_empty() || !m.start_frame.is_empty()) {
+            match manual_boundaries(episode, task, m) {
+                Ok(b) => b,
+                Err(msg) => {
+                    warning = Some(msg);
+                    Vec::new()
+                }
             }
-        }
-    } else {
-        match event_boundaries(episode, task, &events) {
-            Ok(b) => b,
-            Err(msg) => {
-                warning = Some(msg);
-                Vec::new()
+        } else {
+            match event_boundaries(episode, task, &events) {
+                Ok(b) => b,
+                Err(msg) => {
+                    warning = Some(msg);
+                    Vec::new()
+                }
             }
-        }
-    };
+        };
     apply_boundaries(episode, &boundaries);
     Segmentation {
         boundaries,

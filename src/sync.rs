@@ -48,8 +48,7 @@ impl Default for SyncOptions {
 
 impl SyncOptions {
     pub fn camera_tolerance(&self) -> f64 {
-        self.camera_tolerance_s
-            .unwrap_or(0.5 / self.fps as f64)
+        self.camera_tolerance_s.unwrap_or(0.5 / self.fps as f64)
     }
 }
 
@@ -163,7 +162,10 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
         };
         let cf = &cam[ci];
         if (cf.t_session_s - t).abs() > tol {
-            *report.ticks_dropped.entry(TickDrop::NoCameraFrame).or_insert(0) += 1;
+            *report
+                .ticks_dropped
+                .entry(TickDrop::NoCameraFrame)
+                .or_insert(0) += 1;
             continue;
         }
         let images = load_image(&cf.left_path).and_then(|l| Ok((l, load_image(&cf.right_path)?)));
@@ -218,7 +220,10 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
             (Some([median(xs), median(ys)]), (hi - lo) as u32, false)
         } else {
             // lo == hi: the last valid sample before the window is lo-1, the next is hi.
-            match (lo.checked_sub(1).and_then(|i| valid_gaze.get(i)), valid_gaze.get(hi)) {
+            match (
+                lo.checked_sub(1).and_then(|i| valid_gaze.get(i)),
+                valid_gaze.get(hi),
+            ) {
                 (Some(&(ta, pa)), Some(&(tb, pb))) if tb - ta <= opts.gaze_fill_max_s => {
                     let w = ((t - ta) / (tb - ta)).clamp(0.0, 1.0);
                     (
@@ -345,14 +350,11 @@ fn nearest<T>(items: &[T], t: f64, time: impl Fn(&T) -> f64) -> Option<usize> {
     }
     let i = items.partition_point(|x| time(x) < t);
     let candidates = [i.checked_sub(1), (i < items.len()).then_some(i)];
-    candidates
-        .into_iter()
-        .flatten()
-        .min_by(|&a, &b| {
-            (time(&items[a]) - t)
-                .abs()
-                .total_cmp(&(time(&items[b]) - t).abs())
-        })
+    candidates.into_iter().flatten().min_by(|&a, &b| {
+        (time(&items[a]) - t)
+            .abs()
+            .total_cmp(&(time(&items[b]) - t).abs())
+    })
 }
 
 /// The bracketing indices (a, b) with time(a) <= t <= time(b), clamped at the ends, and the
