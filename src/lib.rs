@@ -4,12 +4,15 @@
 //! [`session::Session`]; [`sync`] makes an [`episode::Episode`]; [`writers`] put it on disk.
 
 pub mod clock;
+pub mod dataset;
 pub mod episode;
 pub mod error;
 pub mod fsutil;
 pub mod geometry;
 pub mod readers;
 pub mod session;
+pub mod stats;
 pub mod synth;
+pub mod writers;
 
 pub use error::{Error, Result};
