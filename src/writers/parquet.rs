@@ -1189,7 +1189,7 @@ mod tests {
         e.frames[2].gaze_right_px = None;
         // 17 significant digits: serde_json's default parser gets such numbers wrong by one
         // unit in the last place; the header must still read back exactly.
-        e.t0_session_s = 1722.000_000_000_000_7;
+        e.t0_session_s = 1_722.000_000_000_000_7;
         e.frames[0].t_session_s = e.t0_session_s;
         e
     }
