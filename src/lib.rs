@@ -6,18 +6,21 @@
 //! [`ingest`] runs the whole chain over many sessions; [`synth`] makes sessions to test on.
 
 pub mod clock;
+pub mod dataset;
 pub mod episode;
 pub mod error;
 pub mod fsutil;
 pub mod geometry;
 pub mod ingest;
-pub mod progress;
 pub mod inspect;
+pub mod progress;
 pub mod readers;
 pub mod segment;
 pub mod session;
 pub mod split;
+pub mod stats;
 pub mod sync;
 pub mod synth;
+pub mod writers;
 
 pub use error::{Error, Result};
