@@ -103,6 +103,15 @@ pub enum Split {
     Val,
 }
 
+impl Split {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Val => "val",
+        }
+    }
+}
+
 /// One episode, as listed in `dataset.json` and stored alone in `episodes/<id>.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -224,11 +233,8 @@ pub fn write_manifest(dataset_dir: &Path, manifest: &DatasetManifest) -> Result<
     write_bytes_atomic(&path, to_json(&path, manifest)?.as_bytes())
 }
 
-/// Make `dataset.json` from `episodes/*.json` and the Parquet files they name: the header from
-/// the frame tables (which must agree on task, fps, frame size, encoding and names), the
-/// episodes sorted by id, and exact statistics over all of them. Writes it atomically and
-/// returns it.
-pub fn rebuild_manifest(dataset_dir: &Path, split: &SplitSettings) -> Result<DatasetManifest> {
+/// The paths of `episodes/*.json`, sorted; an error when there are none.
+fn episode_entry_paths(dataset_dir: &Path) -> Result<Vec<std::path::PathBuf>> {
     let episodes_dir = dataset_dir.join(EPISODES_DIR);
     let mut entry_paths = Vec::new();
     for item in std::fs::read_dir(&episodes_dir).at(&episodes_dir)? {
@@ -246,7 +252,28 @@ pub fn rebuild_manifest(dataset_dir: &Path, split: &SplitSettings) -> Result<Dat
             "no episode entries (<id>.json); ingest some sessions first",
         ));
     }
+    Ok(entry_paths)
+}
 
+/// All episode entries of a dataset folder, sorted by id.
+pub fn load_episode_entries(dataset_dir: &Path) -> Result<Vec<EpisodeEntry>> {
+    episode_entry_paths(dataset_dir)?
+        .iter()
+        .map(|p| read_episode_entry(p))
+        .collect()
+}
+
+/// The entry of episode `id`, if the dataset has one.
+pub fn load_episode_entry(dataset_dir: &Path, id: &str) -> Result<EpisodeEntry> {
+    read_episode_entry(&dataset_dir.join(EPISODES_DIR).join(format!("{id}.json")))
+}
+
+/// Make `dataset.json` from `episodes/*.json` and the Parquet files they name: the header from
+/// the frame tables (which must agree on task, fps, frame size, encoding and names), the
+/// episodes sorted by id, and exact statistics over all of them. Writes it atomically and
+/// returns it.
+pub fn rebuild_manifest(dataset_dir: &Path, split: &SplitSettings) -> Result<DatasetManifest> {
+    let entry_paths = episode_entry_paths(dataset_dir)?;
     let mut episodes = Vec::with_capacity(entry_paths.len());
     let mut header: Option<(std::path::PathBuf, FrameTableMeta)> = None;
     let mut state = StatsAccumulator::new(STATE_DIM);
@@ -393,192 +420,11 @@ fn to_json<T: Serialize>(path: &Path, value: &T) -> Result<String> {
         .map_err(|e| Error::invalid(path, format!("does not serialize: {e}")))
 }
 
-/// Parse JSON with floats exact to the last bit. serde_json's default float parser (the
-/// crate is built without `float_roundtrip`) is off by one unit in the last place for about one
-/// in ten 17-digit numbers, so a manifest would not read back as written. The text is parsed
-/// once by serde_json for the shape (its errors carry the line and name the field) and once
-/// more by [`exact_json::parse`], whose numbers go through Rust's correctly rounded `str::parse`.
+/// Parse JSON naming the file and line on error. Floats read back to the last bit because
+/// serde_json is built with `float_roundtrip` (without it about one in ten 17-digit numbers
+/// comes back one unit off, and a manifest would not read back as written).
 pub(crate) fn from_json<T: for<'de> Deserialize<'de>>(path: &Path, text: &str) -> Result<T> {
-    from_json_exact(text).map_err(|(line, message)| match line {
-        Some(line) => Error::parse(path, line, message),
-        None => Error::invalid(path, message),
-    })
-}
-
-/// [`from_json`] without a file: the error carries the line when serde_json knows it.
-pub(crate) fn from_json_exact<T: for<'de> Deserialize<'de>>(
-    text: &str,
-) -> std::result::Result<T, (Option<u64>, String)> {
-    // serde_json's message names the field ("missing field `fps`", "unknown field `fsp`").
-    serde_json::from_str::<T>(text).map_err(|e| (Some(e.line() as u64), e.to_string()))?;
-    let value = exact_json::parse(text).map_err(|m| (None, m))?;
-    serde_json::from_value(value).map_err(|e| (None, e.to_string()))
-}
-
-/// A small JSON parser into [`serde_json::Value`] whose floats are exact (see [`from_json`]).
-/// Strings are handed to serde_json, which parses them exactly already.
-pub(crate) mod exact_json {
-    use serde_json::{Map, Number, Value};
-
-    pub fn parse(text: &str) -> Result<Value, String> {
-        let mut p = Parser {
-            bytes: text.as_bytes(),
-            text,
-            pos: 0,
-        };
-        let value = p.value(0)?;
-        p.skip_ws();
-        if p.pos != p.bytes.len() {
-            return Err(p.error("trailing characters"));
-        }
-        Ok(value)
-    }
-
-    const MAX_DEPTH: usize = 128;
-
-    struct Parser<'a> {
-        bytes: &'a [u8],
-        text: &'a str,
-        pos: usize,
-    }
-
-    impl Parser<'_> {
-        fn error(&self, what: &str) -> String {
-            format!("JSON: {what} at byte {}", self.pos)
-        }
-
-        fn skip_ws(&mut self) {
-            while matches!(self.bytes.get(self.pos), Some(b' ' | b'\t' | b'\n' | b'\r')) {
-                self.pos += 1;
-            }
-        }
-
-        fn eat(&mut self, literal: &str, value: Value) -> Result<Value, String> {
-            if self.text[self.pos..].starts_with(literal) {
-                self.pos += literal.len();
-                Ok(value)
-            } else {
-                Err(self.error("unexpected token"))
-            }
-        }
-
-        fn value(&mut self, depth: usize) -> Result<Value, String> {
-            if depth > MAX_DEPTH {
-                return Err(self.error("nesting too deep"));
-            }
-            self.skip_ws();
-            match self.bytes.get(self.pos) {
-                Some(b'{') => self.object(depth),
-                Some(b'[') => self.array(depth),
-                Some(b'"') => self.string().map(Value::String),
-                Some(b't') => self.eat("true", Value::Bool(true)),
-                Some(b'f') => self.eat("false", Value::Bool(false)),
-                Some(b'n') => self.eat("null", Value::Null),
-                Some(b'-' | b'0'..=b'9') => self.number(),
-                _ => Err(self.error("expected a value")),
-            }
-        }
-
-        fn object(&mut self, depth: usize) -> Result<Value, String> {
-            self.pos += 1;
-            let mut map = Map::new();
-            self.skip_ws();
-            if self.bytes.get(self.pos) == Some(&b'}') {
-                self.pos += 1;
-                return Ok(Value::Object(map));
-            }
-            loop {
-                self.skip_ws();
-                if self.bytes.get(self.pos) != Some(&b'"') {
-                    return Err(self.error("expected a key"));
-                }
-                let key = self.string()?;
-                self.skip_ws();
-                if self.bytes.get(self.pos) != Some(&b':') {
-                    return Err(self.error("expected `:`"));
-                }
-                self.pos += 1;
-                let value = self.value(depth + 1)?;
-                map.insert(key, value);
-                self.skip_ws();
-                match self.bytes.get(self.pos) {
-                    Some(b',') => self.pos += 1,
-                    Some(b'}') => {
-                        self.pos += 1;
-                        return Ok(Value::Object(map));
-                    }
-                    _ => return Err(self.error("expected `,` or `}`")),
-                }
-            }
-        }
-
-        fn array(&mut self, depth: usize) -> Result<Value, String> {
-            self.pos += 1;
-            let mut items = Vec::new();
-            self.skip_ws();
-            if self.bytes.get(self.pos) == Some(&b']') {
-                self.pos += 1;
-                return Ok(Value::Array(items));
-            }
-            loop {
-                items.push(self.value(depth + 1)?);
-                self.skip_ws();
-                match self.bytes.get(self.pos) {
-                    Some(b',') => self.pos += 1,
-                    Some(b']') => {
-                        self.pos += 1;
-                        return Ok(Value::Array(items));
-                    }
-                    _ => return Err(self.error("expected `,` or `]`")),
-                }
-            }
-        }
-
-        fn string(&mut self) -> Result<String, String> {
-            let start = self.pos;
-            self.pos += 1;
-            loop {
-                match self.bytes.get(self.pos) {
-                    Some(b'"') => break,
-                    Some(b'\\') => self.pos += 2,
-                    Some(_) => self.pos += 1,
-                    None => return Err(self.error("unterminated string")),
-                }
-            }
-            self.pos += 1;
-            let raw = self
-                .text
-                .get(start..self.pos)
-                .ok_or_else(|| self.error("string"))?;
-            serde_json::from_str(raw).map_err(|e| self.error(&e.to_string()))
-        }
-
-        fn number(&mut self) -> Result<Value, String> {
-            let start = self.pos;
-            while matches!(
-                self.bytes.get(self.pos),
-                Some(b'-' | b'+' | b'.' | b'e' | b'E' | b'0'..=b'9')
-            ) {
-                self.pos += 1;
-            }
-            let token = &self.text[start..self.pos];
-            let is_integer = !token.contains(['.', 'e', 'E']);
-            if is_integer {
-                if let Ok(u) = token.parse::<u64>() {
-                    return Ok(Value::Number(u.into()));
-                }
-                if let Ok(i) = token.parse::<i64>() {
-                    return Ok(Value::Number(i.into()));
-                }
-            }
-            token
-                .parse::<f64>()
-                .ok()
-                .and_then(Number::from_f64)
-                .map(Value::Number)
-                .ok_or_else(|| self.error(&format!("bad number `{token}`")))
-        }
-    }
+    serde_json::from_str::<T>(text).map_err(|e| Error::parse(path, e.line() as u64, e.to_string()))
 }
 
 fn field_err(path: &Path, field: &str, message: impl std::fmt::Display) -> Error {
@@ -1126,12 +972,6 @@ mod tests {
             .iter()
             .zip(&values)
             .all(|(a, b)| a.to_bits() == b.to_bits()));
-        let v = exact_json::parse(r#"{"a": [1, -2, 3.5e-3, "x\"y\u00e9"], "b": null, "c": true}"#)
-            .unwrap();
-        assert_eq!(v["a"][3], "x\"y\u{e9}");
-        assert_eq!(v["a"][1], -2);
-        assert!(exact_json::parse("[1, 2").is_err());
-        assert!(exact_json::parse("{} x").is_err());
     }
 
     #[test]

@@ -228,7 +228,10 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
         }
         summary.split_assigned = true;
     } else {
-        dataset::rebuild_manifest(out, None)?;
+        let settings = dataset::load_manifest(out)
+            .map(|m| m.split)
+            .unwrap_or_default();
+        dataset::rebuild_manifest(out, &settings)?;
     }
     Ok(summary)
 }
@@ -331,19 +334,9 @@ fn ingest_session(dir: &Path, out: &Path, opts: &IngestOptions) -> Result<Episod
         (serde_json::to_string_pretty(&report).expect("report serializes") + "\n").as_bytes(),
     )?;
 
-    let entry = EpisodeEntry {
-        id: id.clone(),
-        session_id: session.config.session_id.clone(),
-        frames: episode.frames.len() as u64,
-        duration_s: episode.duration_s(),
-        split,
-        stratum,
-        subtasks: episode.subtasks.clone(),
-        source_files,
-        mcap: PathBuf::from(format!("episodes/{id}.mcap")),
-        parquet: PathBuf::from(format!("episodes/{id}.parquet")),
-        report: PathBuf::from(format!("reports/{id}.json")),
-    };
+    let mut entry = EpisodeEntry::for_episode(&episode, source_files);
+    entry.split = split;
+    entry.stratum = stratum;
     dataset::write_episode_entry(out, &entry)?;
 
     let raw_records = [
@@ -392,7 +385,7 @@ fn source_files(session: &Session) -> Result<Vec<SourceFile>> {
         .map(|rel| {
             let (sha256, bytes) = dataset::sha256_file(&session.dir.join(&rel))?;
             Ok(SourceFile {
-                path: rel,
+                path: rel.to_string_lossy().replace('\\', "/"),
                 sha256,
                 bytes,
             })

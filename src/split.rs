@@ -8,24 +8,10 @@
 
 use std::collections::BTreeMap;
 
-use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Side {
-    Train,
-    Val,
-}
-
-impl Side {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Side::Train => "train",
-            Side::Val => "val",
-        }
-    }
-}
+/// The side of an episode (`dataset::Split`, named here for the split's own code).
+pub use crate::dataset::Split as Side;
 
 /// One episode as the split sees it.
 #[derive(Debug, Clone, PartialEq)]
@@ -187,11 +173,11 @@ pub fn run(
     }
     crate::dataset::rebuild_manifest(
         dataset_dir,
-        Some(crate::dataset::SplitSettings {
+        &crate::dataset::SplitSettings {
             seed,
             val_fraction,
             stratify: stratify.map(str::to_string),
-        }),
+        },
     )?;
     Ok(sides)
 }

@@ -805,8 +805,7 @@ fn parse_meta(path: &Path, file_schema: &Schema) -> Result<FrameTableMeta> {
             ),
         ));
     };
-    // Exact floats (t0_session_s): see `dataset::from_json`.
-    let meta: FrameTableMeta = crate::dataset::from_json_exact(json).map_err(|(_, e)| {
+    let meta: FrameTableMeta = serde_json::from_str(json).map_err(|e| {
         Error::invalid(
             path,
             format!("schema metadata `{GAZELINE_METADATA_KEY}`: {e}"),
