@@ -1,0 +1,280 @@
+//! Reading MCAP files back: a [`McapSummary`] for `inspect` and tests, and a streaming message
+//! iterator whose payloads decode through [`crate::ros2`]'s CDR types.
+//!
+//! Everything comes from one linear pass over the records (bounded memory, chunk CRCs checked),
+//! so files without a summary section (a recorder that crashed, a hand-made bag) read the same
+//! as complete ones; message counts are the messages actually present, not the statistics.
+
+use std::collections::BTreeMap;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use mcap::records::Record;
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use serde::Serialize;
+
+use crate::error::{Error, IoContext, Result};
+use crate::ros2::RosMessage;
+
+/// One channel of an MCAP file.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ChannelSummary {
+    pub id: u16,
+    pub topic: String,
+    /// Empty for a schemaless channel.
+    pub schema_name: String,
+    pub schema_encoding: String,
+    pub message_encoding: String,
+    pub metadata: BTreeMap<String, String>,
+    pub message_count: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct AttachmentSummary {
+    pub name: String,
+    pub media_type: String,
+    pub size_bytes: u64,
+    pub log_time_ns: u64,
+}
+
+/// What an MCAP file holds, as `inspect` shows it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct McapSummary {
+    pub path: PathBuf,
+    pub profile: String,
+    pub library: String,
+    /// By channel id.
+    pub channels: Vec<ChannelSummary>,
+    /// Metadata records in file order: (name, key -> value).
+    pub metadata: Vec<(String, BTreeMap<String, String>)>,
+    pub attachments: Vec<AttachmentSummary>,
+    pub message_count: u64,
+    /// First and last message log time (ns), `None` without messages.
+    pub log_time_range_ns: Option<(u64, u64)>,
+    /// Whether the file has a summary section with statistics (a complete, indexed file).
+    pub has_summary_section: bool,
+    /// Whether messages appear in non-decreasing log-time order.
+    pub log_time_ordered: bool,
+}
+
+impl McapSummary {
+    pub fn channel(&self, topic: &str) -> Option<&ChannelSummary> {
+        self.channels.iter().find(|c| c.topic == topic)
+    }
+
+    /// The first metadata record named `name`.
+    pub fn metadata(&self, name: &str) -> Option<&BTreeMap<String, String>> {
+        self.metadata
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, m)| m)
+    }
+}
+
+/// One message with its channel, as read from a file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct McapMessage {
+    pub topic: String,
+    pub schema_name: String,
+    pub sequence: u32,
+    pub log_time_ns: u64,
+    pub publish_time_ns: u64,
+    pub data: Vec<u8>,
+}
+
+impl McapMessage {
+    /// Decode the CDR payload as `T`, checking that the schema name matches first.
+    pub fn decode<T: RosMessage>(&self) -> Result<T> {
+        let same = |a: &str, b: &str| a.replace("/msg/", "/") == b.replace("/msg/", "/");
+        if !same(&self.schema_name, T::TYPE_NAME) {
+            return Err(Error::Usage(format!(
+                "message on {} is {:?}, not {}",
+                self.topic,
+                self.schema_name,
+                T::TYPE_NAME
+            )));
+        }
+        T::decode(&self.data).map_err(|e| {
+            Error::Usage(format!(
+                "message {} on {} (log time {} ns): {e}",
+                self.sequence, self.topic, self.log_time_ns
+            ))
+        })
+    }
+}
+
+#[derive(Debug, Clone)]
+struct ChannelInfo {
+    topic: String,
+    schema_id: u16,
+    message_encoding: String,
+    metadata: BTreeMap<String, String>,
+}
+
+/// Streams every record of a file through the sans-io reader, calling `visit` for each.
+fn for_each_record(path: &Path, mut visit: impl FnMut(Record<'_>) -> Result<()>) -> Result<()> {
+    let mut file = std::fs::File::open(path).at(path)?;
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true),
+    );
+    let bad = |e: mcap::McapError| Error::invalid(path, format!("not a readable MCAP file: {e}"));
+    while let Some(event) = reader.next_event() {
+        match event.map_err(bad)? {
+            LinearReadEvent::ReadRequest(n) => {
+                let got = file.read(reader.insert(n)).at(path)?;
+                reader.notify_read(got);
+            }
+            LinearReadEvent::Record { data, opcode } => {
+                let record = mcap::parse_record(opcode, data).map_err(bad)?;
+                visit(record)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Read an MCAP file's profile, channels with message counts, metadata, attachments and time
+/// range, scanning every record (works without a summary section).
+pub fn summarize(path: &Path) -> Result<McapSummary> {
+    let mut s = McapSummary {
+        path: path.to_path_buf(),
+        profile: String::new(),
+        library: String::new(),
+        channels: vec![],
+        metadata: vec![],
+        attachments: vec![],
+        message_count: 0,
+        log_time_range_ns: None,
+        has_summary_section: false,
+        log_time_ordered: true,
+    };
+    let mut schemas: BTreeMap<u16, (String, String)> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, ChannelInfo> = BTreeMap::new();
+    let mut counts: BTreeMap<u16, u64> = BTreeMap::new();
+    let mut last_log_time = 0u64;
+    for_each_record(path, |record| {
+        match record {
+            Record::Header(h) => {
+                s.profile = h.profile;
+                s.library = h.library;
+            }
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, (header.name, header.encoding));
+            }
+            Record::Channel(c) => {
+                channels.insert(
+                    c.id,
+                    ChannelInfo {
+                        topic: c.topic,
+                        schema_id: c.schema_id,
+                        message_encoding: c.message_encoding,
+                        metadata: c.metadata,
+                    },
+                );
+            }
+            Record::Message { header, .. } => {
+                s.message_count += 1;
+                *counts.entry(header.channel_id).or_insert(0) += 1;
+                let t = header.log_time;
+                if t < last_log_time {
+                    s.log_time_ordered = false;
+                }
+                last_log_time = t;
+                s.log_time_range_ns = Some(match s.log_time_range_ns {
+                    None => (t, t),
+                    Some((a, b)) => (a.min(t), b.max(t)),
+                });
+            }
+            Record::Metadata(m) => s.metadata.push((m.name, m.metadata)),
+            Record::Attachment { header, data, .. } => s.attachments.push(AttachmentSummary {
+                name: header.name,
+                media_type: header.media_type,
+                size_bytes: data.len() as u64,
+                log_time_ns: header.log_time,
+            }),
+            Record::Statistics(_) => s.has_summary_section = true,
+            _ => {}
+        }
+        Ok(())
+    })?;
+    s.channels = channels
+        .into_iter()
+        .map(|(id, c)| {
+            let (schema_name, schema_encoding) =
+                schemas.get(&c.schema_id).cloned().unwrap_or_default();
+            ChannelSummary {
+                id,
+                topic: c.topic,
+                schema_name,
+                schema_encoding,
+                message_encoding: c.message_encoding,
+                metadata: c.metadata,
+                message_count: counts.get(&id).copied().unwrap_or(0),
+            }
+        })
+        .collect();
+    Ok(s)
+}
+
+/// Every message on `topics` (all topics when empty), in file order, with payloads copied.
+/// For tests and small files; `inspect` uses [`summarize`].
+pub fn read_messages(path: &Path, topics: &[&str]) -> Result<Vec<McapMessage>> {
+    let mut schemas: BTreeMap<u16, Arc<str>> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, (Arc<str>, u16)> = BTreeMap::new();
+    let mut out = Vec::new();
+    for_each_record(path, |record| {
+        match record {
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name.into());
+            }
+            Record::Channel(c) => {
+                channels.insert(c.id, (c.topic.into(), c.schema_id));
+            }
+            Record::Message { header, data } => {
+                let Some((topic, schema_id)) = channels.get(&header.channel_id) else {
+                    return Err(Error::invalid(
+                        path,
+                        format!(
+                            "message {} refers to unknown channel {}",
+                            header.sequence, header.channel_id
+                        ),
+                    ));
+                };
+                if topics.is_empty() || topics.contains(&topic.as_ref()) {
+                    out.push(McapMessage {
+                        topic: topic.to_string(),
+                        schema_name: schemas
+                            .get(schema_id)
+                            .map(|s| s.to_string())
+                            .unwrap_or_default(),
+                        sequence: header.sequence,
+                        log_time_ns: header.log_time,
+                        publish_time_ns: header.publish_time,
+                        data: data.into_owned(),
+                    });
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// The data of the first attachment named `name`.
+pub fn read_attachment(path: &Path, name: &str) -> Result<Option<Vec<u8>>> {
+    let mut found = None;
+    for_each_record(path, |record| {
+        if let Record::Attachment { header, data, .. } = record {
+            if found.is_none() && header.name == name {
+                found = Some(data.into_owned());
+            }
+        }
+        Ok(())
+    })?;
+    Ok(found)
+}

@@ -1,0 +1,3 @@
+//! Writers of the dataset formats: one module per file format.
+
+pub mod mcap;
