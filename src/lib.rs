@@ -5,6 +5,7 @@
 //! it; [`writers`] put it on disk as MCAP and Parquet; [`dataset`] keeps the manifest;
 //! [`ingest`] runs the whole chain over many sessions; [`synth`] makes sessions to test on.
 
+pub mod cdr;
 pub mod clock;
 pub mod dataset;
 pub mod episode;
@@ -13,8 +14,10 @@ pub mod fsutil;
 pub mod geometry;
 pub mod ingest;
 pub mod inspect;
+pub mod mcap_read;
 pub mod progress;
 pub mod readers;
+pub mod ros2;
 pub mod segment;
 pub mod session;
 pub mod split;
