@@ -175,7 +175,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         t0_session_s: 0.0,
         frames: ep_frames,
     };
-    let meta = EpisodeMeta::new("val", vec![], SESSION_TOML);
+    let meta = EpisodeMeta::new(Some(gazeline::dataset::Split::Val), vec![], SESSION_TOML);
     let stats = write_episode(Path::new(&out), &session, &episode, &meta)?;
     println!("{}", serde_json::to_string_pretty(&stats)?);
     Ok(())

@@ -146,6 +146,24 @@ pub struct SourceFile {
     pub bytes: u64,
 }
 
+impl SourceFile {
+    /// Hash `session_dir/relative` by streaming it (files can be gigabytes); the path is kept
+    /// relative and `/`-separated.
+    pub fn hash(session_dir: &Path, relative: &Path) -> Result<SourceFile> {
+        let (sha256, bytes) = sha256_file(&session_dir.join(relative))?;
+        let path = relative
+            .components()
+            .map(|c| c.as_os_str().to_string_lossy())
+            .collect::<Vec<_>>()
+            .join("/");
+        Ok(SourceFile {
+            path,
+            sha256,
+            bytes,
+        })
+    }
+}
+
 impl EpisodeEntry {
     /// The entry of a freshly ingested episode, with the standard file names
     /// (`episodes/<id>.mcap`, `episodes/<id>.parquet`, `reports/<id>.json`) and no split yet.
@@ -325,7 +343,10 @@ pub fn rebuild_manifest(dataset_dir: &Path, split: &SplitSettings) -> Result<Dat
     }
     // entry_paths is non-empty, so the first episode set the header.
     let Some((_, meta)) = header else {
-        return Err(Error::invalid(&episodes_dir, "no episode entries"));
+        return Err(Error::invalid(
+            dataset_dir.join(EPISODES_DIR),
+            "no episode entries",
+        ));
     };
 
     let mut stats = BTreeMap::new();

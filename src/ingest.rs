@@ -279,14 +279,12 @@ fn ingest_session(dir: &Path, out: &Path, opts: &IngestOptions) -> Result<Episod
         .and_then(|e| e.split);
 
     writers::parquet::write_episode(&parquet_path, &episode)?;
-    let meta = writers::mcap::EpisodeMeta {
-        split: split.map(|s| s.as_str().to_string()),
-        source_files: source_files
-            .iter()
-            .map(|f| (f.path.clone(), f.sha256.clone()))
-            .collect(),
-        session_toml: std::fs::read_to_string(dir.join(SESSION_FILE)).at(dir.join(SESSION_FILE))?,
-    };
+    let session_toml_path = dir.join(SESSION_FILE);
+    let meta = writers::mcap::EpisodeMeta::new(
+        split,
+        source_files.clone(),
+        std::fs::read_to_string(&session_toml_path).at(&session_toml_path)?,
+    );
     let mcap_stats = writers::mcap::write_episode(&mcap_path, &session, &episode, &meta)?;
 
     let account = |r: &StreamReport, written: u64, used: u64| StreamAccount {
@@ -294,13 +292,13 @@ fn ingest_session(dir: &Path, out: &Path, opts: &IngestOptions) -> Result<Episod
         written_to_mcap: written,
         used_by_frames: used,
     };
-    let topic = |t: &str| mcap_stats.messages.get(t).copied().unwrap_or(0);
+    let topic = |t: &str| mcap_stats.messages_per_topic.get(t).copied().unwrap_or(0);
     let mut streams = BTreeMap::new();
     streams.insert(
         "camera".to_string(),
         account(
             &session.camera.report,
-            topic(writers::mcap::TOPIC_CAMERA_LEFT),
+            topic(writers::mcap::TOPIC_IMAGE_LEFT),
             sync_report.camera_frames_used,
         ),
     );
@@ -326,7 +324,7 @@ fn ingest_session(dir: &Path, out: &Path, opts: &IngestOptions) -> Result<Episod
         streams,
         sync: sync_report.clone(),
         segmentation: seg.clone(),
-        mcap_messages: mcap_stats.messages.clone(),
+        mcap_messages: mcap_stats.messages_per_topic.clone(),
     };
     let report_path = out.join("reports").join(format!("{id}.json"));
     crate::fsutil::write_bytes_atomic(
@@ -382,14 +380,7 @@ fn source_files(session: &Session) -> Result<Vec<SourceFile>> {
     files.dedup();
     files
         .into_iter()
-        .map(|rel| {
-            let (sha256, bytes) = dataset::sha256_file(&session.dir.join(&rel))?;
-            Ok(SourceFile {
-                path: rel.to_string_lossy().replace('\\', "/"),
-                sha256,
-                bytes,
-            })
-        })
+        .map(|rel| SourceFile::hash(&session.dir, &rel))
         .collect()
 }
 

@@ -24,13 +24,12 @@
 //! The file is byte-for-byte reproducible: single-threaded zstd, no wall-clock times, sorted maps.
 
 use std::collections::BTreeMap;
-use std::io::{Cursor, Read};
+use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Attachment, Compression, WriteOptions};
 use serde::Serialize;
-use sha2::{Digest, Sha256};
 use tracing::warn;
 
 use crate::episode::{Episode, STATE_NAMES};
@@ -97,55 +96,13 @@ pub const OFFERED_QOS_PROFILES: &str = "- history: 3
     nsec: 4294967295
   avoid_ros_namespace_conventions: false";
 
-/// One input file of the session, for provenance.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct SourceFile {
-    /// Relative to the session folder, `/`-separated.
-    pub path: String,
-    /// Lower-case hex SHA-256 of the file's bytes.
-    pub sha256: String,
-    pub size_bytes: u64,
-}
-
-impl SourceFile {
-    /// Hash `session_dir/relative` by streaming it (files can be gigabytes).
-    pub fn hash(session_dir: &Path, relative: &Path) -> Result<SourceFile> {
-        let path = session_dir.join(relative);
-        let mut file = std::fs::File::open(&path).at(&path)?;
-        let mut hasher = Sha256::new();
-        let mut buf = vec![0u8; 1 << 16];
-        let mut size_bytes = 0u64;
-        loop {
-            let n = file.read(&mut buf).at(&path)?;
-            if n == 0 {
-                break;
-            }
-            hasher.update(&buf[..n]);
-            size_bytes += n as u64;
-        }
-        let sha256 = hasher
-            .finalize()
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect();
-        let path = relative
-            .components()
-            .map(|c| c.as_os_str().to_string_lossy())
-            .collect::<Vec<_>>()
-            .join("/");
-        Ok(SourceFile {
-            path,
-            sha256,
-            size_bytes,
-        })
-    }
-}
+pub use crate::dataset::SourceFile;
 
 /// What the MCAP records about an episode beyond its samples.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeMeta {
-    /// `train` or `val`.
-    pub split: String,
+    /// The side at ingest time (`None` in a sharded run, until `gazeline split`).
+    pub split: Option<crate::dataset::Split>,
     pub source_files: Vec<SourceFile>,
     /// The session's `session.toml`, verbatim (becomes an attachment).
     pub session_toml: String,
@@ -154,12 +111,12 @@ pub struct EpisodeMeta {
 
 impl EpisodeMeta {
     pub fn new(
-        split: impl Into<String>,
+        split: Option<crate::dataset::Split>,
         source_files: Vec<SourceFile>,
         session_toml: impl Into<String>,
     ) -> EpisodeMeta {
         EpisodeMeta {
-            split: split.into(),
+            split,
             source_files,
             session_toml: session_toml.into(),
             gazeline_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -219,12 +176,6 @@ pub fn write_episode(
     episode: &Episode,
     meta: &EpisodeMeta,
 ) -> Result<McapWriteStats> {
-    if meta.split != "train" && meta.split != "val" {
-        return Err(Error::Usage(format!(
-            "episode {}: split must be \"train\" or \"val\", not {:?}",
-            episode.id, meta.split
-        )));
-    }
     let plan = Plan::new(session, episode)?;
     let mut stats = McapWriteStats {
         t_origin_s: plan.t_origin_s,
@@ -819,7 +770,10 @@ fn metadata_records(episode: &Episode, meta: &EpisodeMeta, plan: &Plan<'_>) -> V
         "image_encoding",
         episode.image_encoding.as_str().to_string(),
     );
-    put("split", meta.split.clone());
+    put(
+        "split",
+        meta.split.map(|s| s.as_str()).unwrap_or("").to_string(),
+    );
     put("subtask_names", json(&episode.subtask_names));
     put("subtasks", json(&episode.subtasks));
     put("t0_session_s", fmt_f64(episode.t0_session_s));
@@ -851,7 +805,7 @@ fn metadata_records(episode: &Episode, meta: &EpisodeMeta, plan: &Plan<'_>) -> V
     let sizes = meta
         .source_files
         .iter()
-        .map(|f| (f.path.clone(), f.size_bytes.to_string()))
+        .map(|f| (f.path.clone(), f.bytes.to_string()))
         .collect();
     vec![
         Metadata {
