@@ -340,10 +340,10 @@ fn camera_csv_alone_and_an_image() {
 }
 
 #[test]
-fn formats_not_read_yet_say_so() {
+fn a_truncated_mcap_is_an_error_naming_the_file() {
     let tmp = tempfile::tempdir().unwrap();
     let mcap = tmp.path().join("x.mcap");
     std::fs::write(&mcap, b"\x89MCAP0\r\n").unwrap();
     let err = inspect(&mcap).unwrap_err().to_string();
-    assert!(err.contains("MCAP found"), "{err}");
+    assert!(err.starts_with(&mcap.display().to_string()), "{err}");
 }

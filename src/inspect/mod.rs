@@ -10,8 +10,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+pub mod outputs;
+
 use crate::clock::ClockMap;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::readers::{self, camera, gripper_csv, rtde, tobii_g3, DetectedFormat};
 use crate::session::{
     CameraStream, DropReason, GazeStream, GripperStream, ImageEncoding, RobotStream, Session,
@@ -39,6 +41,10 @@ pub enum InspectReport {
     Stream(StreamInspect),
     /// A single image file.
     Image(ImageInspect),
+    /// An MCAP file (a gazeline episode or any other).
+    Mcap(outputs::McapInspect),
+    /// A gazeline dataset folder.
+    Dataset(outputs::DatasetInspect),
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -249,13 +255,8 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
                 bytes: img.bytes.len() as u64,
             }))
         }
-        DetectedFormat::Mcap | DetectedFormat::DatasetDir => Err(Error::invalid(
-            path,
-            format!(
-                "{} found, but this build of inspect reads only sessions, device files and images",
-                format.describe()
-            ),
-        )),
+        DetectedFormat::Mcap => Ok(InspectReport::Mcap(outputs::inspect_mcap(path)?)),
+        DetectedFormat::DatasetDir => Ok(InspectReport::Dataset(outputs::inspect_dataset(path)?)),
     }
 }
 
@@ -607,6 +608,8 @@ impl fmt::Display for InspectReport {
                     .collect();
                 write_problems(f, &problems)
             }
+            InspectReport::Mcap(m) => m.fmt(f),
+            InspectReport::Dataset(d) => d.fmt(f),
             InspectReport::Image(i) => writeln!(
                 f,
                 "{} image: {} ({} x {} px, {} bytes)",
