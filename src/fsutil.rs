@@ -25,6 +25,14 @@ where
         fill(&mut w)?;
         w.flush().at(path)?;
     }
+    // tempfile creates 0600; outputs are ordinary files that others on the machine may read.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(std::fs::Permissions::from_mode(0o644))
+            .at(path)?;
+    }
     tmp.as_file().sync_all().at(path)?;
     tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
     Ok(())

@@ -139,7 +139,9 @@ pub struct Event {
 }
 
 /// Find grasp and release events in a closure signal `(t_session_s, closure)` sorted by time.
-/// The event time is where the signal crosses the threshold (linear between samples).
+/// Hysteresis and dwell decide *that* an edge happened; its time is the edge's onset (where
+/// the gripper started to move), found back from the threshold crossing, so that a slow
+/// gripper does not shift the boundary by the time it takes to reach the threshold.
 pub fn find_events(signal: &[(f64, f64)], cfg: &GripperEvents) -> Vec<Event> {
     let mut events = Vec::new();
     let Some(&(_, c0)) = signal.first() else {
@@ -147,9 +149,9 @@ pub fn find_events(signal: &[(f64, f64)], cfg: &GripperEvents) -> Vec<Event> {
     };
     let mut closed = c0 >= cfg.close_above;
     // A candidate change waits for the dwell before it becomes an event.
-    let mut pending: Option<(EventKind, f64)> = None;
+    let mut pending: Option<(EventKind, f64, usize)> = None;
     let mut prev = signal[0];
-    for &(t, c) in signal {
+    for (i, &(t, c)) in signal.iter().enumerate() {
         let crossing = |thr: f64| -> f64 {
             let (tp, cp) = prev;
             if (c - cp).abs() < 1e-12 {
@@ -159,7 +161,7 @@ pub fn find_events(signal: &[(f64, f64)], cfg: &GripperEvents) -> Vec<Event> {
             }
         };
         match pending {
-            Some((kind, te)) => {
+            Some((kind, te, at)) => {
                 let still = match kind {
                     EventKind::Grasp => c > cfg.open_below,
                     _ => c < cfg.close_above,
@@ -169,7 +171,7 @@ pub fn find_events(signal: &[(f64, f64)], cfg: &GripperEvents) -> Vec<Event> {
                 } else if t - te >= cfg.min_dwell_s {
                     events.push(Event {
                         kind,
-                        t_session_s: te,
+                        t_session_s: onset(signal, at, kind),
                     });
                     closed = kind == EventKind::Grasp;
                     pending = None;
@@ -177,24 +179,55 @@ pub fn find_events(signal: &[(f64, f64)], cfg: &GripperEvents) -> Vec<Event> {
             }
             None => {
                 if !closed && c >= cfg.close_above {
-                    pending = Some((EventKind::Grasp, crossing(cfg.close_above)));
+                    pending = Some((EventKind::Grasp, crossing(cfg.close_above), i));
                 } else if closed && c <= cfg.open_below {
-                    pending = Some((EventKind::Release, crossing(cfg.open_below)));
+                    pending = Some((EventKind::Release, crossing(cfg.open_below), i));
                 }
             }
         }
         prev = (t, c);
     }
     // A change that holds until the end of the recording still counts if it dwelt long enough.
-    if let (Some((kind, te)), Some(&(t_last, _))) = (pending, signal.last()) {
+    if let (Some((kind, te, at)), Some(&(t_last, _))) = (pending, signal.last()) {
         if t_last - te >= cfg.min_dwell_s {
             events.push(Event {
                 kind,
-                t_session_s: te,
+                t_session_s: onset(signal, at, kind),
             });
         }
     }
     events
+}
+
+/// How far back from a threshold crossing the onset of an edge is looked for.
+const ONSET_LOOKBACK_S: f64 = 2.0;
+/// Closure change (of the full 0..1 range) that counts as "started to move".
+const ONSET_EPSILON: f64 = 0.01;
+
+/// The onset of the edge that crossed a threshold at sample `at`: the last sample before it
+/// still within [`ONSET_EPSILON`] of the level the gripper left (the lowest closure in the
+/// look-back window for a grasp, the highest for a release).
+fn onset(signal: &[(f64, f64)], at: usize, kind: EventKind) -> f64 {
+    let t_cross = signal[at].0;
+    let start = signal[..at].partition_point(|(t, _)| *t < t_cross - ONSET_LOOKBACK_S);
+    let window = &signal[start..at];
+    let grasp = kind == EventKind::Grasp;
+    let level = window.iter().map(|s| s.1).fold(
+        if grasp { f64::INFINITY } else { f64::NEG_INFINITY },
+        |a, b| if grasp { a.min(b) } else { a.max(b) },
+    );
+    window
+        .iter()
+        .rev()
+        .find(|(_, c)| {
+            if grasp {
+                *c <= level + ONSET_EPSILON
+            } else {
+                *c >= level - ONSET_EPSILON
+            }
+        })
+        .map(|s| s.0)
+        .unwrap_or(t_cross)
 }
 
 /// Outcome of segmenting one episode.
@@ -434,10 +467,11 @@ mod tests {
                 EventKind::Release
             ]
         );
-        // Closure crosses 0.3 at 2.0 + 0.4 * 0.3/0.65.
-        assert!((ev[0].t_session_s - (2.0 + 0.4 * 0.3 / 0.65)).abs() < 0.01);
-        // Opening crosses 0.15 at 5.0 + 0.4 * (0.65-0.15)/0.65.
-        assert!((ev[1].t_session_s - (5.0 + 0.4 * 0.5 / 0.65)).abs() < 0.01);
+        // The edges start moving at 2.0 (closing) and 5.0 (opening): within one sample plus
+        // the 1 % onset band (0.4 s * 0.01 / 0.65).
+        assert!((ev[0].t_session_s - 2.0).abs() < 0.021, "{ev:?}");
+        assert!((ev[1].t_session_s - 5.0).abs() < 0.021, "{ev:?}");
+        assert!((ev[2].t_session_s - 8.0).abs() < 0.021, "{ev:?}");
     }
 
     #[test]
