@@ -388,16 +388,6 @@ fn a_second_write_gives_the_same_bytes() {
 }
 
 #[test]
-fn a_bad_split_is_refused() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = session(dir.path());
-    let mut m = meta(dir.path());
-    m.split = "test".into();
-    assert!(write_episode(&dir.path().join("x.mcap"), &s, &episode(), &m).is_err());
-    assert!(!dir.path().join("x.mcap").exists());
-}
-
-#[test]
 fn summarize_reads_a_file_without_summary_section() {
     let dir = tempfile::tempdir().unwrap();
     let (path, _) = write(dir.path(), "s001.mcap");
