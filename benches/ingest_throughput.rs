@@ -10,7 +10,10 @@ use std::time::Instant;
 use gazeline::ingest::{self, IngestOptions};
 
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
     let sessions: usize = args.first().and_then(|s| s.parse().ok()).unwrap_or(8);
     let seed: u64 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(1);
     let tmp = tempfile::tempdir().expect("temp dir");

@@ -213,7 +213,11 @@ fn onset(signal: &[(f64, f64)], at: usize, kind: EventKind) -> f64 {
     let window = &signal[start..at];
     let grasp = kind == EventKind::Grasp;
     let level = window.iter().map(|s| s.1).fold(
-        if grasp { f64::INFINITY } else { f64::NEG_INFINITY },
+        if grasp {
+            f64::INFINITY
+        } else {
+            f64::NEG_INFINITY
+        },
         |a, b| if grasp { a.min(b) } else { a.max(b) },
     );
     window

@@ -41,10 +41,7 @@ fn ingest_twice_is_byte_identical_and_leaves_no_temp_files() {
     ingest::run(&[sessions.clone()], &b, &opts2).unwrap();
     let fa = files_under(&a);
     let fb = files_under(&b);
-    assert_eq!(
-        fa.keys().collect::<Vec<_>>(),
-        fb.keys().collect::<Vec<_>>()
-    );
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
     for (k, v) in &fa {
         assert!(
             !k.to_string_lossy().contains(".gazeline-tmp-"),

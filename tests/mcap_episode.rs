@@ -190,7 +190,11 @@ fn episode() -> Episode {
 fn meta(dir: &Path) -> EpisodeMeta {
     std::fs::write(dir.join("session.toml"), SESSION_TOML).unwrap();
     let src = SourceFile::hash(dir, Path::new("session.toml")).unwrap();
-    EpisodeMeta::new(Some(gazeline::dataset::Split::Train), vec![src], SESSION_TOML)
+    EpisodeMeta::new(
+        Some(gazeline::dataset::Split::Train),
+        vec![src],
+        SESSION_TOML,
+    )
 }
 
 fn write(dir: &Path, name: &str) -> (PathBuf, gazeline::writers::mcap::McapWriteStats) {

@@ -45,7 +45,11 @@ fn sample_logs_regenerate_byte_identical() {
         "file lists differ"
     );
     for (k, v) in &want {
-        assert!(got[k] == *v, "{} differs from a fresh synth run", k.display());
+        assert!(
+            got[k] == *v,
+            "{} differs from a fresh synth run",
+            k.display()
+        );
     }
     let total: usize = want.values().map(Vec::len).sum();
     assert!(total < 8_000_000, "sample_logs is {total} bytes");
@@ -68,12 +72,32 @@ fn inspect_reports_the_generator_rates_and_clocks() {
                 .unwrap_or_else(|| panic!("no {name} stream"));
             st.rate.as_ref().map(|r| r.rate_hz).unwrap()
         };
-        assert!((rate("camera") - truth.camera_fps).abs() < 0.2, "camera {}", rate("camera"));
-        assert!((rate("gaze") - truth.gaze_hz).abs() < 0.5, "gaze {}", rate("gaze"));
-        assert!((rate("robot") - truth.robot_hz).abs() < 0.5, "robot {}", rate("robot"));
+        assert!(
+            (rate("camera") - truth.camera_fps).abs() < 0.2,
+            "camera {}",
+            rate("camera")
+        );
+        assert!(
+            (rate("gaze") - truth.gaze_hz).abs() < 0.5,
+            "gaze {}",
+            rate("gaze")
+        );
+        assert!(
+            (rate("robot") - truth.robot_hz).abs() < 0.5,
+            "robot {}",
+            rate("robot")
+        );
         // Session time 0 is the first left frame: the camera span starts at 0 in session time.
-        let cam = s.streams.iter().find(|st| st.stream.as_str() == "camera").unwrap();
+        let cam = s
+            .streams
+            .iter()
+            .find(|st| st.stream.as_str() == "camera")
+            .unwrap();
         let span = cam.span_session_s.as_ref().unwrap();
-        assert!(span.start_s.abs() < 1e-6, "camera starts at {}", span.start_s);
+        assert!(
+            span.start_s.abs() < 1e-6,
+            "camera starts at {}",
+            span.start_s
+        );
     }
 }

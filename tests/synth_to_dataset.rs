@@ -31,11 +31,8 @@ fn forty_sessions_match_the_generator() {
     for (index, entry) in manifest.episodes.iter().enumerate() {
         let plan = gazeline::synth::plan_session(SEED, index);
         assert_eq!(plan.session_id(), entry.id);
-        let table = parquet::read_episode_with(
-            &out.join(&entry.parquet),
-            parquet::Images::Skip,
-        )
-        .unwrap();
+        let table =
+            parquet::read_episode_with(&out.join(&entry.parquet), parquet::Images::Skip).unwrap();
         let frames = &table.frames;
         let truth = plan.annotations().ground_truth.unwrap();
         for b in entry.subtasks.iter().skip(1) {
@@ -55,10 +52,17 @@ fn forty_sessions_match_the_generator() {
             let Some(got) = f.gaze_left_px else { continue };
             let (mut xs, mut ys): (Vec<f64>, Vec<f64>) = records
                 .iter()
-                .filter(|r| r.t_session_s >= f.t_session_s - 0.05 && r.t_session_s < f.t_session_s + 0.05)
+                .filter(|r| {
+                    r.t_session_s >= f.t_session_s - 0.05 && r.t_session_s < f.t_session_s + 0.05
+                })
                 .filter_map(|r| r.data.map(|d| (d.gaze2d[0] * w, d.gaze2d[1] * h)))
                 .unzip();
-            assert!(!xs.is_empty(), "{}: frame {} has gaze but the generator has no sample", entry.id, f.frame_index);
+            assert!(
+                !xs.is_empty(),
+                "{}: frame {} has gaze but the generator has no sample",
+                entry.id,
+                f.frame_index
+            );
             let want = [median(&mut xs), median(&mut ys)];
             valid += 1;
             let d = ((got[0] as f64 - want[0]).powi(2) + (got[1] as f64 - want[1]).powi(2)).sqrt();
@@ -77,7 +81,10 @@ fn forty_sessions_match_the_generator() {
     );
     assert_eq!(boundaries, 3 * SESSIONS, "every episode segmented");
     assert!(boundary_rate >= 0.95, "boundary rate {boundary_rate}");
-    assert_eq!(within_2px, valid, "every valid frame within 2 px (worst {worst:.2} px)");
+    assert_eq!(
+        within_2px, valid,
+        "every valid frame within 2 px (worst {worst:.2} px)"
+    );
 }
 
 fn median(v: &mut [f64]) -> f64 {

@@ -157,7 +157,11 @@ pub fn inspect_dataset(dir: &Path) -> Result<DatasetInspect> {
                 .map(|b| (b.subtask.clone(), b.start_frame))
                 .collect(),
         );
-        for (what, rel) in [("MCAP", &e.mcap), ("Parquet", &e.parquet), ("report", &e.report)] {
+        for (what, rel) in [
+            ("MCAP", &e.mcap),
+            ("Parquet", &e.parquet),
+            ("report", &e.report),
+        ] {
             if !dir.join(rel).is_file() {
                 problems.push(format!("episode {}: {what} file {rel} is missing", e.id));
             }
