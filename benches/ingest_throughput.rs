@@ -71,7 +71,7 @@ fn main() {
             ..IngestOptions::default()
         };
         let t = Instant::now();
-        let s = ingest::run(&[src.clone()], &out, &opts).expect("ingest");
+        let s = ingest::run(std::slice::from_ref(&src), &out, &opts).expect("ingest");
         let el = t.elapsed().as_secs_f64();
         let grid: u64 = s.episodes.iter().map(|e| e.frames).sum();
         println!(

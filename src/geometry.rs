@@ -54,7 +54,8 @@ impl Quat {
         }
     }
 
-    pub fn mul(self, o: Quat) -> Quat {
+    /// The Hamilton product `self * o` (apply `o` first, then `self`).
+    pub fn compose(self, o: Quat) -> Quat {
         let [x1, y1, z1, w1] = self.0;
         let [x2, y2, z2, w2] = o.0;
         Quat([

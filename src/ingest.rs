@@ -50,7 +50,7 @@ impl Shard {
     /// Whether the session `id` belongs to this shard (by hash, so adding sessions never moves
     /// another session to a different shard).
     pub fn contains(&self, id: &str) -> bool {
-        crate::split::rank_key(0x5348_4152_44, id) % self.n as u64 == (self.k - 1) as u64
+        crate::split::rank_key(0x0053_4841_5244, id) % self.n as u64 == (self.k - 1) as u64
     }
 }
 

@@ -307,8 +307,8 @@ fn fill_actions(frames: &mut [Frame]) {
         if i + 1 < n {
             let next = frames[i + 1].state;
             let f = &mut frames[i];
-            for d in 0..10 {
-                f.action[d] = next[d] - f.state[d];
+            for ((a, n), s) in f.action.iter_mut().zip(next).zip(f.state) {
+                *a = n - s;
             }
         } else {
             frames[i].action = [0.0; 10];

@@ -32,13 +32,13 @@ fn ingest_twice_is_byte_identical_and_leaves_no_temp_files() {
     let a = tmp.path().join("a");
     let b = tmp.path().join("b");
     let opts = IngestOptions::default();
-    let sa = ingest::run(&[sessions.clone()], &a, &opts).unwrap();
+    let sa = ingest::run(std::slice::from_ref(&sessions), &a, &opts).unwrap();
     assert!(sa.failures.is_empty(), "{:?}", sa.failures);
     let opts2 = IngestOptions {
         jobs: Some(1),
         ..IngestOptions::default()
     };
-    ingest::run(&[sessions.clone()], &b, &opts2).unwrap();
+    ingest::run(std::slice::from_ref(&sessions), &b, &opts2).unwrap();
     let fa = files_under(&a);
     let fb = files_under(&b);
     assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());

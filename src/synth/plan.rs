@@ -371,7 +371,7 @@ impl SessionPlan {
                 let (pa, qa) = self.tcp_at(t - h);
                 let (pb, qb) = self.tcp_at(t + h);
                 let v = scale(sub(pb, pa), 0.5 / h);
-                let w = scale(qb.mul(qa.conj()).to_rotvec(), 0.5 / h);
+                let w = scale(qb.compose(qa.conj()).to_rotvec(), 0.5 / h);
                 let mut pose = [p[0], p[1], p[2], rv[0], rv[1], rv[2]];
                 for (j, x) in pose.iter_mut().enumerate() {
                     *x += rng.normal() * if j < 3 { 1.5e-5 } else { 2e-5 };

@@ -250,8 +250,8 @@ impl Trajectory {
         let (p, yaw) = self.interp(t_session_s);
         let wob = |w: [f64; 3]| w[0] * (std::f64::consts::TAU * w[1] * t_session_s + w[2]).sin();
         let q = Quat::from_rpy([0.0, 0.0, yaw])
-            .mul(Quat::from_rotvec([PI + wob(self.wobble[0]), 0.0, 0.0]))
-            .mul(Quat::from_rotvec([0.0, wob(self.wobble[1]), 0.0]));
+            .compose(Quat::from_rotvec([PI + wob(self.wobble[0]), 0.0, 0.0]))
+            .compose(Quat::from_rotvec([0.0, wob(self.wobble[1]), 0.0]));
         (p, q.canonical())
     }
 
