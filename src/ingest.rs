@@ -191,12 +191,21 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
         }
     }
 
+    // Sides are decided before anything is written, so each MCAP carries its final split. A
+    // share of a sharded run leaves them to `gazeline split` over the merged folder.
+    let sides = if opts.shard.is_none() {
+        planned_sides(out, &selected, opts)
+    } else {
+        BTreeMap::new()
+    };
+
     let bar = crate::progress::bar(selected.len() as u64, "ingest", opts.progress);
     let work = || {
         selected
             .par_iter()
-            .map(|(dir, _)| {
-                let r = ingest_session(dir, out, opts);
+            .map(|(dir, cfg)| {
+                let side = sides.get(&cfg.session_id).copied();
+                let r = ingest_session(dir, out, opts, side);
                 bar.inc(1);
                 (dir.clone(), r)
             })
@@ -236,7 +245,56 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
     Ok(summary)
 }
 
-fn ingest_session(dir: &Path, out: &Path, opts: &IngestOptions) -> Result<EpisodeSummary> {
+/// The split sides of the dataset once these sessions are in: episodes already in `out` keep
+/// theirs; new ones are assigned by [`crate::split::assign`], stratified by the green plate.
+fn planned_sides(
+    out: &Path,
+    selected: &[(PathBuf, crate::session::SessionConfig)],
+    opts: &IngestOptions,
+) -> BTreeMap<String, Side> {
+    let mut items: BTreeMap<String, crate::split::SplitItem> = dataset::load_episode_entries(out)
+        .unwrap_or_default()
+        .into_iter()
+        .map(|e| {
+            let item = crate::split::SplitItem {
+                id: e.id.clone(),
+                stratum: e.stratum,
+                current: e.split,
+            };
+            (e.id, item)
+        })
+        .collect();
+    for (dir, cfg) in selected {
+        let file = dir.join(
+            cfg.annotations
+                .clone()
+                .unwrap_or_else(|| PathBuf::from(crate::session::ANNOTATIONS_FILE)),
+        );
+        // An unreadable annotations file fails its session later, with its own error.
+        let stratum = crate::session::Annotations::load(&file)
+            .ok()
+            .and_then(|a| a.scene)
+            .map(|s| s.green_plate);
+        let current = items.get(&cfg.session_id).and_then(|i| i.current);
+        items.insert(
+            cfg.session_id.clone(),
+            crate::split::SplitItem {
+                id: cfg.session_id.clone(),
+                stratum,
+                current,
+            },
+        );
+    }
+    let items: Vec<_> = items.into_values().collect();
+    crate::split::assign(&items, opts.val_fraction, opts.split_seed)
+}
+
+fn ingest_session(
+    dir: &Path,
+    out: &Path,
+    opts: &IngestOptions,
+    split: Option<Side>,
+) -> Result<EpisodeSummary> {
     let session = Session::load(dir)?;
     let (mut episode, sync_report) = sync::synchronize(&session, &opts.sync)?;
     let task = match TaskDef::builtin(&session.config.task) {
@@ -273,10 +331,6 @@ fn ingest_session(dir: &Path, out: &Path, opts: &IngestOptions) -> Result<Episod
         .as_ref()
         .and_then(|a| a.scene.as_ref())
         .map(|s| s.green_plate.clone());
-    // Keep the side this episode already has in the dataset (stable split).
-    let split = dataset::load_episode_entry(out, &id)
-        .ok()
-        .and_then(|e| e.split);
 
     writers::parquet::write_episode(&parquet_path, &episode)?;
     let session_toml_path = dir.join(SESSION_FILE);

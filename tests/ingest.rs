@@ -82,3 +82,47 @@ fn a_bad_session_fails_alone() {
     let text = ingest::render_summary(&s);
     assert!(text.contains("1 written, 1 failed"), "{text}");
 }
+
+#[test]
+fn shards_merged_by_copying_equal_one_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sessions = tmp.path().join("sessions");
+    gazeline::synth::generate(&sessions, 3, 13).unwrap();
+    let whole = tmp.path().join("whole");
+    ingest::run(
+        std::slice::from_ref(&sessions),
+        &whole,
+        &IngestOptions::default(),
+    )
+    .unwrap();
+
+    let merged = tmp.path().join("merged");
+    let mut taken = 0;
+    for k in 1..=2 {
+        let part = tmp.path().join(format!("part{k}"));
+        let opts = IngestOptions {
+            shard: Some(ingest::Shard { k, n: 2 }),
+            ..IngestOptions::default()
+        };
+        let s = ingest::run(std::slice::from_ref(&sessions), &part, &opts).unwrap();
+        assert!(!s.split_assigned);
+        taken += s.episodes.len();
+        // "Merge by copying the folders together".
+        for (rel, bytes) in files_under(&part) {
+            let dst = merged.join(rel);
+            std::fs::create_dir_all(dst.parent().unwrap()).unwrap();
+            std::fs::write(dst, bytes).unwrap();
+        }
+    }
+    assert_eq!(taken, 3, "each session in exactly one share");
+    gazeline::split::run(&merged, 0.1, 0, Some("green_plate")).unwrap();
+    let (a, b) = (files_under(&whole), files_under(&merged));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (k, v) in &a {
+        assert!(
+            b[k] == *v,
+            "{} differs between one run and merged shards",
+            k.display()
+        );
+    }
+}
