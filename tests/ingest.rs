@@ -126,3 +126,115 @@ fn shards_merged_by_copying_equal_one_run() {
         );
     }
 }
+
+#[test]
+fn undecodable_frames_drop_their_ticks_and_are_counted() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sessions = tmp.path().join("sessions");
+    let dirs = gazeline::synth::generate(&sessions, 1, 14).unwrap();
+    // Cut four consecutive left frames in half (longer than one 200 ms tick).
+    for index in 30..34 {
+        let p = dirs[0].join(format!("camera/left/{index:06}.jpg"));
+        if let Ok(bytes) = std::fs::read(&p) {
+            std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
+        }
+    }
+    let out = tmp.path().join("ds");
+    let s = ingest::run(&[sessions], &out, &IngestOptions::default()).unwrap();
+    assert!(s.failures.is_empty(), "{:?}", s.failures);
+    let id = &s.episodes[0].id;
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("reports").join(format!("{id}.json"))).unwrap(),
+    )
+    .unwrap();
+    let dropped = report["sync"]["ticks_dropped"]["undecodable_image"]
+        .as_u64()
+        .unwrap_or(0);
+    assert!(dropped >= 1, "{}", report["sync"]);
+    assert_eq!(s.episodes[0].ticks_dropped, dropped);
+    let warning = report["sync"]["warnings"][0].as_str().unwrap();
+    assert!(warning.contains("camera/left/0000"), "{warning}");
+    // Frames stay contiguous: timestamps are frame_index / fps even after the drop.
+    let table = gazeline::writers::parquet::read_episode_with(
+        &out.join("episodes").join(format!("{id}.parquet")),
+        gazeline::writers::parquet::Images::Skip,
+    )
+    .unwrap();
+    for (i, f) in table.frames.iter().enumerate() {
+        assert_eq!(f.frame_index as usize, i);
+    }
+}
+
+#[test]
+fn mcap_and_parquet_read_back_with_the_report_counts() {
+    use gazeline::writers::mcap as m;
+    let tmp = tempfile::tempdir().unwrap();
+    let sessions = tmp.path().join("sessions");
+    gazeline::synth::generate(&sessions, 1, 15).unwrap();
+    let out = tmp.path().join("ds");
+    let s = ingest::run(&[sessions], &out, &IngestOptions::default()).unwrap();
+    let id = &s.episodes[0].id;
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("reports").join(format!("{id}.json"))).unwrap(),
+    )
+    .unwrap();
+    let summary =
+        gazeline::mcap_read::summarize(&out.join("episodes").join(format!("{id}.mcap"))).unwrap();
+    assert_eq!(summary.profile, "ros2");
+    assert!(summary.has_summary_section && summary.log_time_ordered);
+    let count = |topic: &str| summary.channel(topic).map(|c| c.message_count).unwrap();
+    let kept = |stream: &str| report["streams"][stream]["kept"].as_u64().unwrap();
+    let records = |stream: &str| report["streams"][stream]["records"].as_u64().unwrap();
+    // Every raw sample kept by the readers is in the MCAP at its native rate.
+    assert_eq!(count(m::TOPIC_IMAGE_LEFT), kept("camera"));
+    assert_eq!(count(m::TOPIC_IMAGE_RIGHT), kept("camera"));
+    assert_eq!(count(m::TOPIC_GAZE_RAW), kept("gaze"));
+    assert_eq!(count(m::TOPIC_JOINT_STATES), kept("robot"));
+    assert_eq!(count(m::TOPIC_TCP_POSE), kept("robot"));
+    // ... and nothing was dropped in this clean session, so kept == records.
+    for stream in ["camera", "gaze", "robot"] {
+        assert_eq!(kept(stream), records(stream), "{stream}");
+    }
+    for c in &summary.channels {
+        assert_eq!(c.message_encoding, "cdr", "{}", c.topic);
+        assert_eq!(c.schema_encoding, "ros2msg", "{}", c.topic);
+    }
+    let frames = s.episodes[0].frames;
+    assert_eq!(count(m::TOPIC_STATE), frames);
+    assert_eq!(count(m::TOPIC_SUBTASK), frames);
+    assert!(summary.attachments.iter().any(|a| a.name == "session.toml"));
+
+    // The Parquet frame table with arrow, column by column.
+    let file = std::fs::File::open(out.join("episodes").join(format!("{id}.parquet"))).unwrap();
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+        .unwrap()
+        .build()
+        .unwrap();
+    let mut rows = 0;
+    for batch in reader {
+        let batch = batch.unwrap();
+        rows += batch.num_rows();
+        let ts = batch
+            .column_by_name("timestamp")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<arrow::array::Float64Array>()
+            .unwrap();
+        for i in 0..batch.num_rows() {
+            assert_eq!(ts.value(i), i as f64 / 5.0);
+        }
+        let state = batch.column_by_name("state").unwrap();
+        assert_eq!(
+            state.data_type(),
+            &arrow::datatypes::DataType::FixedSizeList(
+                std::sync::Arc::new(arrow::datatypes::Field::new(
+                    "item",
+                    arrow::datatypes::DataType::Float32,
+                    false
+                )),
+                10
+            )
+        );
+    }
+    assert_eq!(rows as u64, frames);
+}
