@@ -284,7 +284,8 @@ fn ingest_session(dir: &Path, out: &Path, opts: &IngestOptions) -> Result<Episod
         split,
         source_files.clone(),
         std::fs::read_to_string(&session_toml_path).at(&session_toml_path)?,
-    );
+    )
+    .with_annotations(annotations_text(&session)?);
     let mcap_stats = writers::mcap::write_episode(&mcap_path, &session, &episode, &meta)?;
 
     let account = |r: &StreamReport, written: u64, used: u64| StreamAccount {
@@ -362,6 +363,18 @@ fn ingest_session(dir: &Path, out: &Path, opts: &IngestOptions) -> Result<Episod
         ticks_dropped: sync_report.ticks_dropped.values().sum(),
         segmentation_warning: seg.warning,
     })
+}
+
+/// The verbatim text of the session's annotations file, if it has one (the MCAP attaches it).
+fn annotations_text(session: &Session) -> Result<Option<String>> {
+    let path = match &session.config.annotations {
+        Some(rel) => session.dir.join(rel),
+        None => session.dir.join(crate::session::ANNOTATIONS_FILE),
+    };
+    if session.annotations.is_none() || !path.is_file() {
+        return Ok(None);
+    }
+    std::fs::read_to_string(&path).at(&path).map(Some)
 }
 
 /// The session's files with their hashes (relative paths, sorted), for provenance.

@@ -90,6 +90,20 @@ enum Command {
         #[arg(long)]
         stratify: Option<String>,
     },
+    /// Segment the episodes into subtasks again (gripper events, a task file, manual overrides).
+    #[command(
+        after_help = "Examples:\n  gazeline segment /tmp/ds\n  gazeline segment /tmp/ds --overrides fixes.toml   # [episodes.<id>] start_s.<subtask> = t or start_frame.<subtask> = i\n  gazeline segment /tmp/ds --task my_task.toml"
+    )]
+    Segment {
+        dataset: PathBuf,
+        /// A task TOML (ordered subtasks and the gripper event that ends each); default: the
+        /// built-in task of each episode's task name.
+        #[arg(long)]
+        task: Option<PathBuf>,
+        /// Manual subtask starts per episode; they win over events and existing boundaries.
+        #[arg(long)]
+        overrides: Option<PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -201,6 +215,25 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     .unwrap_or_default()
             );
             Ok(ExitCode::SUCCESS)
+        }
+        Command::Segment {
+            dataset,
+            task,
+            overrides,
+        } => {
+            let summary = gazeline::segment::run_with_progress(
+                &dataset,
+                task.as_deref(),
+                overrides.as_deref(),
+                progress,
+            )
+            .with_context(|| format!("segmenting {}", dataset.display()))?;
+            print!("{}", gazeline::segment::render_summary(&summary));
+            Ok(if summary.failures.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(2)
+            })
         }
     }
 }

@@ -213,7 +213,11 @@ fn onset(signal: &[(f64, f64)], at: usize, kind: EventKind) -> f64 {
     let window = &signal[start..at];
     let grasp = kind == EventKind::Grasp;
     let level = window.iter().map(|s| s.1).fold(
-        if grasp { f64::INFINITY } else { f64::NEG_INFINITY },
+        if grasp {
+            f64::INFINITY
+        } else {
+            f64::NEG_INFINITY
+        },
         |a, b| if grasp { a.min(b) } else { a.max(b) },
     );
     window
@@ -433,6 +437,439 @@ fn check_increasing(b: &[SubtaskBoundary]) -> std::result::Result<(), String> {
         }
     }
     Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// `gazeline segment`: segment the episodes of a dataset again.
+
+/// Where the subtask starts of an episode came from in a `gazeline segment` run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StartsFrom {
+    /// The overrides file's entry for the episode.
+    Overrides,
+    /// The episode's existing manual boundaries (from `annotations.toml` or an earlier override).
+    KeptManual,
+    /// Gripper events read back from the episode MCAP.
+    Events,
+}
+
+/// What `gazeline segment` did to one episode.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeSegmentOutcome {
+    pub id: String,
+    pub starts_from: StartsFrom,
+    /// The boundaries now in the episode's files (empty when the events did not fit).
+    pub boundaries: Vec<SubtaskBoundary>,
+    pub warning: Option<String>,
+    /// The subtask labels changed: the Parquet, the MCAP, the entry and the report were
+    /// rewritten. (An unchanged episode keeps its files byte for byte.)
+    pub changed: bool,
+    /// Files rewritten, relative to the dataset folder.
+    pub rewritten: Vec<String>,
+}
+
+/// The result of `gazeline segment` over a dataset.
+#[derive(Debug, Default)]
+pub struct SegmentSummary {
+    pub dataset: std::path::PathBuf,
+    /// The task file given with `--task`, else `None` (each episode's built-in task).
+    pub task_file: Option<std::path::PathBuf>,
+    /// Sorted by id.
+    pub episodes: Vec<EpisodeSegmentOutcome>,
+    /// (episode id or file, error): episodes that could not be segmented, overrides for
+    /// episodes the dataset does not have.
+    pub failures: Vec<(String, Error)>,
+}
+
+/// `gazeline segment DATASET [--task FILE] [--overrides FILE]`: segment every episode again
+/// from the gripper signal in its MCAP, with manual starts from `overrides` (which win) or the
+/// episode's own manual boundaries, and rewrite the files whose labels changed (Parquet, MCAP
+/// via [`crate::writers::mcap::relabel`], entry, the `segmentation` of the report), then
+/// `dataset.json`. One bad episode does not stop the others: it is listed in `failures`.
+pub fn run(
+    dataset_dir: &Path,
+    task: Option<&Path>,
+    overrides: Option<&Path>,
+) -> Result<SegmentSummary> {
+    run_with_progress(dataset_dir, task, overrides, false)
+}
+
+/// [`run`], with a progress bar when `progress`.
+pub fn run_with_progress(
+    dataset_dir: &Path,
+    task: Option<&Path>,
+    overrides: Option<&Path>,
+    progress: bool,
+) -> Result<SegmentSummary> {
+    use rayon::prelude::*;
+
+    let task_def = task.map(TaskDef::load).transpose()?;
+    let overrides_def = overrides
+        .map(Overrides::load)
+        .transpose()?
+        .unwrap_or_default();
+    let entries = crate::dataset::load_episode_entries(dataset_dir)?;
+    let mut summary = SegmentSummary {
+        dataset: dataset_dir.to_path_buf(),
+        task_file: task.map(Path::to_path_buf),
+        ..Default::default()
+    };
+    if let Some(path) = overrides {
+        for id in overrides_def.episodes.keys() {
+            if !entries.iter().any(|e| &e.id == id) {
+                summary.failures.push((
+                    path.display().to_string(),
+                    Error::invalid(
+                        path,
+                        format!("[episodes.{id}]: the dataset has no episode {id:?}"),
+                    ),
+                ));
+            }
+        }
+    }
+    let bar = crate::progress::bar(entries.len() as u64, "segment", progress);
+    let results: Vec<(String, Result<EpisodeSegmentOutcome>)> = entries
+        .par_iter()
+        .map(|entry| {
+            let manual = overrides_def.episodes.get(&entry.id);
+            let r = resegment_episode(dataset_dir, entry, task_def.as_ref(), manual);
+            bar.inc(1);
+            (entry.id.clone(), r)
+        })
+        .collect();
+    bar.finish_and_clear();
+    for (id, r) in results {
+        match r {
+            Ok(o) => summary.episodes.push(o),
+            Err(e) => summary.failures.push((id, e)),
+        }
+    }
+    summary.episodes.sort_by(|a, b| a.id.cmp(&b.id));
+    if summary.episodes.iter().any(|e| e.changed) {
+        let settings = crate::dataset::load_manifest(dataset_dir)
+            .map(|m| m.split)
+            .unwrap_or_default();
+        crate::dataset::rebuild_manifest(dataset_dir, &settings)?;
+    }
+    Ok(summary)
+}
+
+/// The one-screen summary printed at the end of `gazeline segment`.
+pub fn render_summary(s: &SegmentSummary) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let count =
+        |f: &dyn Fn(&EpisodeSegmentOutcome) -> bool| s.episodes.iter().filter(|e| f(e)).count();
+    let _ = writeln!(o, "dataset  {}", s.dataset.display());
+    let _ = writeln!(
+        o,
+        "task     {}",
+        match &s.task_file {
+            Some(p) => p.display().to_string(),
+            None => "each episode's own (built in)".to_string(),
+        }
+    );
+    let _ = writeln!(
+        o,
+        "episodes {} segmented: {} relabelled, {} unchanged; {} failed",
+        s.episodes.len(),
+        count(&|e| e.changed),
+        count(&|e| !e.changed),
+        s.failures.len()
+    );
+    let _ = writeln!(
+        o,
+        "starts   {} from gripper events, {} from overrides, {} kept manual, {} without boundaries",
+        count(&|e| e.starts_from == StartsFrom::Events && !e.boundaries.is_empty()),
+        count(&|e| e.starts_from == StartsFrom::Overrides && !e.boundaries.is_empty()),
+        count(&|e| e.starts_from == StartsFrom::KeptManual && !e.boundaries.is_empty()),
+        count(&|e| e.boundaries.is_empty())
+    );
+    for e in s.episodes.iter().filter(|e| e.changed) {
+        let starts: Vec<String> = e
+            .boundaries
+            .iter()
+            .map(|b| format!("{}@{}", b.subtask, b.start_frame))
+            .collect();
+        let _ = writeln!(o, "relabel  {}: [{}]", e.id, starts.join(", "));
+    }
+    for e in &s.episodes {
+        if let Some(w) = &e.warning {
+            let _ = writeln!(o, "warning  {}: {w}", e.id);
+        }
+    }
+    for (what, err) in &s.failures {
+        let _ = writeln!(o, "FAILED   {what}: {err}");
+    }
+    o
+}
+
+/// The gripper closure signal `(t_session_s, closure)` of an episode MCAP: the gripper's own
+/// stream (`/robot/gripper_raw`, `[raw, closure]`) when the session had a gripper file, else the
+/// `gripper` joint of `/robot/joint_states`; the same samples ingest segmented from.
+pub fn closure_signal_from_mcap(mcap_path: &Path) -> Result<Vec<(f64, f64)>> {
+    use crate::ros2::msgs::{Float64MultiArray, JointState};
+    use crate::writers::mcap::{
+        read_episode_metadata, GRIPPER_JOINT_NAME, TOPIC_GRIPPER_RAW, TOPIC_JOINT_STATES,
+    };
+    let meta = read_episode_metadata(mcap_path)?;
+    let t_origin_s: f64 = meta
+        .get("t_origin_s")
+        .and_then(|t| t.parse().ok())
+        .ok_or_else(|| {
+            Error::invalid(
+                mcap_path,
+                "`episode` metadata has no numeric `t_origin_s` (session time of log time 0)",
+            )
+        })?;
+    let t_session = |log_time_ns: u64| log_time_ns as f64 * 1e-9 + t_origin_s;
+    let messages =
+        crate::mcap_read::read_messages(mcap_path, &[TOPIC_GRIPPER_RAW, TOPIC_JOINT_STATES])?;
+    let own_file = messages.iter().any(|m| m.topic == TOPIC_GRIPPER_RAW);
+    let mut signal = Vec::new();
+    for m in &messages {
+        if own_file && m.topic == TOPIC_GRIPPER_RAW {
+            let a: Float64MultiArray = m
+                .decode()
+                .map_err(|e| Error::invalid(mcap_path, e.to_string()))?;
+            if let Some(&closure) = a.data.get(1) {
+                signal.push((t_session(m.log_time_ns), closure));
+            }
+        } else if !own_file && m.topic == TOPIC_JOINT_STATES {
+            let js: JointState = m
+                .decode()
+                .map_err(|e| Error::invalid(mcap_path, e.to_string()))?;
+            let closure = js
+                .name
+                .iter()
+                .position(|n| n == GRIPPER_JOINT_NAME)
+                .and_then(|k| js.position.get(k));
+            if let Some(&closure) = closure {
+                signal.push((t_session(m.log_time_ns), closure));
+            }
+        }
+    }
+    Ok(signal)
+}
+
+/// The task an episode is segmented with when `--task` is not given: the built-in of its
+/// task name, else `<task>.task.toml` in the session folder named by its report (as ingest).
+fn default_task(
+    dataset_dir: &Path,
+    entry: &crate::dataset::EpisodeEntry,
+    task: &str,
+) -> Result<TaskDef> {
+    if let Some(t) = TaskDef::builtin(task) {
+        return Ok(t);
+    }
+    let report_path = dataset_dir.join(&entry.report);
+    let session_dir = std::fs::read_to_string(&report_path)
+        .ok()
+        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
+        .and_then(|v| {
+            v.get("session_dir")
+                .and_then(|d| d.as_str())
+                .map(std::path::PathBuf::from)
+        });
+    match session_dir.map(|d| d.join(format!("{task}.task.toml"))) {
+        Some(path) if path.is_file() => TaskDef::load(&path),
+        _ => Err(Error::Usage(format!(
+            "episode {:?}: task {task:?} is not built in and its session's {task}.task.toml is not at hand; pass --task FILE",
+            entry.id
+        ))),
+    }
+}
+
+fn resegment_episode(
+    dataset_dir: &Path,
+    entry: &crate::dataset::EpisodeEntry,
+    task: Option<&TaskDef>,
+    overrides: Option<&ManualStarts>,
+) -> Result<EpisodeSegmentOutcome> {
+    use crate::writers::{mcap as mcap_writer, parquet};
+
+    let parquet_path = dataset_dir.join(&entry.parquet);
+    let mcap_path = dataset_dir.join(&entry.mcap);
+    let report_path = dataset_dir.join(&entry.report);
+    // The labels only, first: an unchanged episode never loads its images.
+    let old = parquet::read_episode_with(&parquet_path, parquet::Images::Skip)?.into_episode();
+    let task = match task {
+        Some(t) => t.clone(),
+        None => default_task(dataset_dir, entry, &old.task)?,
+    };
+    let kept_manual: Option<ManualStarts> = old
+        .subtasks
+        .iter()
+        .any(|b| b.source == BoundarySource::Manual)
+        .then(|| ManualStarts {
+            start_s: BTreeMap::new(),
+            start_frame: old
+                .subtasks
+                .iter()
+                .filter(|b| b.source == BoundarySource::Manual)
+                .map(|b| (b.subtask.clone(), b.start_frame))
+                .collect(),
+        });
+    let overrides = overrides.filter(|m| !m.start_s.is_empty() || !m.start_frame.is_empty());
+    let (manual, starts_from) = match (overrides, &kept_manual) {
+        (Some(m), _) => (Some(m), StartsFrom::Overrides),
+        (None, Some(m)) => (Some(m), StartsFrom::KeptManual),
+        (None, None) => (None, StartsFrom::Events),
+    };
+    let signal = closure_signal_from_mcap(&mcap_path)?;
+    let mut relabelled = old.clone();
+    let seg = segment_episode(&mut relabelled, &task, &signal, manual);
+    if let Some(w) = &seg.warning {
+        tracing::warn!("{}: {w}", old.id);
+    }
+
+    let report_text = match std::fs::read_to_string(&report_path) {
+        Ok(t) => Some(t),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(Error::io(&report_path, e)),
+    };
+    let old_warning = match &report_text {
+        Some(text) => {
+            let v: serde_json::Value = serde_json::from_str(text).map_err(|e| {
+                Error::parse(
+                    &report_path,
+                    e.line() as u64,
+                    format!("not a JSON report: {e}"),
+                )
+            })?;
+            v.get("segmentation")
+                .and_then(|s| s.get("warning"))
+                .and_then(|w| w.as_str())
+                .map(str::to_string)
+        }
+        None => None,
+    };
+    let labels = |e: &Episode| {
+        (
+            e.subtask_names.clone(),
+            e.subtasks.clone(),
+            e.frames.iter().map(|f| f.subtask_index).collect::<Vec<_>>(),
+        )
+    };
+    let changed = labels(&old) != labels(&relabelled) || old_warning != seg.warning;
+
+    let mut rewritten = Vec::new();
+    if changed {
+        // Now the whole frame table, images included, to write it again.
+        let mut full = parquet::read_episode(&parquet_path)?.into_episode();
+        apply_boundaries(&mut full, &relabelled.subtasks);
+        full.subtask_names = relabelled.subtask_names.clone();
+        parquet::write_episode(&parquet_path, &full)?;
+        rewritten.push(entry.parquet.clone());
+    }
+    // The MCAP also follows when only it is behind (an interrupted earlier run).
+    let mcap_meta = mcap_writer::read_episode_metadata(&mcap_path)?;
+    let mcap_behind = mcap_meta.get("subtasks").map(String::as_str)
+        != Some(json_text(&relabelled.subtasks).as_str())
+        || mcap_meta.get("subtask_names").map(String::as_str)
+            != Some(json_text(&relabelled.subtask_names).as_str())
+        || mcap_meta.get("split").map(String::as_str)
+            != Some(entry.split.map(|s| s.as_str()).unwrap_or(""));
+    if changed || mcap_behind {
+        mcap_writer::relabel(&mcap_path, &relabelled, entry.split)?;
+        rewritten.push(entry.mcap.clone());
+    }
+    if entry.subtasks != relabelled.subtasks {
+        let mut e = entry.clone();
+        e.subtasks = relabelled.subtasks.clone();
+        crate::dataset::write_episode_entry(dataset_dir, &e)?;
+        rewritten.push(format!("{}/{}.json", crate::dataset::EPISODES_DIR, e.id));
+    }
+    if let (true, Some(text)) = (changed, &report_text) {
+        let seg_json = serde_json::to_string_pretty(&seg).map_err(|e| {
+            Error::invalid(
+                &report_path,
+                format!("segmentation does not serialize: {e}"),
+            )
+        })?;
+        let new_text =
+            replace_top_level_member(text, "segmentation", &seg_json).ok_or_else(|| {
+                Error::invalid(
+                    &report_path,
+                    "expected a JSON object with a top-level `segmentation` member",
+                )
+            })?;
+        crate::fsutil::write_bytes_atomic(&report_path, new_text.as_bytes())?;
+        rewritten.push(entry.report.clone());
+    }
+    Ok(EpisodeSegmentOutcome {
+        id: old.id,
+        starts_from,
+        boundaries: relabelled.subtasks,
+        warning: seg.warning,
+        changed,
+        rewritten,
+    })
+}
+
+/// A metadata value as the MCAP writer spells it (compact JSON).
+fn json_text<T: Serialize + ?Sized>(v: &T) -> String {
+    serde_json::to_string(v).unwrap_or_default()
+}
+
+/// Replace the value of the top-level member `key` of the JSON object `text` by `value_pretty`
+/// (a pretty-printed value, re-indented one level), keeping every other byte as it is: a
+/// report's other parts keep their order and spelling (serde_json's `Value` would sort them).
+fn replace_top_level_member(text: &str, key: &str, value_pretty: &str) -> Option<String> {
+    let b = text.as_bytes();
+    let mut depth = 0usize;
+    let mut i = 0usize;
+    // (start of the value, and whether the string just closed at depth 1 was `key`)
+    let mut last_string: Option<(usize, usize)> = None;
+    let mut value_start: Option<usize> = None;
+    while i < b.len() {
+        match b[i] {
+            b'"' => {
+                let start = i;
+                i += 1;
+                while i < b.len() && b[i] != b'"' {
+                    if b[i] == b'\\' {
+                        i += 1;
+                    }
+                    i += 1;
+                }
+                if depth == 1 && value_start.is_none() {
+                    last_string = Some((start, i + 1));
+                }
+            }
+            b':' if depth == 1 && value_start.is_none() => {
+                if let Some((s, e)) = last_string.take() {
+                    let name: String = serde_json::from_str(text.get(s..e)?).ok()?;
+                    if name == key {
+                        let mut v = i + 1;
+                        while v < b.len() && b[v].is_ascii_whitespace() {
+                            v += 1;
+                        }
+                        value_start = Some(v);
+                    }
+                }
+            }
+            b'{' | b'[' => depth += 1,
+            b'}' | b']' | b',' => {
+                if let (Some(v), 1) = (value_start, depth) {
+                    let mut end = i;
+                    while end > v && b[end - 1].is_ascii_whitespace() {
+                        end -= 1;
+                    }
+                    let indented = value_pretty.replace('\n', "\n  ");
+                    return Some(format!("{}{}{}", &text[..v], indented, &text[end..]));
+                }
+                if b[i] != b',' {
+                    depth = depth.checked_sub(1)?;
+                }
+                last_string = None;
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    None
 }
 
 #[cfg(test)]

@@ -171,6 +171,16 @@ pub fn run(
             crate::dataset::write_episode_entry(dataset_dir, e)?;
         }
     }
+    // The MCAP records the side too: relabel those that say otherwise (compared with the file
+    // itself, so an earlier interrupted run is repaired as well). One failure does not stop
+    // the others; the first is returned after the manifest is rebuilt, the others are logged.
+    let relabelled: Vec<crate::Result<()>> = {
+        use rayon::prelude::*;
+        entries
+            .par_iter()
+            .map(|e| relabel_split(dataset_dir, e))
+            .collect()
+    };
     crate::dataset::rebuild_manifest(
         dataset_dir,
         &crate::dataset::SplitSettings {
@@ -179,5 +189,32 @@ pub fn run(
             stratify: stratify.map(str::to_string),
         },
     )?;
+    let mut failures = relabelled.into_iter().filter_map(|r| r.err());
+    if let Some(first) = failures.next() {
+        for other in failures {
+            tracing::error!("{other}");
+        }
+        return Err(first);
+    }
     Ok(sides)
+}
+
+/// Make the `episode` metadata `split` of an episode MCAP say `entry.split` (a no-op when it
+/// does; the subtask labels come from the episode's Parquet, read without images).
+fn relabel_split(
+    dataset_dir: &std::path::Path,
+    entry: &crate::dataset::EpisodeEntry,
+) -> crate::Result<()> {
+    use crate::writers::{mcap, parquet};
+    let mcap_path = dataset_dir.join(&entry.mcap);
+    let side = entry.split.map(|s| s.as_str()).unwrap_or("");
+    let recorded = mcap::read_episode_metadata(&mcap_path)?;
+    if recorded.get("split").map(String::as_str) == Some(side) {
+        return Ok(());
+    }
+    let episode =
+        parquet::read_episode_with(&dataset_dir.join(&entry.parquet), parquet::Images::Skip)?
+            .into_episode();
+    mcap::relabel(&mcap_path, &episode, entry.split)?;
+    Ok(())
 }

@@ -106,6 +106,8 @@ pub struct EpisodeMeta {
     pub source_files: Vec<SourceFile>,
     /// The session's `session.toml`, verbatim (becomes an attachment).
     pub session_toml: String,
+    /// The session's `annotations.toml`, verbatim, when it has one (a second attachment).
+    pub annotations_toml: Option<String>,
     pub gazeline_version: String,
 }
 
@@ -119,10 +121,24 @@ impl EpisodeMeta {
             split,
             source_files,
             session_toml: session_toml.into(),
+            annotations_toml: None,
             gazeline_version: env!("CARGO_PKG_VERSION").to_string(),
         }
     }
+
+    /// The same, with the session's `annotations.toml` text attached for provenance.
+    pub fn with_annotations(mut self, annotations_toml: Option<String>) -> EpisodeMeta {
+        self.annotations_toml = annotations_toml;
+        self
+    }
 }
+
+/// Attachment names and media type of the session's text files.
+pub const ATTACHMENT_SESSION_TOML: &str = "session.toml";
+pub const ATTACHMENT_ANNOTATIONS_TOML: &str = "annotations.toml";
+pub const MEDIA_TYPE_TOML: &str = "application/toml";
+/// The metadata record with the episode's ids, labels and clocks.
+pub const METADATA_EPISODE: &str = "episode";
 
 /// What [`write_episode`] wrote, so ingest can report that every raw sample made it.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -183,27 +199,28 @@ pub fn write_episode(
     };
     write_atomic(path, |out| {
         let mcap_err = |e: mcap::McapError| Error::invalid(path, format!("writing MCAP: {e}"));
-        let options = WriteOptions::new()
-            .profile("ros2")
-            .library(format!("gazeline {}", env!("CARGO_PKG_VERSION")))
-            .compression(Some(Compression::Zstd))
-            // Multithreaded zstd output depends on the worker count, which defaults to the
-            // machine's cores; 0 workers makes the bytes the same on every machine.
-            .compression_threads(0)
-            .chunk_size(Some(WriteOptions::DEFAULT_CHUNK_SIZE));
-        let mut w = options.create(out).map_err(mcap_err)?;
+        let mut w = write_options("ros2", &format!("gazeline {}", env!("CARGO_PKG_VERSION")))
+            .create(out)
+            .map_err(mcap_err)?;
 
         for record in metadata_records(episode, meta, &plan) {
             w.write_metadata(&record).map_err(mcap_err)?;
         }
-        w.attach(&Attachment {
-            log_time: 0,
-            create_time: 0,
-            name: "session.toml".into(),
-            media_type: "application/toml".into(),
-            data: std::borrow::Cow::Borrowed(meta.session_toml.as_bytes()),
-        })
-        .map_err(mcap_err)?;
+        let attachments = std::iter::once((ATTACHMENT_SESSION_TOML, &meta.session_toml)).chain(
+            meta.annotations_toml
+                .as_ref()
+                .map(|text| (ATTACHMENT_ANNOTATIONS_TOML, text)),
+        );
+        for (name, text) in attachments {
+            w.attach(&Attachment {
+                log_time: 0,
+                create_time: 0,
+                name: name.into(),
+                media_type: MEDIA_TYPE_TOML.into(),
+                data: std::borrow::Cow::Borrowed(text.as_bytes()),
+            })
+            .map_err(mcap_err)?;
+        }
 
         let mut channels = register_channels(&mut w, &plan).map_err(mcap_err)?;
         for (kind, _) in channels.ids.iter() {
@@ -247,6 +264,19 @@ pub fn write_episode(
         .map(|(a, b)| (a.log_time_ns, b.log_time_ns));
     stats.file_bytes = std::fs::metadata(path).at(path)?.len();
     Ok(stats)
+}
+
+/// The writer settings of every episode MCAP (shared by [`write_episode`] and [`relabel`], so
+/// the two give the same bytes).
+fn write_options(profile: &str, library: &str) -> WriteOptions {
+    WriteOptions::new()
+        .profile(profile)
+        .library(library)
+        .compression(Some(Compression::Zstd))
+        // Multithreaded zstd output depends on the worker count, which defaults to the
+        // machine's cores; 0 workers makes the bytes the same on every machine.
+        .compression_threads(0)
+        .chunk_size(Some(WriteOptions::DEFAULT_CHUNK_SIZE))
 }
 
 fn register_channels<W: std::io::Write + std::io::Seek>(
@@ -770,12 +800,6 @@ fn metadata_records(episode: &Episode, meta: &EpisodeMeta, plan: &Plan<'_>) -> V
         "image_encoding",
         episode.image_encoding.as_str().to_string(),
     );
-    put(
-        "split",
-        meta.split.map(|s| s.as_str()).unwrap_or("").to_string(),
-    );
-    put("subtask_names", json(&episode.subtask_names));
-    put("subtasks", json(&episode.subtasks));
     put("t0_session_s", fmt_f64(episode.t0_session_s));
     put("t_origin_s", fmt_f64(plan.t_origin_s));
     put(
@@ -796,6 +820,7 @@ fn metadata_records(episode: &Episode, meta: &EpisodeMeta, plan: &Plan<'_>) -> V
             .to_string(),
     );
     put("gazeline_version", meta.gazeline_version.clone());
+    put_labels(&mut ep, episode, meta.split);
 
     let hashes = meta
         .source_files
@@ -809,7 +834,7 @@ fn metadata_records(episode: &Episode, meta: &EpisodeMeta, plan: &Plan<'_>) -> V
         .collect();
     vec![
         Metadata {
-            name: "episode".into(),
+            name: METADATA_EPISODE.into(),
             metadata: ep,
         },
         Metadata {
@@ -821,6 +846,21 @@ fn metadata_records(episode: &Episode, meta: &EpisodeMeta, plan: &Plan<'_>) -> V
             metadata: sizes,
         },
     ]
+}
+
+/// The keys of the `episode` record that segmentation and the split decide (the only ones
+/// [`relabel`] changes).
+fn put_labels(
+    ep: &mut BTreeMap<String, String>,
+    episode: &Episode,
+    split: Option<crate::dataset::Split>,
+) {
+    ep.insert(
+        "split".into(),
+        split.map(|s| s.as_str()).unwrap_or("").to_string(),
+    );
+    ep.insert("subtask_names".into(), json(&episode.subtask_names));
+    ep.insert("subtasks".into(), json(&episode.subtasks));
 }
 
 /// Shortest text that parses back to the same f64 (Rust's `Display` for floats).
@@ -838,4 +878,260 @@ pub fn episode_path(dataset_dir: &Path, episode_id: &str) -> PathBuf {
     dataset_dir
         .join("episodes")
         .join(format!("{episode_id}.mcap"))
+}
+
+/// Rewrite the episode MCAP at `path` (atomically) so that its `/episode/subtask` messages and
+/// the `split`, `subtask_names` and `subtasks` of its `episode` metadata follow `episode` and
+/// `split`; every other record stays as it is (header, schemas and channels with their ids and
+/// metadata, every other message with its times and sequence number, the other metadata, the
+/// attachments).
+///
+/// The file is streamed (one chunk in memory at a time) and written with the same writer
+/// settings, in the same record order, as [`write_episode`]; so the result is byte-identical
+/// to what `write_episode` writes for the same session with these labels (as long as the same
+/// gazeline version wrote the original: the header's `library` is kept as it is).
+///
+/// `episode` must be the episode the file was written from: the frame count and id must match,
+/// and subtask message `k` (its sequence number) gets the label of frame `k`.
+pub fn relabel(
+    path: &Path,
+    episode: &Episode,
+    split: Option<crate::dataset::Split>,
+) -> Result<McapWriteStats> {
+    use mcap::records::Record;
+
+    let mut stats = McapWriteStats::default();
+    write_atomic(path, |out| {
+        let mcap_err = |e: mcap::McapError| Error::invalid(path, format!("relabelling MCAP: {e}"));
+        // The writer starts at the header record and takes the output with it.
+        let mut out = Some(out);
+        let mut writer = None;
+        let mut topics: BTreeMap<u16, String> = BTreeMap::new();
+        let mut subtask_messages = 0usize;
+        let mut episode_records = 0usize;
+        let mut in_summary = false;
+        for_each_record(path, |record| {
+            if in_summary {
+                // Repeated schemas and channels, statistics, indexes: the writer makes its own.
+                return Ok(());
+            }
+            if let Record::Header(h) = &record {
+                let Some(out) = out.take() else {
+                    return Err(Error::invalid(path, "a second MCAP header record"));
+                };
+                writer = Some(
+                    write_options(&h.profile, &h.library)
+                        .create(out)
+                        .map_err(mcap_err)?,
+                );
+                return Ok(());
+            }
+            let Some(w) = writer.as_mut() else {
+                return Err(Error::invalid(path, "records before the MCAP header"));
+            };
+            match record {
+                Record::Metadata(mut m) => {
+                    if m.name == METADATA_EPISODE {
+                        episode_records += 1;
+                        check_same_episode(path, &m.metadata, episode)?;
+                        put_labels(&mut m.metadata, episode, split);
+                        if let Some(t) = m.metadata.get("t_origin_s") {
+                            stats.t_origin_s = t.parse().unwrap_or(0.0);
+                        }
+                    }
+                    w.write_metadata(&m).map_err(mcap_err)?;
+                }
+                Record::Attachment { header, data, .. } => {
+                    w.attach(&Attachment {
+                        log_time: header.log_time,
+                        create_time: header.create_time,
+                        name: header.name,
+                        media_type: header.media_type,
+                        data,
+                    })
+                    .map_err(mcap_err)?;
+                }
+                Record::Schema { header, data } => {
+                    w.add_schema_with_id(header.id, &header.name, &header.encoding, &data)
+                        .map_err(mcap_err)?;
+                }
+                Record::Channel(c) => {
+                    w.add_channel_with_id(
+                        c.id,
+                        c.schema_id,
+                        &c.topic,
+                        &c.message_encoding,
+                        &c.metadata,
+                    )
+                    .map_err(mcap_err)?;
+                    stats.messages_per_topic.entry(c.topic.clone()).or_insert(0);
+                    topics.insert(c.id, c.topic);
+                }
+                Record::Message { header, data } => {
+                    let topic = topics.get(&header.channel_id).ok_or_else(|| {
+                        Error::invalid(
+                            path,
+                            format!(
+                                "message {} refers to unknown channel {}",
+                                header.sequence, header.channel_id
+                            ),
+                        )
+                    })?;
+                    if topic == TOPIC_SUBTASK {
+                        let frame = episode.frames.get(header.sequence as usize).ok_or_else(|| {
+                            Error::invalid(
+                                path,
+                                format!(
+                                    "{TOPIC_SUBTASK} message {} has no frame in episode {:?} ({} frames)",
+                                    header.sequence,
+                                    episode.id,
+                                    episode.frames.len()
+                                ),
+                            )
+                        })?;
+                        let payload = StringMsg {
+                            data: subtask_name(episode, frame.subtask_index),
+                        }
+                        .encode();
+                        w.write_to_known_channel(&header, &payload)
+                            .map_err(mcap_err)?;
+                        subtask_messages += 1;
+                    } else {
+                        w.write_to_known_channel(&header, &data).map_err(mcap_err)?;
+                    }
+                    *stats.messages_per_topic.entry(topic.clone()).or_insert(0) += 1;
+                    stats.messages += 1;
+                    let t = header.log_time;
+                    stats.log_time_range_ns = Some(match stats.log_time_range_ns {
+                        None => (t, t),
+                        Some((a, b)) => (a.min(t), b.max(t)),
+                    });
+                }
+                Record::DataEnd(_) => in_summary = true,
+                // Chunk framing, message indexes: the writer makes its own.
+                _ => {}
+            }
+            Ok(())
+        })?;
+        if episode_records != 1 {
+            return Err(Error::invalid(
+                path,
+                format!(
+                    "expected one `{METADATA_EPISODE}` metadata record, found {episode_records}"
+                ),
+            ));
+        }
+        if subtask_messages != episode.frames.len() {
+            return Err(Error::invalid(
+                path,
+                format!(
+                    "{subtask_messages} {TOPIC_SUBTASK} messages for the {} frames of episode {:?}",
+                    episode.frames.len(),
+                    episode.id
+                ),
+            ));
+        }
+        let Some(mut w) = writer else {
+            return Err(Error::invalid(path, "no MCAP header record"));
+        };
+        w.finish().map_err(mcap_err)?;
+        Ok(())
+    })?;
+    stats.file_bytes = std::fs::metadata(path).at(path)?.len();
+    Ok(stats)
+}
+
+/// The `episode` record must describe `episode` (a relabel with another episode's frames
+/// would silently mislabel the file).
+fn check_same_episode(
+    path: &Path,
+    recorded: &BTreeMap<String, String>,
+    episode: &Episode,
+) -> Result<()> {
+    let frames = episode.frames.len().to_string();
+    for (key, expected) in [("id", &episode.id), ("frames", &frames)] {
+        let found = recorded.get(key).map(String::as_str).unwrap_or("");
+        if found != expected.as_str() {
+            return Err(Error::invalid(
+                path,
+                format!("`{METADATA_EPISODE}` metadata `{key}` is {found:?}, expected {expected:?} (the episode being relabelled)"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The `episode` metadata record of an episode MCAP, reading only the records before the first
+/// chunk's content (metadata and attachments come first in files [`write_episode`] writes; a
+/// file from elsewhere is read on until the record turns up).
+pub fn read_episode_metadata(path: &Path) -> Result<BTreeMap<String, String>> {
+    use mcap::records::Record;
+    let mut found = None;
+    for_each_record(path, |record| {
+        if found.is_none() {
+            if let Record::Metadata(m) = record {
+                if m.name == METADATA_EPISODE {
+                    found = Some(m.metadata);
+                }
+            }
+        }
+        Ok(if found.is_some() {
+            Visit::Stop
+        } else {
+            Visit::Continue
+        })
+    })?;
+    found.ok_or_else(|| {
+        Error::invalid(
+            path,
+            format!(
+                "no `{METADATA_EPISODE}` metadata record (not an episode MCAP written by gazeline)"
+            ),
+        )
+    })
+}
+
+/// What a record visitor wants next.
+enum Visit {
+    Continue,
+    Stop,
+}
+
+impl From<()> for Visit {
+    fn from(_: ()) -> Visit {
+        Visit::Continue
+    }
+}
+
+/// Streams the records of an MCAP file (chunks decompressed, CRCs checked) through `visit`
+/// until it asks to stop. (The same reader as `mcap_read`, with an early stop.)
+fn for_each_record<V: Into<Visit>>(
+    path: &Path,
+    mut visit: impl FnMut(mcap::records::Record<'_>) -> Result<V>,
+) -> Result<()> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).at(path)?;
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true),
+    );
+    let bad = |e: mcap::McapError| Error::invalid(path, format!("not a readable MCAP file: {e}"));
+    while let Some(event) = reader.next_event() {
+        match event.map_err(bad)? {
+            LinearReadEvent::ReadRequest(n) => {
+                let got = file.read(reader.insert(n)).at(path)?;
+                reader.notify_read(got);
+            }
+            LinearReadEvent::Record { data, opcode } => {
+                let record = mcap::parse_record(opcode, data).map_err(bad)?;
+                if let Visit::Stop = visit(record)?.into() {
+                    break;
+                }
+            }
+        }
+    }
+    Ok(())
 }
