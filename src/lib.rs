@@ -9,6 +9,7 @@ pub mod cdr;
 pub mod clock;
 pub mod dataset;
 pub mod episode;
+pub mod export;
 pub mod error;
 pub mod fsutil;
 pub mod geometry;

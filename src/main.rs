@@ -90,6 +90,24 @@ enum Command {
         #[arg(long)]
         stratify: Option<String>,
     },
+    /// Export a dataset as training shards or a LeRobot dataset (v3.0 or v2.1).
+    #[command(
+        after_help = "Examples:\n  gazeline export /tmp/ds --format shards --out /tmp/shards\n  gazeline export /tmp/ds --format lerobot-v3 --out /tmp/ds_lerobot   # lerobot >= 0.4\n  gazeline export /tmp/ds --format lerobot-v2.1 --out /tmp/ds_v21      # lerobot 0.3.x, openpi, GR00T"
+    )]
+    Export {
+        dataset: PathBuf,
+        /// shards | lerobot-v3 | lerobot-v2.1
+        #[arg(long)]
+        format: gazeline::export::ExportFormat,
+        #[arg(long)]
+        out: PathBuf,
+        /// Shards: target size of one shard, in MB (whole episodes; one may exceed it).
+        #[arg(long, default_value_t = 256)]
+        shard_size_mb: u64,
+        /// LeRobot v3: data file size in MB (`data_files_size_in_mb`).
+        #[arg(long, default_value_t = 100)]
+        data_file_size_mb: u64,
+    },
 }
 
 fn main() -> ExitCode {
@@ -200,6 +218,24 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     .map(|s| format!(", stratified by {s}"))
                     .unwrap_or_default()
             );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Export {
+            dataset,
+            format,
+            out,
+            shard_size_mb,
+            data_file_size_mb,
+        } => {
+            let opts = gazeline::export::ExportOptions {
+                shard_target_bytes: shard_size_mb * 1024 * 1024,
+                data_file_size_mb,
+                progress,
+                ..gazeline::export::ExportOptions::new(format)
+            };
+            let summary = gazeline::export::run(&dataset, &out, &opts)
+                .with_context(|| format!("exporting {} as {format}", dataset.display()))?;
+            print!("{}", gazeline::export::render_summary(&summary));
             Ok(ExitCode::SUCCESS)
         }
     }
