@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+pub mod export;
 pub mod outputs;
 
 use crate::clock::ClockMap;
@@ -45,6 +46,8 @@ pub enum InspectReport {
     Mcap(outputs::McapInspect),
     /// A gazeline dataset folder.
     Dataset(outputs::DatasetInspect),
+    /// An export folder: training shards or a LeRobot dataset.
+    Export(export::ExportInspect),
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -257,6 +260,7 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
         }
         DetectedFormat::Mcap => Ok(InspectReport::Mcap(outputs::inspect_mcap(path)?)),
         DetectedFormat::DatasetDir => Ok(InspectReport::Dataset(outputs::inspect_dataset(path)?)),
+        DetectedFormat::ExportDir { .. } => Ok(InspectReport::Export(export::inspect_export(path)?)),
     }
 }
 
@@ -610,6 +614,7 @@ impl fmt::Display for InspectReport {
             }
             InspectReport::Mcap(m) => m.fmt(f),
             InspectReport::Dataset(d) => d.fmt(f),
+            InspectReport::Export(e) => e.fmt(f),
             InspectReport::Image(i) => writeln!(
                 f,
                 "{} image: {} ({} x {} px, {} bytes)",

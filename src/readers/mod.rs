@@ -110,6 +110,10 @@ pub enum DetectedFormat {
     SessionFile,
     /// A folder with `dataset.json` (written by ingest).
     DatasetDir,
+    /// An export folder (training shards, LeRobot v2.x / v3.x), found from its metadata.
+    ExportDir {
+        export: crate::export::ExportFormat,
+    },
     /// `frame_index,t_left_s,t_right_s`.
     CameraTimestamps,
     /// Tobii Pro Glasses 3 JSON lines; `gzip` when compressed.
@@ -136,6 +140,7 @@ impl DetectedFormat {
             DetectedFormat::SessionDir => "session folder".into(),
             DetectedFormat::SessionFile => "session.toml".into(),
             DetectedFormat::DatasetDir => "dataset folder".into(),
+            DetectedFormat::ExportDir { export } => format!("{export} export folder"),
             DetectedFormat::CameraTimestamps => "camera timestamp CSV".into(),
             DetectedFormat::TobiiG3 { gzip: true } => "Tobii Glasses 3 gazedata (gzip)".into(),
             DetectedFormat::TobiiG3 { gzip: false } => "Tobii Glasses 3 gazedata (plain)".into(),
@@ -155,6 +160,9 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
         }
         if path.join(DATASET_FILE).is_file() {
             return Ok(DetectedFormat::DatasetDir);
+        }
+        if let Some(export) = crate::export::detect(path) {
+            return Ok(DetectedFormat::ExportDir { export });
         }
         return Err(Error::invalid(
             path,
