@@ -72,7 +72,10 @@ fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
             if p.is_dir() {
                 stack.push(p);
             } else {
-                out.insert(p.strip_prefix(dir).unwrap().to_path_buf(), std::fs::read(&p).unwrap());
+                out.insert(
+                    p.strip_prefix(dir).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                );
             }
         }
     }
@@ -98,7 +101,10 @@ fn check_lerobot_data_schema(schema: &arrow::datatypes::Schema, info: &Value) {
     let mut declared: Vec<&str> = features.keys().map(String::as_str).collect();
     columns.sort();
     declared.sort();
-    assert_eq!(columns, declared, "every declared feature is a column and no more");
+    assert_eq!(
+        columns, declared,
+        "every declared feature is a column and no more"
+    );
     let t = |n: &str| schema.field_with_name(n).unwrap().data_type().clone();
     assert_eq!(t("timestamp"), DataType::Float32);
     for c in ["frame_index", "episode_index", "index", "task_index"] {
@@ -116,9 +122,16 @@ fn check_lerobot_data_schema(schema: &arrow::datatypes::Schema, info: &Value) {
         assert_eq!(fields[1].data_type(), &DataType::Utf8);
         assert_eq!(features[cam]["dtype"], "image");
         assert_eq!(features[cam]["shape"], serde_json::json!([256, 256, 3]));
-        assert_eq!(features[cam]["names"], serde_json::json!(["height", "width", "channels"]));
+        assert_eq!(
+            features[cam]["names"],
+            serde_json::json!(["height", "width", "channels"])
+        );
     }
-    for (c, n) in [("observation.state", 10), ("action", 10), ("gaze.left_px", 2)] {
+    for (c, n) in [
+        ("observation.state", 10),
+        ("action", 10),
+        ("gaze.left_px", 2),
+    ] {
         match t(c) {
             DataType::FixedSizeList(item, len) => {
                 assert_eq!((item.data_type(), len), (&DataType::Float32, n), "{c}");
@@ -148,7 +161,13 @@ fn check_rows(batches: &[RecordBatch], fps: f64, first_index: i64) -> Vec<(i64, 
     let episode = ints(batches, "episode_index");
     let ts: Vec<f32> = batches
         .iter()
-        .flat_map(|b| b.column_by_name("timestamp").unwrap().as_primitive::<Float32Type>().values().to_vec())
+        .flat_map(|b| {
+            b.column_by_name("timestamp")
+                .unwrap()
+                .as_primitive::<Float32Type>()
+                .values()
+                .to_vec()
+        })
         .collect();
     let mut lengths: Vec<(i64, usize)> = Vec::new();
     for i in 0..index.len() {
@@ -199,7 +218,11 @@ fn shards_whole_episodes_manifest_hashes_and_train_stats() {
     let manifest = json(&out.path().join("manifest.json"));
     assert_eq!(manifest["format"], "gazeline-shards/1");
     let shards = manifest["shards"].as_array().unwrap();
-    assert_eq!(shards.len(), 2, "one train shard and one val shard at 256 MB");
+    assert_eq!(
+        shards.len(),
+        2,
+        "one train shard and one val shard at 256 MB"
+    );
     for s in shards {
         let path = out.path().join(s["path"].as_str().unwrap());
         let (sha, bytes) = dataset::sha256_file(&path).unwrap();
@@ -215,7 +238,10 @@ fn shards_whole_episodes_manifest_hashes_and_train_stats() {
             &DataType::FixedSizeBinary(64 * 64 * 3)
         );
         // Indices contiguous within the split; episode_index is the export position.
-        assert_eq!(ints(&batches, "index"), (0..rows as i64).collect::<Vec<_>>());
+        assert_eq!(
+            ints(&batches, "index"),
+            (0..rows as i64).collect::<Vec<_>>()
+        );
         let first_ep = ints(&batches, "episode_index")[0] as usize;
         assert_eq!(order[first_ep].0, eps[0].as_str().unwrap());
     }
@@ -224,15 +250,25 @@ fn shards_whole_episodes_manifest_hashes_and_train_stats() {
     assert_eq!(shards[1]["path"], "val/shard-00000.parquet");
     let stats = json(&out.path().join("stats.json"));
     assert_eq!(stats["split"], "train");
-    let train_frames: u64 = order.iter().filter(|o| o.1 == Split::Train).map(|o| u64::from(o.2)).sum();
+    let train_frames: u64 = order
+        .iter()
+        .filter(|o| o.1 == Split::Train)
+        .map(|o| u64::from(o.2))
+        .sum();
     assert_eq!(stats["frames"], train_frames);
     assert_eq!(stats["features"]["state"]["count"], train_frames);
-    assert_eq!(stats["features"]["action"]["count"], train_frames - 2, "padding excluded");
+    assert_eq!(
+        stats["features"]["action"]["count"],
+        train_frames - 2,
+        "padding excluded"
+    );
     for k in ["image_left", "image_right", "global_left", "global_right"] {
         assert_eq!(stats["features"][k]["mean"].as_array().unwrap().len(), 3);
     }
     // Global images are close to the stored ones (a box average keeps the channel means).
-    let g = stats["features"]["global_left"]["mean"][0].as_f64().unwrap();
+    let g = stats["features"]["global_left"]["mean"][0]
+        .as_f64()
+        .unwrap();
     let s = stats["features"]["image_left"]["mean"][0].as_f64().unwrap();
     assert!((g - s).abs() < 2e-3, "{g} vs {s}");
 
@@ -261,12 +297,18 @@ fn lerobot_v21_layout_schema_and_metadata() {
     assert_eq!(info["total_videos"], 0);
     assert_eq!(info["chunks_size"], 1000);
     assert_eq!(info["video_path"], Value::Null);
-    assert_eq!(info["splits"], serde_json::json!({"train": "0:2", "val": "2:3"}));
+    assert_eq!(
+        info["splits"],
+        serde_json::json!({"train": "0:2", "val": "2:3"})
+    );
     assert_eq!(
         info["data_path"],
         "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
     );
-    assert_eq!(info["features"]["annotation.human.subtask"]["dtype"], "int64");
+    assert_eq!(
+        info["features"]["annotation.human.subtask"]["dtype"],
+        "int64"
+    );
     let fps = info["fps"].as_f64().unwrap();
     let mut first_index = 0i64;
     let episodes: Vec<Value> = std::fs::read_to_string(dir.join("meta/episodes.jsonl"))
@@ -285,15 +327,24 @@ fn lerobot_v21_layout_schema_and_metadata() {
         assert_eq!(f["observation.state"]["_type"], "Sequence");
         assert_eq!(f["observation.state"]["length"], 10);
         assert_eq!(f["observation.state"]["feature"]["dtype"], "float32");
-        assert_eq!(f["timestamp"], serde_json::json!({"dtype": "float32", "_type": "Value"}));
+        assert_eq!(
+            f["timestamp"],
+            serde_json::json!({"dtype": "float32", "_type": "Value"})
+        );
         assert!(!schema.metadata()["huggingface"].contains("\"List\""));
         let lengths = check_rows(&batches, fps, first_index);
         assert_eq!(lengths, vec![(e as i64, *frames as usize)]);
         assert_eq!(episodes[e]["length"], *frames);
         assert_eq!(episodes[e]["episode_index"], e);
-        assert_eq!(episodes[e]["tasks"][0], "replace", "the dataset's task first");
+        assert_eq!(
+            episodes[e]["tasks"][0], "replace",
+            "the dataset's task first"
+        );
         // task_index points at subtask strings; the annotation column is the same index.
-        assert_eq!(ints(&batches, "task_index"), ints(&batches, "annotation.human.subtask"));
+        assert_eq!(
+            ints(&batches, "task_index"),
+            ints(&batches, "annotation.human.subtask")
+        );
         first_index += *frames as i64;
     }
     let tasks: Vec<Value> = std::fs::read_to_string(dir.join("meta/tasks.jsonl"))
@@ -301,7 +352,10 @@ fn lerobot_v21_layout_schema_and_metadata() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
-    assert_eq!(tasks[0], serde_json::json!({"task_index": 0, "task": "replace"}));
+    assert_eq!(
+        tasks[0],
+        serde_json::json!({"task_index": 0, "task": "replace"})
+    );
     assert_eq!(tasks[1]["task"], "green_pick");
     let ep_stats: Vec<Value> = std::fs::read_to_string(dir.join("meta/episodes_stats.jsonl"))
         .unwrap()
@@ -313,7 +367,10 @@ fn lerobot_v21_layout_schema_and_metadata() {
         for (key, feature) in info["features"].as_object().unwrap() {
             check_stats_entry(&s["stats"], key, feature["dtype"] == "image", false);
         }
-        assert!(s["stats"]["action"].get("q01").is_none(), "v2.1: min/max/mean/std/count");
+        assert!(
+            s["stats"]["action"].get("q01").is_none(),
+            "v2.1: min/max/mean/std/count"
+        );
     }
     let stats = json(&dir.join("meta/stats.json"));
     check_stats_entry(&stats, "observation.state", false, true);
@@ -333,15 +390,21 @@ fn lerobot_v3_layout_schema_and_metadata() {
     assert_eq!(info["codebase_version"], "v3.0");
     assert_eq!(info["data_files_size_in_mb"], 100);
     assert_eq!(info["total_tasks"], 5);
-    assert_eq!(info["splits"], serde_json::json!({"train": "0:2", "val": "2:3"}));
+    assert_eq!(
+        info["splits"],
+        serde_json::json!({"train": "0:2", "val": "2:3"})
+    );
     assert!(info.get("total_chunks").is_none());
     let (schema, batches, row_groups) = read_parquet(&dir.join("data/chunk-000/file-000.parquet"));
     assert_eq!(row_groups, 3, "one row group per episode");
     check_lerobot_data_schema(&schema, &info);
     assert!(schema.field_with_name("annotation.human.subtask").is_err());
     let lengths = check_rows(&batches, info["fps"].as_f64().unwrap(), 0);
-    let expected: Vec<(i64, usize)> =
-        order.iter().enumerate().map(|(i, o)| (i as i64, o.2 as usize)).collect();
+    let expected: Vec<(i64, usize)> = order
+        .iter()
+        .enumerate()
+        .map(|(i, o)| (i as i64, o.2 as usize))
+        .collect();
     assert_eq!(lengths, expected);
 
     // tasks.parquet: task_index + the task strings as the pandas index, in task order.
@@ -349,8 +412,14 @@ fn lerobot_v3_layout_schema_and_metadata() {
     let pandas: Value = serde_json::from_str(&tschema.metadata()["pandas"]).unwrap();
     assert_eq!(pandas["index_columns"], serde_json::json!(["task"]));
     assert_eq!(ints(&tbatches, "task_index"), vec![0, 1, 2, 3, 4]);
-    let t = tbatches[0].column_by_name("task").unwrap().as_string::<i32>();
-    assert_eq!((t.value(0), t.value(1), t.value(4)), ("replace", "green_pick", "red_place"));
+    let t = tbatches[0]
+        .column_by_name("task")
+        .unwrap()
+        .as_string::<i32>();
+    assert_eq!(
+        (t.value(0), t.value(1), t.value(4)),
+        ("replace", "green_pick", "red_place")
+    );
 
     // meta/episodes: positional, with where each episode's rows are, stats and subtasks.
     let (eschema, eb, _) = read_parquet(&dir.join("meta/episodes/chunk-000/file-000.parquet"));
@@ -382,18 +451,31 @@ fn lerobot_v3_layout_schema_and_metadata() {
     ] {
         assert!(eschema.field_with_name(c).is_ok(), "{c}");
     }
-    let names = eb[0].column_by_name("subtask_names").unwrap().as_list::<i32>();
+    let names = eb[0]
+        .column_by_name("subtask_names")
+        .unwrap()
+        .as_list::<i32>();
     let first: Vec<String> = names
         .value(0)
         .as_string::<i32>()
         .iter()
         .map(|s| s.unwrap().to_string())
         .collect();
-    assert_eq!(first, ["green_pick", "green_place", "red_pick", "red_place"]);
-    let ends = eb[0].column_by_name("subtask_end_frames").unwrap().as_list::<i32>();
+    assert_eq!(
+        first,
+        ["green_pick", "green_place", "red_pick", "red_place"]
+    );
+    let ends = eb[0]
+        .column_by_name("subtask_end_frames")
+        .unwrap()
+        .as_list::<i32>();
     let ends = ends.value(0);
     let ends = ends.as_primitive::<Int64Type>();
-    assert_eq!(ends.value(ends.len() - 1), len[0], "the last subtask ends at the episode end");
+    assert_eq!(
+        ends.value(ends.len() - 1),
+        len[0],
+        "the last subtask ends at the episode end"
+    );
 
     let stats = json(&dir.join("meta/stats.json"));
     for (key, feature) in info["features"].as_object().unwrap() {
@@ -408,19 +490,28 @@ fn lerobot_v3_layout_schema_and_metadata() {
         .map(|v| v.as_f64().unwrap())
         .collect();
     assert_eq!(mean, m.stats["state"].mean);
-    assert_eq!(stats["observation.state"]["q99"][0].as_f64().unwrap(), m.stats["state"].q99[0]);
+    assert_eq!(
+        stats["observation.state"]["q99"][0].as_f64().unwrap(),
+        m.stats["state"].q99[0]
+    );
     assert_eq!(stats["action"]["count"][0], m.stats["action"].count);
 }
 
 #[test]
 fn exports_are_byte_identical_inspect_clean_and_refuse_foreign_folders() {
-    for format in [ExportFormat::Shards, ExportFormat::LerobotV21, ExportFormat::LerobotV3] {
+    for format in [
+        ExportFormat::Shards,
+        ExportFormat::LerobotV21,
+        ExportFormat::LerobotV3,
+    ] {
         let a = tempfile::tempdir().unwrap();
         let b = tempfile::tempdir().unwrap();
         export_to(format, a.path());
         export_to(format, b.path());
         let (fa, fb) = (files_under(a.path()), files_under(b.path()));
-        assert!(fa.keys().all(|p| !p.to_string_lossy().contains(".gazeline-tmp")));
+        assert!(fa
+            .keys()
+            .all(|p| !p.to_string_lossy().contains(".gazeline-tmp")));
         assert_eq!(fa, fb, "{format}: byte-identical");
         // Exporting again into the same folder replaces it.
         export_to(format, a.path());
@@ -436,7 +527,11 @@ fn exports_are_byte_identical_inspect_clean_and_refuse_foreign_folders() {
     // A folder that holds something else is not overwritten.
     let other = tempfile::tempdir().unwrap();
     std::fs::write(other.path().join("notes.txt"), "mine").unwrap();
-    let err = export::run(dataset(), other.path(), &ExportOptions::new(ExportFormat::Shards))
-        .unwrap_err();
+    let err = export::run(
+        dataset(),
+        other.path(),
+        &ExportOptions::new(ExportFormat::Shards),
+    )
+    .unwrap_err();
     assert!(err.to_string().contains("not a gazeline export"), "{err}");
 }

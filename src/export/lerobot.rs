@@ -26,8 +26,7 @@ use std::sync::Arc;
 
 use arrow::array::{
     ArrayRef, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array, Float64Array,
-    Float64Builder, Int64Array, Int64Builder, ListBuilder, StringArray, StringBuilder,
-    StructArray,
+    Float64Builder, Int64Array, Int64Builder, ListBuilder, StringArray, StringBuilder, StructArray,
 };
 use arrow::datatypes::{DataType, Field, Fields, Schema, SchemaRef};
 use arrow::record_batch::RecordBatch;
@@ -163,28 +162,83 @@ fn features(manifest: &DatasetManifest, version: ExportFormat) -> Vec<Feature> {
         .stats
         .contains_key(crate::writers::parquet::col::GAZE_RIGHT_PX);
     let mut out = vec![
-        f("observation.images.left", Source::ImageLeft, Kind::Image, image_names.clone()),
-        f("observation.images.right", Source::ImageRight, Kind::Image, image_names),
-        f("observation.state", Source::State, Kind::Vector(STATE_DIM), names(&STATE_NAMES)),
-        f("action", Source::Action, Kind::Vector(STATE_DIM), names(&STATE_NAMES)),
-        f("gaze.left_px", Source::GazeLeft, Kind::Vector(2), names(&GAZE_NAMES)),
+        f(
+            "observation.images.left",
+            Source::ImageLeft,
+            Kind::Image,
+            image_names.clone(),
+        ),
+        f(
+            "observation.images.right",
+            Source::ImageRight,
+            Kind::Image,
+            image_names,
+        ),
+        f(
+            "observation.state",
+            Source::State,
+            Kind::Vector(STATE_DIM),
+            names(&STATE_NAMES),
+        ),
+        f(
+            "action",
+            Source::Action,
+            Kind::Vector(STATE_DIM),
+            names(&STATE_NAMES),
+        ),
+        f(
+            "gaze.left_px",
+            Source::GazeLeft,
+            Kind::Vector(2),
+            names(&GAZE_NAMES),
+        ),
     ];
     if right_gaze {
-        out.push(f("gaze.right_px", Source::GazeRight, Kind::Vector(2), names(&GAZE_NAMES)));
+        out.push(f(
+            "gaze.right_px",
+            Source::GazeRight,
+            Kind::Vector(2),
+            names(&GAZE_NAMES),
+        ));
     }
     out.push(f("gaze.valid", Source::GazeValid, Kind::Bool, None));
     if right_gaze {
-        out.push(f("gaze.right_valid", Source::GazeRightValid, Kind::Bool, None));
+        out.push(f(
+            "gaze.right_valid",
+            Source::GazeRightValid,
+            Kind::Bool,
+            None,
+        ));
     }
     out.extend([
         f("aux.action_is_pad", Source::ActionIsPad, Kind::Bool, None),
         f("aux.t_session_s", Source::TSession, Kind::F64, None),
-        f("aux.camera_frame_index", Source::CameraFrameIndex, Kind::I64, None),
-        f("aux.t_camera_device_s", Source::TCameraDevice, Kind::F64, None),
-        f("aux.t_camera_session_s", Source::TCameraSession, Kind::F64, None),
+        f(
+            "aux.camera_frame_index",
+            Source::CameraFrameIndex,
+            Kind::I64,
+            None,
+        ),
+        f(
+            "aux.t_camera_device_s",
+            Source::TCameraDevice,
+            Kind::F64,
+            None,
+        ),
+        f(
+            "aux.t_camera_session_s",
+            Source::TCameraSession,
+            Kind::F64,
+            None,
+        ),
     ]);
     if version == ExportFormat::LerobotV21 {
-        out.push(f("annotation.human.subtask", Source::Subtask, Kind::I64, None));
+        out.push(f(
+            "annotation.human.subtask",
+            Source::Subtask,
+            Kind::I64,
+            None,
+        ));
     }
     out.extend([
         f("timestamp", Source::Timestamp, Kind::F32, None),
@@ -544,7 +598,9 @@ pub(crate) fn write(
             .iter()
             .enumerate()
             .map(|(i, b)| {
-                let end = boundaries.get(i + 1).map_or(n as u32, |next| next.start_frame);
+                let end = boundaries
+                    .get(i + 1)
+                    .map_or(n as u32, |next| next.start_frame);
                 (b.start_frame, end, b.subtask.clone())
             })
             .collect::<Vec<_>>();
@@ -583,12 +639,7 @@ pub(crate) fn write(
     let files = match version {
         ExportFormat::LerobotV21 => write_rolling(
             out,
-            |n| {
-                format!(
-                    "data/chunk-{:03}/episode_{n:06}.parquet",
-                    n / CHUNKS_SIZE
-                )
-            },
+            |n| format!("data/chunk-{:03}/episode_{n:06}.parquet", n / CHUNKS_SIZE),
             plan,
             0,
             estimate,
@@ -614,8 +665,10 @@ pub(crate) fn write(
         )?,
     };
     bar.finish_and_clear();
-    let mut written: Vec<(String, u64)> =
-        files.iter().map(|f| (f.rel_path.clone(), f.bytes)).collect();
+    let mut written: Vec<(String, u64)> = files
+        .iter()
+        .map(|f| (f.rel_path.clone(), f.bytes))
+        .collect();
 
     let n_episodes = plan.len();
     let k_train = plan.iter().filter(|p| p.split == Split::Train).count();
@@ -706,7 +759,12 @@ pub(crate) fn write(
         _ => {
             written.push(write_tasks_parquet(out, &tasks)?);
             written.push(write_episodes_parquet(
-                out, &features, &records, &files, manifest.fps, quantiles,
+                out,
+                &features,
+                &records,
+                &files,
+                manifest.fps,
+                quantiles,
             )?);
         }
     }
@@ -753,7 +811,12 @@ fn write_splits(
     write_json(out, SPLITS_FILE, &m)
 }
 
-fn write_parquet(out: &Path, rel: &str, batch: &RecordBatch, kv: Vec<(String, String)>) -> Result<(String, u64)> {
+fn write_parquet(
+    out: &Path,
+    rel: &str,
+    batch: &RecordBatch,
+    kv: Vec<(String, String)>,
+) -> Result<(String, u64)> {
     let path = out.join(rel);
     let props = parquet_props(&[], kv);
     write_atomic(&path, |w| {
@@ -801,7 +864,12 @@ fn write_tasks_parquet(out: &Path, tasks: &[String]) -> Result<(String, u64)> {
         ],
     )
     .map_err(|e| Error::Usage(format!("building tasks.parquet (a gazeline bug): {e}")))?;
-    write_parquet(out, "meta/tasks.parquet", &batch, vec![("pandas".into(), pandas)])
+    write_parquet(
+        out,
+        "meta/tasks.parquet",
+        &batch,
+        vec![("pandas".into(), pandas)],
+    )
 }
 
 /// v3 `meta/episodes/chunk-000/file-000.parquet`: one row per episode in episode_index order
@@ -818,7 +886,10 @@ fn write_episodes_parquet(
     let mut location = vec![(0i64, 0i64); records.len()];
     for (file_no, f) in files.iter().enumerate() {
         for &i in &f.items {
-            location[i] = ((file_no / CHUNKS_SIZE) as i64, (file_no % CHUNKS_SIZE) as i64);
+            location[i] = (
+                (file_no / CHUNKS_SIZE) as i64,
+                (file_no % CHUNKS_SIZE) as i64,
+            );
         }
     }
     let mut fields: Vec<Field> = Vec::new();
@@ -868,7 +939,10 @@ fn write_episodes_parquet(
     add("data/chunk_index", ints(&|i, _| location[i].0));
     add("data/file_index", ints(&|i, _| location[i].1));
     add("dataset_from_index", ints(&|_, r| r.from_index));
-    add("dataset_to_index", ints(&|_, r| r.from_index + r.length as i64));
+    add(
+        "dataset_to_index",
+        ints(&|_, r| r.from_index + r.length as i64),
+    );
     let mut stat_names: Vec<&str> = STAT_NAMES.to_vec();
     if quantiles {
         stat_names.extend(QUANTILE_NAMES);
@@ -952,7 +1026,9 @@ fn write_episodes_parquet(
     );
     add(
         "episode_id",
-        Arc::new(StringArray::from_iter_values(records.iter().map(|r| r.id.as_str()))),
+        Arc::new(StringArray::from_iter_values(
+            records.iter().map(|r| r.id.as_str()),
+        )),
     );
     add(
         "split",

@@ -224,12 +224,7 @@ fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
 /// What an export of `format` owns in its folder (removed before it is written again).
 fn owned_paths(format: ExportFormat) -> &'static [&'static str] {
     match format {
-        ExportFormat::Shards => &[
-            shards::MANIFEST_FILE,
-            shards::STATS_FILE,
-            "train",
-            "val",
-        ],
+        ExportFormat::Shards => &[shards::MANIFEST_FILE, shards::STATS_FILE, "train", "val"],
         ExportFormat::LerobotV3 | ExportFormat::LerobotV21 => &["data", "meta", "images"],
     }
 }
@@ -279,7 +274,11 @@ pub(crate) fn load_episode(
         )
     };
     if m.fps != manifest.fps {
-        return Err(header_mismatch("fps", m.fps.to_string(), manifest.fps.to_string()));
+        return Err(header_mismatch(
+            "fps",
+            m.fps.to_string(),
+            manifest.fps.to_string(),
+        ));
     }
     if (m.width_px, m.height_px) != (manifest.width_px, manifest.height_px) {
         return Err(header_mismatch(
@@ -368,8 +367,9 @@ pub(crate) fn write_rolling<E>(
             sha256: String::new(),
         };
         write_atomic(&path, |w: &mut BufWriter<&mut std::fs::File>| {
-            let parquet_err =
-                |e: parquet::errors::ParquetError| Error::invalid(&path, format!("writing Parquet: {e}"));
+            let parquet_err = |e: parquet::errors::ParquetError| {
+                Error::invalid(&path, format!("writing Parquet: {e}"))
+            };
             let mut writer = ArrowWriter::try_new(w, schema.clone(), Some(props.clone()))
                 .map_err(parquet_err)?;
             while let Some(item) = items.get(next) {

@@ -72,28 +72,108 @@ pub fn shard_schema() -> Schema {
         )]))
     };
     Schema::new(vec![
-        f(col::EPISODE_ID, DataType::Utf8, false, "Episode id in the source dataset."),
-        f(col::EPISODE_INDEX, DataType::Int64, false,
-          "Position of the episode in the export: train episodes by id, then val episodes by id."),
-        f(col::FRAME_INDEX, DataType::Int64, false, "Frame within the episode, from 0."),
-        f(col::INDEX, DataType::Int64, false,
-          "Row within the split, contiguous across the split's shards in manifest order."),
-        f(col::TIMESTAMP, DataType::Float64, false, "Seconds since the episode start: frame_index / fps."),
-        f(col::SUBTASK_INDEX, DataType::Int16, true,
-          "Index into the manifest's subtask_names; null where the episode is unsegmented."),
-        f(col::STATE, vector(STATE_DIM as i32), false, "Robot state (names in the manifest)."),
-        f(col::ACTION, vector(STATE_DIM as i32), false, "state[t+1] - state[t]; zero on the last frame."),
-        f(col::ACTION_IS_PAD, DataType::Boolean, false, "The last frame: its action is padding."),
-        f(col::GAZE_LEFT_PX, vector(2), true, "Gaze in pixels of the stored left frame, origin top-left; null when invalid."),
-        f(col::GAZE_RIGHT_PX, vector(2), true, "Right-eye gaze in pixels of the stored right frame; null when invalid or absent."),
-        f(col::GAZE_VALID, DataType::Boolean, false, "gaze_left_px is not null."),
-        f(col::GAZE_RIGHT_VALID, DataType::Boolean, false, "gaze_right_px is not null."),
-        f(col::IMAGE_LEFT, DataType::Binary, false, "Left stored frame, encoded as in the dataset (JPEG or PNG)."),
-        f(col::IMAGE_RIGHT, DataType::Binary, false, "Right stored frame, encoded."),
-        f(col::GLOBAL_LEFT, DataType::FixedSizeBinary(GLOBAL_BYTES as i32), false,
-          "Left frame resized to 64x64: raw RGB8, row-major HWC (64*64*3 bytes)."),
-        f(col::GLOBAL_RIGHT, DataType::FixedSizeBinary(GLOBAL_BYTES as i32), false,
-          "Right frame resized to 64x64: raw RGB8, row-major HWC."),
+        f(
+            col::EPISODE_ID,
+            DataType::Utf8,
+            false,
+            "Episode id in the source dataset.",
+        ),
+        f(
+            col::EPISODE_INDEX,
+            DataType::Int64,
+            false,
+            "Position of the episode in the export: train episodes by id, then val episodes by id.",
+        ),
+        f(
+            col::FRAME_INDEX,
+            DataType::Int64,
+            false,
+            "Frame within the episode, from 0.",
+        ),
+        f(
+            col::INDEX,
+            DataType::Int64,
+            false,
+            "Row within the split, contiguous across the split's shards in manifest order.",
+        ),
+        f(
+            col::TIMESTAMP,
+            DataType::Float64,
+            false,
+            "Seconds since the episode start: frame_index / fps.",
+        ),
+        f(
+            col::SUBTASK_INDEX,
+            DataType::Int16,
+            true,
+            "Index into the manifest's subtask_names; null where the episode is unsegmented.",
+        ),
+        f(
+            col::STATE,
+            vector(STATE_DIM as i32),
+            false,
+            "Robot state (names in the manifest).",
+        ),
+        f(
+            col::ACTION,
+            vector(STATE_DIM as i32),
+            false,
+            "state[t+1] - state[t]; zero on the last frame.",
+        ),
+        f(
+            col::ACTION_IS_PAD,
+            DataType::Boolean,
+            false,
+            "The last frame: its action is padding.",
+        ),
+        f(
+            col::GAZE_LEFT_PX,
+            vector(2),
+            true,
+            "Gaze in pixels of the stored left frame, origin top-left; null when invalid.",
+        ),
+        f(
+            col::GAZE_RIGHT_PX,
+            vector(2),
+            true,
+            "Right-eye gaze in pixels of the stored right frame; null when invalid or absent.",
+        ),
+        f(
+            col::GAZE_VALID,
+            DataType::Boolean,
+            false,
+            "gaze_left_px is not null.",
+        ),
+        f(
+            col::GAZE_RIGHT_VALID,
+            DataType::Boolean,
+            false,
+            "gaze_right_px is not null.",
+        ),
+        f(
+            col::IMAGE_LEFT,
+            DataType::Binary,
+            false,
+            "Left stored frame, encoded as in the dataset (JPEG or PNG).",
+        ),
+        f(
+            col::IMAGE_RIGHT,
+            DataType::Binary,
+            false,
+            "Right stored frame, encoded.",
+        ),
+        f(
+            col::GLOBAL_LEFT,
+            DataType::FixedSizeBinary(GLOBAL_BYTES as i32),
+            false,
+            "Left frame resized to 64x64: raw RGB8, row-major HWC (64*64*3 bytes).",
+        ),
+        f(
+            col::GLOBAL_RIGHT,
+            DataType::FixedSizeBinary(GLOBAL_BYTES as i32),
+            false,
+            "Right frame resized to 64x64: raw RGB8, row-major HWC.",
+        ),
     ])
 }
 
@@ -212,7 +292,12 @@ pub(crate) fn write(
             shard_schema().with_metadata(HashMap::from([(METADATA_KEY.into(), header.clone())])),
         );
         let props = super::parquet_props(
-            &[col::IMAGE_LEFT, col::IMAGE_RIGHT, col::GLOBAL_LEFT, col::GLOBAL_RIGHT],
+            &[
+                col::IMAGE_LEFT,
+                col::IMAGE_RIGHT,
+                col::GLOBAL_LEFT,
+                col::GLOBAL_RIGHT,
+            ],
             vec![(METADATA_KEY.into(), header)],
         );
         let mut index = 0i64;
@@ -264,7 +349,11 @@ pub(crate) fn write(
             shard_infos.push(ShardInfo {
                 path: f.rel_path.clone(),
                 split: split.as_str().to_string(),
-                episodes: f.items.iter().map(|&i| episodes[i].entry.id.clone()).collect(),
+                episodes: f
+                    .items
+                    .iter()
+                    .map(|&i| episodes[i].entry.id.clone())
+                    .collect(),
                 rows: f.rows,
                 bytes: f.bytes,
                 sha256: f.sha256.clone(),
@@ -301,7 +390,12 @@ pub(crate) fn write(
             features.push(name, s);
         }
     }
-    let image_names = [col::IMAGE_LEFT, col::IMAGE_RIGHT, col::GLOBAL_LEFT, col::GLOBAL_RIGHT];
+    let image_names = [
+        col::IMAGE_LEFT,
+        col::IMAGE_RIGHT,
+        col::GLOBAL_LEFT,
+        col::GLOBAL_RIGHT,
+    ];
     for (name, p) in image_names.iter().zip(&images) {
         if let Some(s) = p.finish() {
             features.push(*name, s);
@@ -341,8 +435,10 @@ pub(crate) fn write(
         shards: shard_infos.clone(),
         stats_file: STATS_FILE.into(),
     };
-    let mut written: Vec<(String, u64)> =
-        shard_infos.iter().map(|s| (s.path.clone(), s.bytes)).collect();
+    let mut written: Vec<(String, u64)> = shard_infos
+        .iter()
+        .map(|s| (s.path.clone(), s.bytes))
+        .collect();
     written.push(write_json(out, STATS_FILE, &stats)?);
     written.push(write_json(out, MANIFEST_FILE, &shards_manifest)?);
     Ok(written)
@@ -434,19 +530,45 @@ fn batch(
     let columns: Vec<ArrayRef> = vec![
         Arc::new(StringArray::from(vec![episode_id; n])),
         Arc::new(Int64Array::from(vec![episode_index; n])),
-        Arc::new(Int64Array::from_iter_values(frames.iter().map(|f| i64::from(f.frame_index)))),
-        Arc::new(Int64Array::from_iter_values((0..n as i64).map(|i| first_index + i))),
-        Arc::new(Float64Array::from_iter_values(frames.iter().map(|f| f.timestamp_s(fps)))),
-        Arc::new(Int16Array::from_iter(frames.iter().map(|f| f.subtask_index.map(i16::from)))),
-        fixed_list(frames.iter().flat_map(|f| f.state).collect(), STATE_DIM as i32, None)?,
-        fixed_list(frames.iter().flat_map(|f| f.action).collect(), STATE_DIM as i32, None)?,
-        Arc::new(BooleanArray::from_iter(frames.iter().map(|f| Some(f.action_is_pad)))),
+        Arc::new(Int64Array::from_iter_values(
+            frames.iter().map(|f| i64::from(f.frame_index)),
+        )),
+        Arc::new(Int64Array::from_iter_values(
+            (0..n as i64).map(|i| first_index + i),
+        )),
+        Arc::new(Float64Array::from_iter_values(
+            frames.iter().map(|f| f.timestamp_s(fps)),
+        )),
+        Arc::new(Int16Array::from_iter(
+            frames.iter().map(|f| f.subtask_index.map(i16::from)),
+        )),
+        fixed_list(
+            frames.iter().flat_map(|f| f.state).collect(),
+            STATE_DIM as i32,
+            None,
+        )?,
+        fixed_list(
+            frames.iter().flat_map(|f| f.action).collect(),
+            STATE_DIM as i32,
+            None,
+        )?,
+        Arc::new(BooleanArray::from_iter(
+            frames.iter().map(|f| Some(f.action_is_pad)),
+        )),
         gaze_column(frames, |f| f.gaze_left_px)?,
         gaze_column(frames, |f| f.gaze_right_px)?,
-        Arc::new(BooleanArray::from_iter(frames.iter().map(|f| Some(f.gaze_left_px.is_some())))),
-        Arc::new(BooleanArray::from_iter(frames.iter().map(|f| Some(f.gaze_right_px.is_some())))),
-        Arc::new(BinaryArray::from_iter_values(frames.iter().map(|f| f.image_left.as_slice()))),
-        Arc::new(BinaryArray::from_iter_values(frames.iter().map(|f| f.image_right.as_slice()))),
+        Arc::new(BooleanArray::from_iter(
+            frames.iter().map(|f| Some(f.gaze_left_px.is_some())),
+        )),
+        Arc::new(BooleanArray::from_iter(
+            frames.iter().map(|f| Some(f.gaze_right_px.is_some())),
+        )),
+        Arc::new(BinaryArray::from_iter_values(
+            frames.iter().map(|f| f.image_left.as_slice()),
+        )),
+        Arc::new(BinaryArray::from_iter_values(
+            frames.iter().map(|f| f.image_right.as_slice()),
+        )),
         fixed_binary(&globals[0])?,
         fixed_binary(&globals[1])?,
     ];

@@ -64,12 +64,7 @@ impl ExactStats {
             let q = QUANTILE_LEVELS.map(|q| crate::stats::quantile_sorted(&sorted, q));
             push_dimension(
                 &mut stats,
-                [
-                    mean,
-                    variance.sqrt(),
-                    sorted[0],
-                    sorted[sorted.len() - 1],
-                ],
+                [mean, variance.sqrt(), sorted[0], sorted[sorted.len() - 1]],
                 q,
             );
         }
@@ -129,7 +124,11 @@ impl PixelStats {
             if n == 0 {
                 return None;
             }
-            let s1: u128 = hist.iter().enumerate().map(|(v, &c)| v as u128 * c as u128).sum();
+            let s1: u128 = hist
+                .iter()
+                .enumerate()
+                .map(|(v, &c)| v as u128 * c as u128)
+                .sum();
             let s2: u128 = hist
                 .iter()
                 .enumerate()

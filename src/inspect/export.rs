@@ -77,7 +77,10 @@ fn inspect_shards(dir: &Path) -> Result<ExportInspect> {
         }
         let (sha, size) = crate::dataset::sha256_file(&path)?;
         if Some(size) != s["bytes"].as_u64() {
-            problems.push(format!("shard {rel}: {size} bytes, the manifest says {}", s["bytes"]));
+            problems.push(format!(
+                "shard {rel}: {size} bytes, the manifest says {}",
+                s["bytes"]
+            ));
         }
         if Some(sha.as_str()) != s["sha256"].as_str() {
             problems.push(format!("shard {rel}: SHA-256 differs from the manifest"));
@@ -85,7 +88,9 @@ fn inspect_shards(dir: &Path) -> Result<ExportInspect> {
         let meta = open(&path)?.metadata().clone();
         let file_rows = meta.file_metadata().num_rows() as u64;
         if file_rows != rows {
-            problems.push(format!("shard {rel}: {file_rows} rows, the manifest says {rows}"));
+            problems.push(format!(
+                "shard {rel}: {file_rows} rows, the manifest says {rows}"
+            ));
         }
         if meta.num_row_groups() != listed_eps {
             problems.push(format!(
@@ -126,7 +131,11 @@ fn inspect_shards(dir: &Path) -> Result<ExportInspect> {
 
 fn string_list(v: &Value) -> Vec<String> {
     v.as_array()
-        .map(|a| a.iter().filter_map(|s| s.as_str().map(String::from)).collect())
+        .map(|a| {
+            a.iter()
+                .filter_map(|s| s.as_str().map(String::from))
+                .collect()
+        })
         .unwrap_or_default()
 }
 
@@ -172,9 +181,17 @@ fn inspect_lerobot(dir: &Path, format: ExportFormat) -> Result<ExportInspect> {
                 .collect()
         })
         .unwrap_or_default();
-    for required in ["timestamp", "frame_index", "episode_index", "index", "task_index"] {
+    for required in [
+        "timestamp",
+        "frame_index",
+        "episode_index",
+        "index",
+        "task_index",
+    ] {
         if !features.iter().any(|f| f == required) {
-            problems.push(format!("info.json: required feature `{required}` is not declared"));
+            problems.push(format!(
+                "info.json: required feature `{required}` is not declared"
+            ));
         }
     }
     for f in &features {
@@ -190,7 +207,11 @@ fn inspect_lerobot(dir: &Path, format: ExportFormat) -> Result<ExportInspect> {
     }
     let v2 = format == ExportFormat::LerobotV21;
     let meta_files: &[&str] = if v2 {
-        &["meta/episodes.jsonl", "meta/tasks.jsonl", "meta/episodes_stats.jsonl"]
+        &[
+            "meta/episodes.jsonl",
+            "meta/tasks.jsonl",
+            "meta/episodes_stats.jsonl",
+        ]
     } else {
         &["meta/tasks.parquet", "meta/stats.json"]
     };
@@ -250,7 +271,12 @@ fn inspect_lerobot(dir: &Path, format: ExportFormat) -> Result<ExportInspect> {
         bytes += std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
         let rel = path.strip_prefix(dir).unwrap_or(path).display().to_string();
         let builder = open(path)?;
-        let columns: Vec<String> = builder.schema().fields().iter().map(|f| f.name().clone()).collect();
+        let columns: Vec<String> = builder
+            .schema()
+            .fields()
+            .iter()
+            .map(|f| f.name().clone())
+            .collect();
         if columns.iter().collect::<std::collections::BTreeSet<_>>()
             != stored.iter().collect::<std::collections::BTreeSet<_>>()
         {
@@ -290,7 +316,9 @@ fn inspect_lerobot(dir: &Path, format: ExportFormat) -> Result<ExportInspect> {
                     .iter()
                     .map(|&v| f64::from(v))
                     .collect(),
-                Some(a) => a.as_primitive_opt::<Float64Type>().map_or(Vec::new(), |p| p.values().to_vec()),
+                Some(a) => a
+                    .as_primitive_opt::<Float64Type>()
+                    .map_or(Vec::new(), |p| p.values().to_vec()),
                 None => Vec::new(),
             };
             let ints = |n: &str| -> Vec<i64> {
@@ -317,7 +345,8 @@ fn inspect_lerobot(dir: &Path, format: ExportFormat) -> Result<ExportInspect> {
                 if let (Some((pe, pf, pt)), Some(fps)) = (last, fps) {
                     if pe == e {
                         if f != pf + 1 {
-                            problems.push(format!("{rel}: episode {e} frame {f} follows frame {pf}"));
+                            problems
+                                .push(format!("{rel}: episode {e} frame {f} follows frame {pf}"));
                         }
                         if ((t - pt) - 1.0 / fps).abs() > 1e-4 {
                             timestamp_problems += 1;
@@ -340,7 +369,9 @@ fn inspect_lerobot(dir: &Path, format: ExportFormat) -> Result<ExportInspect> {
     }
     let declared_frames = info["total_frames"].as_u64().unwrap_or(0);
     if declared_frames != frames {
-        problems.push(format!("info.json total_frames {declared_frames}, data has {frames} rows"));
+        problems.push(format!(
+            "info.json total_frames {declared_frames}, data has {frames} rows"
+        ));
     }
     let declared_episodes = info["total_episodes"].as_u64().unwrap_or(0);
     if declared_episodes != episode_lengths.len() as u64 {
@@ -353,8 +384,13 @@ fn inspect_lerobot(dir: &Path, format: ExportFormat) -> Result<ExportInspect> {
     if v2 {
         if let Ok(text) = std::fs::read_to_string(dir.join("meta/episodes.jsonl")) {
             for line in text.lines().filter(|l| !l.trim().is_empty()) {
-                let Ok(v) = serde_json::from_str::<Value>(line) else { continue };
-                let (e, n) = (v["episode_index"].as_i64().unwrap_or(-1), v["length"].as_u64());
+                let Ok(v) = serde_json::from_str::<Value>(line) else {
+                    continue;
+                };
+                let (e, n) = (
+                    v["episode_index"].as_i64().unwrap_or(-1),
+                    v["length"].as_u64(),
+                );
                 if episode_lengths.get(&e).copied() != n {
                     problems.push(format!(
                         "episodes.jsonl: episode {e} length {n:?}, data has {:?}",
@@ -409,7 +445,11 @@ impl fmt::Display for ExportInspect {
             self.data_files,
             self.bytes as f64 / 1e6
         )?;
-        let splits: Vec<String> = self.splits.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        let splits: Vec<String> = self
+            .splits
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect();
         writeln!(f, "  splits: {}", splits.join(", "))?;
         writeln!(f, "  tasks: {}", self.tasks.join(", "))?;
         writeln!(f, "  features: {}", self.features.join(", "))?;

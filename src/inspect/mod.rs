@@ -260,7 +260,9 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
         }
         DetectedFormat::Mcap => Ok(InspectReport::Mcap(outputs::inspect_mcap(path)?)),
         DetectedFormat::DatasetDir => Ok(InspectReport::Dataset(outputs::inspect_dataset(path)?)),
-        DetectedFormat::ExportDir { .. } => Ok(InspectReport::Export(export::inspect_export(path)?)),
+        DetectedFormat::ExportDir { .. } => {
+            Ok(InspectReport::Export(export::inspect_export(path)?))
+        }
     }
 }
 
