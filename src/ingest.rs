@@ -230,8 +230,12 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
 
     // A share of a sharded run leaves the split to `gazeline split` over the merged folder.
     if opts.shard.is_none() {
-        let assigned =
-            crate::split::run(out, opts.val_fraction, opts.split_seed, Some("green_plate"))?;
+        let assigned = crate::split::run(
+            out,
+            opts.val_fraction,
+            opts.split_seed,
+            Some(crate::split::STRATUM_GREEN_PLATE),
+        )?;
         for ep in &mut summary.episodes {
             ep.split = assigned.get(&ep.id).copied();
         }

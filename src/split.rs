@@ -141,6 +141,9 @@ mod tests {
     }
 }
 
+/// The stratum key each episode entry records (from the session's `annotations.toml`).
+pub const STRATUM_GREEN_PLATE: &str = "green_plate";
+
 /// `gazeline split`: assign sides to the dataset's episodes (keeping those they have), write
 /// them into the episode entries and rebuild `dataset.json`. Returns id -> side.
 pub fn run(
@@ -152,6 +155,12 @@ pub fn run(
     if !(0.0..=1.0).contains(&val_fraction) {
         return Err(crate::Error::Usage(format!(
             "--val must be a fraction in [0, 1], got {val_fraction}"
+        )));
+    }
+    if let Some(key) = stratify.filter(|k| *k != STRATUM_GREEN_PLATE) {
+        return Err(crate::Error::Usage(format!(
+            "--stratify {key:?}: episodes record one stratum, {STRATUM_GREEN_PLATE:?} (the plate \
+             that held the green apple, from annotations.toml)"
         )));
     }
     let mut entries = crate::dataset::load_episode_entries(dataset_dir)?;
