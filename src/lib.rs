@@ -16,6 +16,7 @@ pub mod geometry;
 pub mod ingest;
 pub mod inspect;
 pub mod mcap_read;
+pub mod model;
 pub mod progress;
 pub mod readers;
 pub mod ros2;
