@@ -107,7 +107,7 @@ fn spatial_softmax(y: &Tensor) -> Result<Tensor> {
     let (n, k, h, w) = y.dims4()?;
     let flat = y.reshape((n * k, h * w))?;
     let p = if FAST_SOFTMAX.load(std::sync::atomic::Ordering::Relaxed) {
-        fastconv::softmax::softmax_last_dim(&flat)?
+        gazeline::model::softmax::softmax_last_dim(&flat)?
     } else {
         candle_nn::ops::softmax(&flat, candle_core::D::Minus1)?
     };

@@ -112,8 +112,24 @@ struct ChannelInfo {
     metadata: BTreeMap<String, String>,
 }
 
-/// Streams every record of a file through the sans-io reader, calling `visit` for each.
-fn for_each_record(path: &Path, mut visit: impl FnMut(Record<'_>) -> Result<()>) -> Result<()> {
+/// What a record visitor wants next (a visitor returning `()` always continues).
+pub(crate) enum Visit {
+    Continue,
+    Stop,
+}
+
+impl From<()> for Visit {
+    fn from(_: ()) -> Visit {
+        Visit::Continue
+    }
+}
+
+/// Streams every record of a file through the sans-io reader (chunks decompressed, CRCs
+/// checked), calling `visit` for each until it asks to stop.
+pub(crate) fn for_each_record<V: Into<Visit>>(
+    path: &Path,
+    mut visit: impl FnMut(Record<'_>) -> Result<V>,
+) -> Result<()> {
     let mut file = std::fs::File::open(path).at(path)?;
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
@@ -130,7 +146,9 @@ fn for_each_record(path: &Path, mut visit: impl FnMut(Record<'_>) -> Result<()>)
             }
             LinearReadEvent::Record { data, opcode } => {
                 let record = mcap::parse_record(opcode, data).map_err(bad)?;
-                visit(record)?;
+                if let Visit::Stop = visit(record)?.into() {
+                    break;
+                }
             }
         }
     }

@@ -185,7 +185,7 @@ pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
 }
 
 /// Compensated (Neumaier) summation: exact to within one rounding for the sums seen here.
-fn neumaier_sum(values: impl Iterator<Item = f64>) -> f64 {
+pub(crate) fn neumaier_sum(values: impl Iterator<Item = f64>) -> f64 {
     let mut sum = 0.0f64;
     let mut compensation = 0.0f64;
     for v in values {

@@ -6,6 +6,7 @@
 //! Both follow numpy as `crate::stats` does (population std, `linear` quantiles with numpy's
 //! two-sided lerp), so a float32 feature gets the same numbers here as in `dataset.json`.
 
+use crate::stats::neumaier_sum;
 use crate::stats::{FeatureStats, QUANTILE_LEVELS};
 
 /// All values of a `dim`-dimensional feature, for exact mean, std, min, max and quantiles.
@@ -204,22 +205,6 @@ fn push_dimension(s: &mut FeatureStats, [mean, std, min, max]: [f64; 4], q: [f64
     s.q50.push(q[2]);
     s.q90.push(q[3]);
     s.q99.push(q[4]);
-}
-
-/// Compensated (Neumaier) summation, as in `crate::stats`.
-fn neumaier_sum(values: impl Iterator<Item = f64>) -> f64 {
-    let mut sum = 0.0f64;
-    let mut compensation = 0.0f64;
-    for v in values {
-        let t = sum + v;
-        if sum.abs() >= v.abs() {
-            compensation += (sum - t) + v;
-        } else {
-            compensation += (v - t) + sum;
-        }
-        sum = t;
-    }
-    sum + compensation
 }
 
 #[cfg(test)]

@@ -36,6 +36,7 @@ use crate::episode::{Episode, STATE_NAMES};
 use crate::error::{Error, IoContext, Result};
 use crate::fsutil::write_atomic;
 use crate::geometry::Quat;
+use crate::mcap_read::{for_each_record, Visit};
 use crate::ros2::msgs::{
     CircleAnnotation, Color, CompressedImage, Float64MultiArray, Header, ImageAnnotations,
     JointState, Point, Point2, PointStamped, Pose, PoseStamped, Quaternion, StringMsg, Time,
@@ -1089,49 +1090,4 @@ pub fn read_episode_metadata(path: &Path) -> Result<BTreeMap<String, String>> {
             ),
         )
     })
-}
-
-/// What a record visitor wants next.
-enum Visit {
-    Continue,
-    Stop,
-}
-
-impl From<()> for Visit {
-    fn from(_: ()) -> Visit {
-        Visit::Continue
-    }
-}
-
-/// Streams the records of an MCAP file (chunks decompressed, CRCs checked) through `visit`
-/// until it asks to stop. (The same reader as `mcap_read`, with an early stop.)
-fn for_each_record<V: Into<Visit>>(
-    path: &Path,
-    mut visit: impl FnMut(mcap::records::Record<'_>) -> Result<V>,
-) -> Result<()> {
-    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
-    use std::io::Read;
-    let mut file = std::fs::File::open(path).at(path)?;
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_validate_chunk_crcs(true)
-            .with_validate_data_section_crc(true)
-            .with_validate_summary_section_crc(true),
-    );
-    let bad = |e: mcap::McapError| Error::invalid(path, format!("not a readable MCAP file: {e}"));
-    while let Some(event) = reader.next_event() {
-        match event.map_err(bad)? {
-            LinearReadEvent::ReadRequest(n) => {
-                let got = file.read(reader.insert(n)).at(path)?;
-                reader.notify_read(got);
-            }
-            LinearReadEvent::Record { data, opcode } => {
-                let record = mcap::parse_record(opcode, data).map_err(bad)?;
-                if let Visit::Stop = visit(record)?.into() {
-                    break;
-                }
-            }
-        }
-    }
-    Ok(())
 }
