@@ -112,7 +112,9 @@ impl TaskDef {
                 ));
             }
         }
-        if !(t.gripper.open_below < t.gripper.close_above) {
+        if t.gripper.open_below.partial_cmp(&t.gripper.close_above)
+            != Some(std::cmp::Ordering::Less)
+        {
             return Err(Error::invalid(
                 path,
                 "gripper.open_below must be below gripper.close_above (hysteresis)",

@@ -85,62 +85,6 @@ pub fn assign(items: &[SplitItem], val_fraction: f64, seed: u64) -> BTreeMap<Str
     out
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn items(n: usize, strata: usize) -> Vec<SplitItem> {
-        (0..n)
-            .map(|i| SplitItem {
-                id: format!("ep_{i:04}"),
-                stratum: (strata > 0).then(|| format!("s{}", i % strata)),
-                current: None,
-            })
-            .collect()
-    }
-
-    fn count(m: &BTreeMap<String, Side>, s: Side) -> usize {
-        m.values().filter(|v| **v == s).count()
-    }
-
-    #[test]
-    fn exact_counts() {
-        let a = assign(&items(40, 0), 0.1, 0);
-        assert_eq!((count(&a, Side::Train), count(&a, Side::Val)), (36, 4));
-        let a = assign(&items(40, 2), 0.1, 7);
-        assert_eq!(count(&a, Side::Val), 4);
-        // Two per stratum.
-        let val_s0 = a
-            .iter()
-            .filter(|(k, v)| **v == Side::Val && k[3..].parse::<usize>().unwrap() % 2 == 0)
-            .count();
-        assert_eq!(val_s0, 2);
-        let a = assign(&items(3, 0), 0.1, 0);
-        assert_eq!(count(&a, Side::Val), 0);
-    }
-
-    #[test]
-    fn deterministic_and_seeded() {
-        let a = assign(&items(40, 0), 0.1, 0);
-        assert_eq!(a, assign(&items(40, 0), 0.1, 0));
-        assert_ne!(a, assign(&items(40, 0), 0.1, 1));
-    }
-
-    #[test]
-    fn stable_when_episodes_arrive() {
-        let first = assign(&items(20, 0), 0.1, 3);
-        let mut more = items(40, 0);
-        for it in &mut more {
-            it.current = first.get(&it.id).copied();
-        }
-        let second = assign(&more, 0.1, 3);
-        for (id, side) in &first {
-            assert_eq!(second[id], *side, "{id} changed side");
-        }
-        assert_eq!(count(&second, Side::Val), 4);
-    }
-}
-
 /// The stratum key each episode entry records (from the session's `annotations.toml`).
 pub const STRATUM_GREEN_PLATE: &str = "green_plate";
 
@@ -226,4 +170,60 @@ fn relabel_split(
             .into_episode();
     mcap::relabel(&mcap_path, &episode, entry.split)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn items(n: usize, strata: usize) -> Vec<SplitItem> {
+        (0..n)
+            .map(|i| SplitItem {
+                id: format!("ep_{i:04}"),
+                stratum: (strata > 0).then(|| format!("s{}", i % strata)),
+                current: None,
+            })
+            .collect()
+    }
+
+    fn count(m: &BTreeMap<String, Side>, s: Side) -> usize {
+        m.values().filter(|v| **v == s).count()
+    }
+
+    #[test]
+    fn exact_counts() {
+        let a = assign(&items(40, 0), 0.1, 0);
+        assert_eq!((count(&a, Side::Train), count(&a, Side::Val)), (36, 4));
+        let a = assign(&items(40, 2), 0.1, 7);
+        assert_eq!(count(&a, Side::Val), 4);
+        // Two per stratum.
+        let val_s0 = a
+            .iter()
+            .filter(|(k, v)| **v == Side::Val && k[3..].parse::<usize>().unwrap() % 2 == 0)
+            .count();
+        assert_eq!(val_s0, 2);
+        let a = assign(&items(3, 0), 0.1, 0);
+        assert_eq!(count(&a, Side::Val), 0);
+    }
+
+    #[test]
+    fn deterministic_and_seeded() {
+        let a = assign(&items(40, 0), 0.1, 0);
+        assert_eq!(a, assign(&items(40, 0), 0.1, 0));
+        assert_ne!(a, assign(&items(40, 0), 0.1, 1));
+    }
+
+    #[test]
+    fn stable_when_episodes_arrive() {
+        let first = assign(&items(20, 0), 0.1, 3);
+        let mut more = items(40, 0);
+        for it in &mut more {
+            it.current = first.get(&it.id).copied();
+        }
+        let second = assign(&more, 0.1, 3);
+        for (id, side) in &first {
+            assert_eq!(second[id], *side, "{id} changed side");
+        }
+        assert_eq!(count(&second, Side::Val), 4);
+    }
 }
