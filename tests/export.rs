@@ -2,7 +2,8 @@
 //! against the rules of `reference/lerobot-and-datasets.md`; determinism; `inspect` on them.
 //! (The real-lerobot load is `scripts/check_lerobot_export.py`, see docs/export.md.)
 
-use std::collections::BTreeMap;
+mod common;
+use common::files_under;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -61,25 +62,6 @@ fn ints(batches: &[RecordBatch], name: &str) -> Vec<i64> {
                 .to_vec()
         })
         .collect()
-}
-
-fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(
-                    p.strip_prefix(dir).unwrap().to_path_buf(),
-                    std::fs::read(&p).unwrap(),
-                );
-            }
-        }
-    }
-    out
 }
 
 /// Episode ids in export order (train by id, then val by id) and their frame counts.

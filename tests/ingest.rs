@@ -1,28 +1,10 @@
 //! End to end: synthetic sessions in real device formats -> ingest -> MCAP + Parquet + manifest.
 
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+mod common;
+use common::files_under;
+use std::path::Path;
 
 use gazeline::ingest::{self, IngestOptions};
-
-fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(
-                    p.strip_prefix(dir).unwrap().to_path_buf(),
-                    std::fs::read(&p).unwrap(),
-                );
-            }
-        }
-    }
-    out
-}
 
 #[test]
 fn ingest_twice_is_byte_identical_and_leaves_no_temp_files() {
