@@ -101,26 +101,9 @@ pub fn read_gripper_csv(path: &Path, column: &str, clock: &ClockMap) -> Result<G
             );
             continue;
         }
-        if let Some(prev) = samples.last() {
-            if t == prev.t_device_s {
-                report.drop_record(
-                    DropReason::DuplicateTimestamp,
-                    no,
-                    format!("timestamp {t} repeats line {}", prev.line),
-                );
-                continue;
-            }
-            if t < prev.t_device_s {
-                report.drop_record(
-                    DropReason::TimestampBackwards,
-                    no,
-                    format!(
-                        "timestamp {t} is before {} (line {})",
-                        prev.t_device_s, prev.line
-                    ),
-                );
-                continue;
-            }
+        let prev = samples.last().map(|p| (p.t_device_s, p.line));
+        if super::drop_unless_increasing(&mut report, no, t, prev) {
+            continue;
         }
         samples.push(GripperSample {
             line: no,

@@ -261,3 +261,35 @@ fn looks_like_g3(line: &[u8]) -> bool {
     serde_json::from_slice::<serde_json::Value>(line)
         .is_ok_and(|v| v.get("type").is_some_and(|t| t.is_string()) && v.get("timestamp").is_some())
 }
+
+/// Drop and count a sample whose device time does not increase over the previous kept one
+/// (`prev` = its time and line); true when it was dropped. RTDE, gripper and G3 files share
+/// this rule and its messages.
+pub(crate) fn drop_unless_increasing(
+    report: &mut crate::session::StreamReport,
+    line: u64,
+    t: f64,
+    prev: Option<(f64, u64)>,
+) -> bool {
+    use crate::session::DropReason;
+    let Some((t_prev, prev_line)) = prev else {
+        return false;
+    };
+    if t == t_prev {
+        report.drop_record(
+            DropReason::DuplicateTimestamp,
+            line,
+            format!("timestamp {t} repeats line {prev_line}"),
+        );
+        return true;
+    }
+    if t < t_prev {
+        report.drop_record(
+            DropReason::TimestampBackwards,
+            line,
+            format!("timestamp {t} is before {t_prev} (line {prev_line})"),
+        );
+        return true;
+    }
+    false
+}

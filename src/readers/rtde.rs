@@ -185,26 +185,9 @@ pub fn read_rtde(
                 );
             }
             Ok(row) => {
-                if let Some(prev) = samples.last() {
-                    if row.t == prev.t_device_s {
-                        report.drop_record(
-                            DropReason::DuplicateTimestamp,
-                            no,
-                            format!("timestamp {} repeats line {}", row.t, prev.line),
-                        );
-                        continue;
-                    }
-                    if row.t < prev.t_device_s {
-                        report.drop_record(
-                            DropReason::TimestampBackwards,
-                            no,
-                            format!(
-                                "timestamp {} is before {} (line {})",
-                                row.t, prev.t_device_s, prev.line
-                            ),
-                        );
-                        continue;
-                    }
+                let prev = samples.last().map(|p| (p.t_device_s, p.line));
+                if super::drop_unless_increasing(&mut report, no, row.t, prev) {
+                    continue;
                 }
                 samples.push(RobotSample {
                     line: no,

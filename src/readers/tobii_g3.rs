@@ -154,26 +154,9 @@ fn take_line(
         return;
     }
     let t = parsed.timestamp;
-    if let Some(prev) = samples.last() {
-        if t == prev.t_device_s {
-            report.drop_record(
-                DropReason::DuplicateTimestamp,
-                l.no,
-                format!("timestamp {t} repeats line {}", prev.line),
-            );
-            return;
-        }
-        if t < prev.t_device_s {
-            report.drop_record(
-                DropReason::TimestampBackwards,
-                l.no,
-                format!(
-                    "timestamp {t} is before {} (line {})",
-                    prev.t_device_s, prev.line
-                ),
-            );
-            return;
-        }
+    let prev = samples.last().map(|p| (p.t_device_s, p.line));
+    if super::drop_unless_increasing(report, l.no, t, prev) {
+        return;
     }
     let seen = |eye: &Option<serde_json::Map<String, serde_json::Value>>| {
         eye.as_ref().is_some_and(|m| !m.is_empty())
