@@ -1,6 +1,6 @@
-//! Model building blocks in candle. Networks follow `docs/model.md`/`reference/model.md`: each
-//! module is built from a `VarBuilder` by the PyTorch name of its tensors, so a `torch.nn`
-//! state_dict saved as safetensors loads as it is.
+//! The paper's networks in candle. Each network is one file with a `Config` (`config.json`)
+//! and modules built from a `VarBuilder` by the PyTorch name of their tensors, so a `torch.nn`
+//! state_dict saved as safetensors loads as it is (`docs/model.md`).
 //!
 //! - `conv`: the 3x3 convolution (forward and backward) the encoders train and run on; candle's
 //!   own CPU `conv2d` is 4x (forward) to 11x (backward) slower than PyTorch's.
@@ -8,7 +8,21 @@
 //!   has no backward, and gradients would silently stop there).
 //! - `encoder`: the global encoder (five convs + spatial softmax keypoints) and the foveated
 //!   encoder (convs + global average pooling).
+//! - `layers`, `temporal`, `mdn`: Linear/LayerNorm/MLP, the temporal block (Transformer, LSTM,
+//!   non-sequential) with incremental steps, the mixture density head.
+//! - `gaze`, `policy`: the two networks. `config`: `config.json`. `io`: model folders.
 
+pub mod config;
 pub mod conv;
 pub mod encoder;
+pub mod gaze;
+pub mod io;
+pub mod layers;
+pub mod mdn;
+pub mod policy;
 pub mod softmax;
+pub mod temporal;
+
+pub use config::{Arch, ModelConfig, Net};
+pub use gaze::GazePredictor;
+pub use policy::PolicyPredictor;

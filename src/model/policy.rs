@@ -1,0 +1,206 @@
+//! The policy predictor (`net: "policy"`): both eyes' foveated crops → conv + global average
+//! pooling → `embed` of [fovea_left, fovea_right, gaze, state] = e_t → positional encoding →
+//! `temporal` → d_t → `head` (action a_t); `transition` maps e_t to p_t, the prediction of the
+//! representation transition r_{t+1} = mean_k |d_{t+1,k} - d_{t,k}|.
+
+use candle_core::{Module, Result, Tensor, D};
+use candle_nn::VarBuilder;
+
+use super::config::{ModelConfig, Net};
+use super::encoder::FovealEncoder;
+use super::layers::{maybe_dropout, positional_encoding, Dropout, Linear, Mlp3};
+use super::temporal::{mean_abs_diff, Temporal, TemporalState};
+
+#[derive(Debug, Clone)]
+pub struct PolicyPredictor {
+    cfg: ModelConfig,
+    fovea: FovealEncoder,
+    embed: Linear,
+    temporal: Temporal,
+    head: Mlp3,
+    transition: Mlp3,
+}
+
+pub struct PolicyOutput {
+    /// `[B, L, 10]`, normalized action.
+    pub action: Tensor,
+    /// `[B, L]`: p_t, the predicted r_{t+1}.
+    pub transition: Tensor,
+    /// `[B, L, d]`: the temporal block's outputs d_t.
+    pub hidden: Tensor,
+    pub attention: Vec<Tensor>,
+}
+
+/// What the paper's Algorithm 1 did over one recorded episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExecutionTrace {
+    /// Frames whose step was deleted from the sequences (r_t < C p_{t-1}).
+    pub excluded: Vec<usize>,
+    /// Per frame: p_t, r_t (None on the first frame) and the predicted (normalized) action.
+    pub p: Vec<f32>,
+    pub r: Vec<Option<f32>>,
+    pub action: Vec<[f32; 10]>,
+    /// The positional index each kept frame ran at.
+    pub position: Vec<usize>,
+}
+
+impl PolicyPredictor {
+    pub fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<PolicyPredictor> {
+        if cfg.net != Net::Policy {
+            candle_core::bail!("config is for net {:?}, not policy", cfg.net);
+        }
+        cfg.validate().map_err(candle_core::Error::msg)?;
+        let c_last = *cfg.conv_channels.last().unwrap_or(&0);
+        let d = cfg.d_model;
+        Ok(PolicyPredictor {
+            cfg: cfg.clone(),
+            fovea: FovealEncoder::new(&cfg.conv_stack(), vb.pp("fovea"))?,
+            embed: Linear::new(2 * c_last + 2 + 10, d, vb.pp("embed"))?,
+            temporal: Temporal::new(cfg, vb.pp("temporal"))?,
+            head: Mlp3::new(d, cfg.mdn_hidden, 10, vb.pp("head"))?,
+            transition: Mlp3::new(d, cfg.mdn_hidden, 1, vb.pp("transition"))?,
+        })
+    }
+
+    pub fn config(&self) -> &ModelConfig {
+        &self.cfg
+    }
+
+    /// e_t for `crops` [B, L, 2, 3, S, S], `gaze` [B, L, 2], `state` [B, L, 10].
+    fn embedding(&self, crops: &Tensor, gaze: &Tensor, state: &Tensor) -> Result<Tensor> {
+        let dims = crops.dims();
+        let (b, l) = (dims[0], dims[1]);
+        let s = self.cfg.image_size;
+        let f = self.fovea.forward(&crops.reshape((b * l * 2, 3, s, s))?)?;
+        let c = f.dim(1)?;
+        let f = f.reshape((b, l, 2 * c))?;
+        self.embed
+            .forward(&Tensor::cat(&[&f, gaze, state], D::Minus1)?)
+    }
+
+    pub fn forward(
+        &self,
+        crops: &Tensor,
+        gaze: &Tensor,
+        state: &Tensor,
+        pe_base: f64,
+        dropout: &mut Option<Dropout<'_>>,
+    ) -> Result<PolicyOutput> {
+        let e = self.embedding(crops, gaze, state)?;
+        let (_, l, _) = e.dims3()?;
+        let transition = self.transition.forward(&e)?.squeeze(D::Minus1)?;
+        let mut x = e;
+        if self.temporal.is_sequential() {
+            let positions: Vec<usize> = (0..l).collect();
+            x = x.broadcast_add(&positional_encoding(
+                &positions,
+                self.cfg.d_model,
+                pe_base,
+                x.device(),
+            )?)?;
+        }
+        let x = maybe_dropout(&x, dropout)?;
+        let out = self.temporal.forward(&x, dropout)?;
+        Ok(PolicyOutput {
+            action: self.head.forward(&out.hidden)?,
+            transition,
+            hidden: out.hidden,
+            attention: out.attention,
+        })
+    }
+
+    /// MSE(a) over steps where `action_mask` [B, L] is 1, plus MSE(p_t, r_{t+1}) with r
+    /// detached, over steps t where both t and t+1 are real (`step_mask` [B, L-1]).
+    pub fn loss(
+        &self,
+        out: &PolicyOutput,
+        action_target: &Tensor,
+        action_mask: &Tensor,
+        step_mask: &Tensor,
+    ) -> Result<(Tensor, Tensor)> {
+        let n_a = action_mask.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;
+        let se = (&out.action - action_target)?.sqr()?.mean(D::Minus1)?;
+        let action_loss = ((se * action_mask)?.sum_all()? / n_a)?;
+        let l = out.hidden.dim(1)?;
+        if l < 2 {
+            let zero = action_loss.zeros_like()?;
+            return Ok((action_loss, zero));
+        }
+        let d = out.hidden.detach();
+        let r_next = mean_abs_diff(&d.narrow(1, 1, l - 1)?, &d.narrow(1, 0, l - 1)?)?;
+        let p = out.transition.narrow(1, 0, l - 1)?;
+        let n_s = step_mask.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;
+        let trans_loss = (((p - r_next)?.sqr()? * step_mask)?.sum_all()? / n_s)?;
+        Ok((action_loss, trans_loss))
+    }
+
+    /// The paper's Algorithm 1 over one recorded episode (`crops` [L, 2, 3, S, S], `gaze`
+    /// [L, 2], `state` [L, 10]): steps run one at a time with the incremental state; after step
+    /// t, if r_t < C p_{t-1}, the step is deleted (the state is rolled back and the position
+    /// does not advance).
+    pub fn execute(&self, crops: &Tensor, gaze: &Tensor, state: &Tensor) -> Result<ExecutionTrace> {
+        let l = crops.dim(0)?;
+        let c = self.cfg.transition_threshold as f32;
+        let e_all = self.embedding(
+            &crops.unsqueeze(0)?,
+            &gaze.unsqueeze(0)?,
+            &state.unsqueeze(0)?,
+        )?;
+        let e_all = e_all.squeeze(0)?; // [L, d]
+        let mut st: TemporalState = self.temporal.start(1, &e_all)?;
+        let mut trace = ExecutionTrace {
+            excluded: Vec::new(),
+            p: Vec::with_capacity(l),
+            r: Vec::with_capacity(l),
+            action: Vec::with_capacity(l),
+            position: Vec::with_capacity(l),
+        };
+        let mut position = 0usize;
+        let mut prev: Option<(Tensor, f32)> = None; // (d of the last kept step, its p)
+        for t in 0..l {
+            let e_t = e_all.narrow(0, t, 1)?;
+            let p_t = self
+                .transition
+                .forward(&e_t)?
+                .flatten_all()?
+                .to_vec1::<f32>()?[0];
+            let mut x = e_t.clone();
+            if self.temporal.is_sequential() {
+                x = x.broadcast_add(&positional_encoding(
+                    &[position],
+                    self.cfg.d_model,
+                    self.cfg.pe_base,
+                    x.device(),
+                )?)?;
+            }
+            let saved = st.clone();
+            let (d_t, _) = self.temporal.step(&x, &mut st)?;
+            let a: Vec<f32> = self.head.forward(&d_t)?.flatten_all()?.to_vec1()?;
+            let r_t = match &prev {
+                Some((d_prev, _)) => Some(
+                    mean_abs_diff(&d_t, d_prev)?
+                        .flatten_all()?
+                        .to_vec1::<f32>()?[0],
+                ),
+                None => None,
+            };
+            let exclude = matches!((&prev, r_t), (Some((_, p_prev)), Some(r)) if r < c * p_prev);
+            let mut action = [0f32; 10];
+            for (o, v) in action.iter_mut().zip(&a) {
+                *o = *v;
+            }
+            trace.p.push(p_t);
+            trace.r.push(r_t);
+            trace.action.push(action);
+            trace.position.push(position);
+            if exclude {
+                st = saved;
+                trace.excluded.push(t);
+            } else {
+                prev = Some((d_t, p_t));
+                position += 1;
+            }
+        }
+        Ok(trace)
+    }
+}
