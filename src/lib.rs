@@ -10,6 +10,7 @@ pub mod clock;
 pub mod dataset;
 pub mod episode;
 pub mod error;
+pub mod eval;
 pub mod export;
 pub mod fsutil;
 pub mod geometry;
@@ -26,6 +27,7 @@ pub mod split;
 pub mod stats;
 pub mod sync;
 pub mod synth;
+pub mod train;
 pub mod writers;
 
 pub use error::{Error, Result};

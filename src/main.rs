@@ -122,6 +122,66 @@ enum Command {
         #[arg(long, default_value_t = 100)]
         data_file_size_mb: u64,
     },
+    /// Train a gaze or policy predictor (candle, CPU) on a dataset or training shards.
+    #[command(
+        after_help = "Examples:\n  gazeline train /tmp/ds --net gaze --arch transformer --out /tmp/models/gaze_transformer\n  gazeline train /tmp/shards --net policy --arch transformer --epochs 20 --out /tmp/models/policy\n  gazeline train /tmp/ds --arch lstm --out /tmp/models/gaze_lstm --resume   # continue after a stop"
+    )]
+    Train {
+        /// A dataset folder (`gazeline ingest`) or training shards (`gazeline export --format shards`).
+        input: PathBuf,
+        #[arg(long, value_enum, default_value = "gaze")]
+        net: gazeline::model::Net,
+        #[arg(long, value_enum, default_value = "transformer")]
+        arch: gazeline::model::Arch,
+        /// Model folder to write (model.safetensors, config.json, metrics.json, checkpoint/).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 30)]
+        epochs: usize,
+        /// Episodes per minibatch.
+        #[arg(long, default_value_t = 8)]
+        batch_size: usize,
+        #[arg(long, default_value_t = 1e-3)]
+        lr: f64,
+        #[arg(long, default_value_t = 1e-4)]
+        weight_decay: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Stop after this many optimizer steps (smoke runs).
+        #[arg(long)]
+        max_steps: Option<usize>,
+        /// Continue from OUT/checkpoint when it exists.
+        #[arg(long)]
+        resume: bool,
+        /// Width of the embedding and temporal block (default 64).
+        #[arg(long)]
+        d_model: Option<usize>,
+        /// Transformer encoder layers (default 2).
+        #[arg(long)]
+        layers: Option<usize>,
+        /// Attention heads (default 4).
+        #[arg(long)]
+        heads: Option<usize>,
+        /// Dropout (default 0.1).
+        #[arg(long)]
+        dropout: Option<f64>,
+    },
+    /// Table I: successful-gaze rate and pixel distance of gaze models on a dataset split.
+    #[command(
+        after_help = "Example:\n  gazeline evaluate /tmp/ds --model sample_logs/models/gaze_transformer --model sample_logs/models/gaze_lstm --split val"
+    )]
+    Evaluate {
+        dataset: PathBuf,
+        /// A gaze model folder; repeat to compare models.
+        #[arg(long, required = true)]
+        model: Vec<PathBuf>,
+        /// train | val | all
+        #[arg(long, default_value = "val")]
+        split: String,
+        /// Print JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -271,5 +331,66 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             print!("{}", gazeline::export::render_summary(&summary));
             Ok(ExitCode::SUCCESS)
         }
+        Command::Train {
+            input,
+            net,
+            arch,
+            out,
+            epochs,
+            batch_size,
+            lr,
+            weight_decay,
+            seed,
+            max_steps,
+            resume,
+            d_model,
+            layers,
+            heads,
+            dropout,
+        } => {
+            let mut opts = gazeline::train::TrainOptions::new(net, arch);
+            let m = &mut opts.model;
+            m.d_model = d_model.unwrap_or(m.d_model);
+            m.n_layers = layers.unwrap_or(m.n_layers);
+            m.n_heads = heads.unwrap_or(m.n_heads);
+            m.dropout = dropout.unwrap_or(m.dropout);
+            opts.epochs = epochs;
+            opts.batch_size = batch_size;
+            opts.learning_rate = lr;
+            opts.weight_decay = weight_decay;
+            opts.seed = seed;
+            opts.max_steps = max_steps;
+            opts.resume = resume;
+            opts.show_progress = progress;
+            opts.command = command_line();
+            let summary = gazeline::train::train(&input, &out, &opts)
+                .with_context(|| format!("training on {}", input.display()))?;
+            print!("{}", gazeline::train::render_summary(&summary));
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Evaluate {
+            dataset,
+            model,
+            split,
+            json,
+        } => {
+            let split = gazeline::eval::SplitFilter::parse(&split)?;
+            let table = gazeline::eval::evaluate_models(&dataset, &model, split)
+                .with_context(|| format!("evaluating on {}", dataset.display()))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&table)?);
+            } else {
+                print!("{}", gazeline::eval::render_table(&table));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
     }
+}
+
+/// The command line as typed, for provenance (`training.command` in config.json).
+fn command_line() -> String {
+    let args: Vec<String> = std::env::args().collect();
+    let mut parts = vec!["gazeline".to_string()];
+    parts.extend(args.into_iter().skip(1));
+    parts.join(" ")
 }

@@ -33,6 +33,9 @@ use candle_core::{
 };
 use rayon::prelude::*;
 
+/// The batch is cut into at most this many chunks for the weight-gradient sums.
+const DW_CHUNKS: usize = 16;
+
 /// Geometry of one 3x3 / padding-1 convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Geom {
@@ -501,19 +504,33 @@ fn conv_backward(
         a.db.iter_mut().zip(&b.db).for_each(|(x, y)| *x += y);
         a
     };
-    let acc = if need_dx {
-        dx.par_chunks_mut(g.in_img())
+    // Fixed chunks reduced in chunk order: the float sums of dW and db do not depend on how
+    // rayon schedules the work, so training is bit-reproducible (a fold/reduce_with is not).
+    let chunk = g.n.div_ceil(DW_CHUNKS).max(1);
+    let accs: Vec<BwdAcc> = if need_dx {
+        dx.par_chunks_mut(g.in_img() * chunk)
             .enumerate()
-            .with_min_len(1)
-            .fold(new_acc, |acc, (i, dxi)| step(acc, i, Some(dxi)))
-            .reduce_with(reduce)
+            .map(|(c, dxc)| {
+                let mut acc = new_acc();
+                for (j, dxi) in dxc.chunks_mut(g.in_img()).enumerate() {
+                    acc = step(acc, c * chunk + j, Some(dxi));
+                }
+                acc
+            })
+            .collect()
     } else {
-        (0..g.n)
+        (0..g.n.div_ceil(chunk))
             .into_par_iter()
-            .with_min_len(1)
-            .fold(new_acc, |acc, i| step(acc, i, None))
-            .reduce_with(reduce)
+            .map(|c| {
+                let mut acc = new_acc();
+                for i in c * chunk..((c + 1) * chunk).min(g.n) {
+                    acc = step(acc, i, None);
+                }
+                acc
+            })
+            .collect()
     };
+    let acc = accs.into_iter().reduce(reduce);
     let (dw, db) = match acc {
         Some(a) => (a.dw, a.db),
         None => (vec![0f32; c_out * k], vec![0f32; c_out]),
