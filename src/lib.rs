@@ -5,9 +5,11 @@
 //! it; [`writers`] put it on disk as MCAP and Parquet; [`dataset`] keeps the manifest;
 //! [`ingest`] runs the whole chain over many sessions; [`synth`] makes sessions to test on.
 
+pub mod analysis;
 pub mod cdr;
 pub mod clock;
 pub mod dataset;
+pub mod demo;
 pub mod episode;
 pub mod error;
 pub mod eval;

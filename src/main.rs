@@ -166,6 +166,50 @@ enum Command {
         #[arg(long)]
         dropout: Option<f64>,
     },
+    /// Run gaze models over episodes: attention maps, gaze metrics, a Rerun recording, figures.
+    #[command(
+        after_help = "Examples:\n  gazeline analyze /tmp/ds --model sample_logs/models/gaze_transformer --baseline sample_logs/models/gaze_lstm --baseline sample_logs/models/gaze_nonseq --rrd /tmp/analysis.rrd --figures /tmp/figures --report /tmp/report.json\n  rerun /tmp/analysis.rrd\n  gazeline analyze /tmp/ds --model M --episodes replace_s7_0001 --connect rerun+http://127.0.0.1:9876/proxy"
+    )]
+    Analyze {
+        dataset: PathBuf,
+        /// The gaze model whose attention is analyzed (a Transformer for M and S).
+        #[arg(long)]
+        model: PathBuf,
+        /// A baseline gaze model to compare (repeatable).
+        #[arg(long)]
+        baseline: Vec<PathBuf>,
+        /// train | val | all
+        #[arg(long, default_value = "val")]
+        split: String,
+        /// Comma-separated episode ids (instead of a split).
+        #[arg(long, value_delimiter = ',')]
+        episodes: Option<Vec<String>>,
+        /// Write the Rerun recording here (open with `rerun OUT.rrd`).
+        #[arg(long)]
+        rrd: Option<PathBuf>,
+        /// Stream to a running Rerun viewer instead (e.g. rerun+http://127.0.0.1:9876/proxy).
+        #[arg(long)]
+        connect: Option<String>,
+        /// Write PNG figures into this folder.
+        #[arg(long)]
+        figures: Option<PathBuf>,
+        /// Write every figure's numbers as JSON.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Encoder layer whose attention is analyzed (default: the last).
+        #[arg(long)]
+        layer: Option<usize>,
+    },
+    /// The whole flow on sample_logs/ with the shipped models: ingest, split, segment, export, analyze.
+    #[command(after_help = "Example:\n  cargo run --release -- demo --out out/demo")]
+    Demo {
+        /// Where every output goes.
+        #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+        /// The sessions and models (sample_logs/ of the repository by default).
+        #[arg(long, default_value = "sample_logs")]
+        sample_logs: PathBuf,
+    },
     /// Table I: successful-gaze rate and pixel distance of gaze models on a dataset split.
     #[command(
         after_help = "Example:\n  gazeline evaluate /tmp/ds --model sample_logs/models/gaze_transformer --model sample_logs/models/gaze_lstm --split val"
@@ -366,6 +410,44 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let summary = gazeline::train::train(&input, &out, &opts)
                 .with_context(|| format!("training on {}", input.display()))?;
             print!("{}", gazeline::train::render_summary(&summary));
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Analyze {
+            dataset,
+            model,
+            baseline,
+            split,
+            episodes,
+            rrd,
+            connect,
+            figures,
+            report,
+            layer,
+        } => {
+            if rrd.is_none() && connect.is_none() && figures.is_none() && report.is_none() {
+                tracing::info!("no --rrd, --connect, --figures or --report: printing the table only");
+            }
+            let opts = gazeline::analysis::AnalyzeOptions {
+                model,
+                baselines: baseline,
+                split: gazeline::eval::SplitFilter::parse(&split)?,
+                episodes,
+                rrd,
+                connect,
+                figures,
+                report,
+                layer,
+                show_progress: progress,
+            };
+            let report = gazeline::analysis::run(&dataset, &opts)
+                .with_context(|| format!("analyzing {}", dataset.display()))?;
+            print!("{}", gazeline::analysis::render_table(&report));
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Demo { out, sample_logs } => {
+            let summary = gazeline::demo::run(&sample_logs, &out, progress)
+                .with_context(|| format!("running the demo into {}", out.display()))?;
+            print!("{summary}");
             Ok(ExitCode::SUCCESS)
         }
         Command::Evaluate {

@@ -21,7 +21,10 @@ fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
         for e in std::fs::read_dir(&d).unwrap() {
             let p = e.unwrap().path();
             if p.is_dir() {
-                stack.push(p);
+                // The shipped models are trained, not generated (see sample_logs/models/README.md).
+                if p.file_name().is_some_and(|n| n != "models") || d != dir {
+                    stack.push(p);
+                }
             } else if p.file_name().is_some_and(|n| n != "README.md") {
                 out.insert(
                     p.strip_prefix(dir).unwrap().to_path_buf(),

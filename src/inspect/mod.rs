@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
+pub mod artifacts;
 pub mod export;
 pub mod outputs;
 
@@ -48,6 +49,10 @@ pub enum InspectReport {
     Dataset(outputs::DatasetInspect),
     /// An export folder: training shards or a LeRobot dataset.
     Export(export::ExportInspect),
+    /// A model folder written by `gazeline train`.
+    Model(artifacts::ModelInspect),
+    /// A Rerun recording written by `gazeline analyze`.
+    Rrd(artifacts::RrdInspect),
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -200,6 +205,12 @@ pub struct ImageInspect {
 
 /// Inspect a session folder, its `session.toml`, or any single device file.
 pub fn inspect(path: &Path) -> Result<InspectReport> {
+    if path.is_dir() && artifacts::is_model_dir(path) {
+        return Ok(InspectReport::Model(artifacts::inspect_model(path)?));
+    }
+    if path.is_file() && path.extension().is_some_and(|e| e == "rrd") {
+        return Ok(InspectReport::Rrd(artifacts::inspect_rrd(path)?));
+    }
     let format = readers::detect(path)?;
     let id = ClockMap::IDENTITY;
     match &format {
@@ -615,6 +626,8 @@ impl fmt::Display for InspectReport {
                 write_problems(f, &problems)
             }
             InspectReport::Mcap(m) => m.fmt(f),
+            InspectReport::Model(m) => m.fmt(f),
+            InspectReport::Rrd(r) => r.fmt(f),
             InspectReport::Dataset(d) => d.fmt(f),
             InspectReport::Export(e) => e.fmt(f),
             InspectReport::Image(i) => writeln!(

@@ -41,6 +41,8 @@ pub struct TrainEpisode {
     pub action_is_pad: Vec<bool>,
     pub subtask_index: Vec<Option<u8>>,
     pub subtask_names: Vec<String>,
+    /// Per frame, left then right: the stored JPEG/PNG bytes; empty unless asked for.
+    pub encoded: Vec<[Vec<u8>; 2]>,
     /// Scene facts from the session's annotations (plates), when the dataset has them.
     pub scene: Option<SceneFacts>,
     /// The Parquet file's sha256 (provenance of a trained model).
@@ -65,9 +67,12 @@ impl TrainEpisode {
 }
 
 /// What to load besides the global images.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LoadOptions {
+    /// Make the foveated crops (the policy's input).
     pub fovea: bool,
+    /// Keep the stored JPEG/PNG bytes (the analysis logs and draws them).
+    pub encoded: bool,
 }
 
 /// The input folder's kind.
@@ -182,6 +187,11 @@ pub fn load_dataset(
                 frame_size: [w, h],
                 global,
                 fovea: if opts.fovea { fovea } else { Vec::new() },
+                encoded: if opts.encoded {
+                    frames.iter().map(|f| [f.image_left.clone(), f.image_right.clone()]).collect()
+                } else {
+                    Vec::new()
+                },
                 gaze_px: frames.iter().map(|f| f.gaze_left_px).collect(),
                 state: frames.iter().map(|f| f.state).collect(),
                 action: frames.iter().map(|f| f.action).collect(),
@@ -335,6 +345,7 @@ fn read_shard(
                     frame_size,
                     global: Vec::new(),
                     fovea: Vec::new(),
+                    encoded: Vec::new(),
                     gaze_px: Vec::new(),
                     state: Vec::new(),
                     action: Vec::new(),
@@ -382,6 +393,9 @@ fn read_shard(
                     crops[eye] = crop(&img, gaze_px);
                 }
                 ep.fovea.push(crops);
+            }
+            if opts.encoded {
+                ep.encoded.push([il.value(row).to_vec(), ir.value(row).to_vec()]);
             }
         }
     }

@@ -203,6 +203,7 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
         &source,
         LoadOptions {
             fovea: net == Net::Policy,
+            encoded: false,
         },
     )?;
     let (train_eps, val_eps): (Vec<&TrainEpisode>, Vec<&TrainEpisode>) = episodes

@@ -1,0 +1,92 @@
+//! `gazeline demo`: the whole flow on the shipped `sample_logs/` with the shipped models, as a
+//! new user would run it by hand: ingest, split, segment, export (shards and LeRobot v3),
+//! analyze with the Transformer and the two baselines; then where each output is and how to
+//! open it.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use crate::analysis::{self, AnalyzeOptions};
+use crate::error::{Error, Result};
+use crate::eval::SplitFilter;
+use crate::export::{self, ExportFormat, ExportOptions};
+use crate::ingest::{self, IngestOptions};
+
+/// The shipped models, under `sample_logs/models/`.
+pub const MODEL: &str = "gaze_transformer";
+pub const BASELINES: [&str; 2] = ["gaze_lstm", "gaze_nonseq"];
+
+/// With three sample sessions the usual 10 % rounds to no validation episode; the demo
+/// splits one of three off so the split step shows.
+pub const DEMO_VAL_FRACTION: f64 = 1.0 / 3.0;
+
+pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
+    let models = sample_logs.join("models");
+    for m in std::iter::once(MODEL).chain(BASELINES) {
+        if !models.join(m).join(crate::model::config::CONFIG_FILE).is_file() {
+            return Err(Error::invalid(
+                models.join(m),
+                "shipped model missing; run the demo from the repository root or pass --sample-logs",
+            ));
+        }
+    }
+    let mut s = String::new();
+    let dataset = out.join("dataset");
+    let ingest_opts = IngestOptions {
+        progress,
+        ..IngestOptions::default()
+    };
+    let summary = ingest::run(&[sample_logs.to_path_buf()], &dataset, &ingest_opts)?;
+    if !summary.failures.is_empty() {
+        return Err(Error::invalid(sample_logs, format!("{} session(s) failed to ingest", summary.failures.len())));
+    }
+    s.push_str(&ingest::render_summary(&summary));
+    let sides = crate::split::run(&dataset, DEMO_VAL_FRACTION, 0, Some(crate::split::STRATUM_GREEN_PLATE))?;
+    let n_val = sides.values().filter(|v| **v == crate::split::Side::Val).count();
+    let _ = writeln!(s, "split    {} train, {n_val} val (1/3 for the demo, stratified by green_plate)", sides.len() - n_val);
+    let seg = crate::segment::run_with_progress(&dataset, None, None, progress)?;
+    s.push_str(&crate::segment::render_summary(&seg));
+
+    let shards = out.join("shards");
+    let lerobot = out.join("lerobot_v3");
+    for (format, dir) in [(ExportFormat::Shards, &shards), (ExportFormat::LerobotV3, &lerobot)] {
+        let opts = ExportOptions {
+            progress,
+            ..ExportOptions::new(format)
+        };
+        let e = export::run(&dataset, dir, &opts)?;
+        s.push_str(&export::render_summary(&e));
+    }
+
+    let rrd = out.join("analysis.rrd");
+    let figures = out.join("figures");
+    let report_path = out.join("report.json");
+    let opts = AnalyzeOptions {
+        model: models.join(MODEL),
+        baselines: BASELINES.iter().map(|b| models.join(b)).collect(),
+        // The models were trained on other synthetic sessions: every sample episode is unseen.
+        split: SplitFilter::All,
+        episodes: None,
+        rrd: Some(rrd.clone()),
+        connect: None,
+        figures: Some(figures.clone()),
+        report: Some(report_path.clone()),
+        layer: None,
+        show_progress: progress,
+    };
+    let report = analysis::run(&dataset, &opts)?;
+    s.push('\n');
+    s.push_str(&analysis::render_table(&report));
+    let _ = write!(
+        s,
+        "\nOpen the outputs:\n  rerun {}                      # attention, gaze and subtasks per episode (Rerun 0.36 viewer)\n  {}/episodes/*.mcap            # Foxglove: open the file; ROS 2: ros2 bag info\n  {}/episodes/*.parquet         # pandas.read_parquet / duckdb\n  {}                            # training shards (manifest.json, train/, val/)\n  {}                            # LeRobotDataset(repo_id, root=...)\n  {}/                           # PNG figures\n  {}                            # every number above as JSON\n",
+        rrd.display(),
+        dataset.display(),
+        dataset.display(),
+        shards.display(),
+        lerobot.display(),
+        figures.display(),
+        report_path.display()
+    );
+    Ok(s)
+}

@@ -1,0 +1,171 @@
+//! `gazeline analyze` end to end on the sample sessions: the `.rrd` read back with rerun's own
+//! decoder has the entities, blueprint and per-episode counts the analysis promises; the PNGs
+//! decode with the expected sizes; the report's attention is causal. And `gazeline demo` runs.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use gazeline::analysis::{self, AnalyzeOptions};
+use gazeline::eval::SplitFilter;
+use gazeline::ingest::{self, IngestOptions};
+use gazeline::inspect::artifacts::inspect_rrd;
+use gazeline::model::{Arch, Net};
+use gazeline::train::{train, TrainOptions};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
+}
+
+fn tiny(arch: Arch) -> TrainOptions {
+    let mut o = TrainOptions::new(Net::Gaze, arch);
+    let m = &mut o.model;
+    m.conv_channels = vec![8, 8, 8, 8, 16];
+    m.conv_strides = vec![2, 2, 1, 1, 1];
+    m.d_model = 16;
+    m.n_heads = 2;
+    m.n_layers = 2;
+    m.ff_dim = 32;
+    m.mdn_hidden = 32;
+    o.batch_size = 3;
+    o.epochs = 2;
+    o.seed = 3;
+    o
+}
+
+#[test]
+fn analyze_writes_a_recording_figures_and_a_report() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("ds");
+    ingest::run(&[root().join("sample_logs")], &ds, &IngestOptions::default()).unwrap();
+    let model = tmp.path().join("tf");
+    let baseline = tmp.path().join("lstm");
+    train(&ds, &model, &tiny(Arch::Transformer)).unwrap();
+    train(&ds, &baseline, &tiny(Arch::Lstm)).unwrap();
+
+    let rrd = tmp.path().join("out/analysis.rrd");
+    let figures = tmp.path().join("out/figures");
+    let report_path = tmp.path().join("out/report.json");
+    let opts = AnalyzeOptions {
+        model: model.clone(),
+        baselines: vec![baseline.clone()],
+        split: SplitFilter::All,
+        episodes: None,
+        rrd: Some(rrd.clone()),
+        connect: None,
+        figures: Some(figures.clone()),
+        report: Some(report_path.clone()),
+        layer: None,
+        show_progress: false,
+    };
+    let report = analysis::run(&ds, &opts).unwrap();
+    assert_eq!(report.episodes.len(), 3);
+    assert_eq!(report.attention_layer, Some(1));
+    assert_eq!(report.table_i.len(), 2);
+    assert_eq!(report.table_i[0].name, "transformer");
+    assert_eq!(report.table_i[1].name, "lstm");
+    // The sanity check on the human gaze holds on the sample sessions.
+    assert_eq!(report.table_i[0].metrics.human_success_rate, Some(1.0));
+    assert_eq!(report.table_i[0].metrics.success_episodes, 3);
+    for ep in &report.episodes {
+        // Causal attention: no step attends to a later one.
+        assert_eq!(ep.most_attended.len(), ep.frames);
+        assert!(ep.most_attended.iter().enumerate().all(|(i, &j)| j <= i), "{}", ep.id);
+        let s = ep.subtask_attention.as_ref().expect("segmented episode");
+        assert_eq!(s.len(), 4);
+        // Above the diagonal the segments only see zeros (a target cannot see a later source).
+        for t in 0..4 {
+            for j in t + 1..4 {
+                assert_eq!(s[t][j], Some(0.0), "{} S[{t}][{j}]", ep.id);
+            }
+            assert!(s[t][t].unwrap() > 0.0);
+        }
+    }
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
+    assert_eq!(json["format"], "gazeline-analysis/1");
+    assert_eq!(json["episodes"].as_array().unwrap().len(), 3);
+
+    // The recording, read back with rerun's decoder.
+    let info = inspect_rrd(&rrd).unwrap();
+    assert!(!info.has_log_time, "the recording carries a wall-clock log_time");
+    assert_eq!(info.recordings.len(), 3);
+    assert!(info.blueprints >= 1);
+    let eps = gazeline::dataset::load_episode_entries(&ds).unwrap();
+    for (rec, ep) in info.recordings.iter().zip(&report.episodes) {
+        assert_eq!(rec.application_id, "gazeline_analysis");
+        assert_eq!(rec.recording_id, ep.id);
+        assert!(rec.blueprint);
+        let n = ep.frames as u64;
+        assert_eq!(rec.frames, n);
+        let rows = |e: &str| rec.entities.get(e).copied().unwrap_or_else(|| panic!("{}: no entity {e}; has {:?}", ep.id, rec.entities.keys()));
+        for e in [
+            "/camera/left",
+            "/camera/right",
+            "/camera/left/gaze/human",
+            "/camera/left/gaze/model",
+            "/camera/left/gaze/baseline/lstm",
+            "/camera/left/gaze/mixture",
+            "/attention/row",
+            "/attention/source",
+            "/attention/source_info",
+            "/subtask",
+        ] {
+            assert_eq!(rows(e), n, "{} {e}", ep.id);
+        }
+        for e in ["/attention/map", "/attention/subtask", "/summary/subtask_attention", "/summary/table_i"] {
+            assert!(rows(e) >= 1, "{} {e}", ep.id);
+        }
+        let entry = eps.iter().find(|e| e.id == ep.id).unwrap();
+        assert_eq!(entry.frames as u64, n);
+        let err_rows = rows("/metrics/gaze_error/transformer");
+        assert!(err_rows > n / 2 && err_rows <= n + 1, "{err_rows} of {n}");
+    }
+
+    // Figures decode, with the sizes their layout gives.
+    let png = |name: &str| image::open(figures.join(name)).unwrap_or_else(|e| panic!("{name}: {e}")).to_rgb8();
+    let s = png("subtask_attention.png");
+    assert_eq!(s.dimensions(), (14 + 4 * 96, 14 + 4 * 96));
+    for ep in &report.episodes {
+        let m = png(&format!("{}_attention_map.png", ep.id));
+        let side = 10 + 4 * ep.frames as u32;
+        assert_eq!(m.dimensions(), (side, side));
+        let strip = png(&format!("{}_gaze_strip.png", ep.id));
+        assert_eq!(strip.height(), 256);
+        let n = (strip.width() + 4) / 260;
+        assert!((4..=5).contains(&n), "{} frames in the strip", n);
+        assert_eq!(strip.width(), n * 256 + (n - 1) * 4);
+        let pairs = png(&format!("{}_attended_pairs.png", ep.id));
+        assert_eq!(pairs.width(), 2 * 256 + 6);
+        assert_eq!(pairs.height(), n * (256 + 8 + 6));
+    }
+
+    // inspect reads the recording and the model folders.
+    let bin = env!("CARGO_BIN_EXE_gazeline");
+    let out = Command::new(bin).args(["inspect"]).arg(&rrd).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("3 recording(s)") && text.contains("log_time absent"), "{text}");
+    let out = Command::new(bin).args(["inspect"]).arg(&model).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}");
+    assert!(text.contains("net gaze, arch transformer"), "{text}");
+    assert!(text.contains("3 train / 0 val episodes"), "{text}");
+}
+
+#[test]
+fn shipped_models_load_and_record_how_they_were_made() {
+    let models = root().join("sample_logs/models");
+    for (name, net, arch) in [
+        ("gaze_transformer", "gaze", "transformer"),
+        ("gaze_lstm", "gaze", "lstm"),
+        ("gaze_nonseq", "gaze", "nonseq"),
+        ("policy_transformer", "policy", "transformer"),
+    ] {
+        let dir = models.join(name);
+        let m = gazeline::inspect::artifacts::inspect_model(&dir).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!((m.net.as_str(), m.arch.as_str()), (net, arch));
+        let t = m.training.expect("training record");
+        assert!(t.command.starts_with("gazeline train "), "{}", t.command);
+        assert_eq!(t.train_episodes + t.val_episodes, 200);
+        assert!(m.weights_bytes < 3_000_000, "{name}: {} bytes", m.weights_bytes);
+    }
+}
