@@ -258,7 +258,7 @@ fn minimal_session_fixture() {
 fn rtde_file_alone() {
     let s = stream_report(&fixture("rtde_crcrlf.csv"));
     assert_eq!(s.stream, StreamKind::Robot);
-    assert_eq!(s.format, DetectedFormat::RtdeCsv);
+    assert_eq!(s.format, DetectedFormat::RtdeCsv { timestamp: true });
     assert_eq!((s.samples, s.records), (4, 4));
     let r = s.rate.unwrap();
     assert!(close(r.rate_hz, 125.0, 1e-6));

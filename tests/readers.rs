@@ -739,11 +739,39 @@ fn detect_by_content() {
     );
     assert_eq!(
         detect(&f("rtde_crcrlf.csv")).unwrap(),
-        DetectedFormat::RtdeCsv
+        DetectedFormat::RtdeCsv { timestamp: true }
     );
     assert_eq!(
         detect(&f("rtde_comma.csv")).unwrap(),
-        DetectedFormat::RtdeCsv
+        DetectedFormat::RtdeCsv { timestamp: true }
+    );
+    assert_eq!(
+        detect(&f("rtde_no_timestamp.csv")).unwrap(),
+        DetectedFormat::RtdeCsv { timestamp: false }
+    );
+    assert_eq!(
+        detect(&f("ur_rtde_dup_skip.csv")).unwrap(),
+        DetectedFormat::UrRtdeCsv { timestamp: true }
+    );
+    assert_eq!(
+        detect(&f("tobii_pro_pandas_tuples.csv")).unwrap(),
+        DetectedFormat::TobiiProCsv { tuples: true }
+    );
+    assert_eq!(
+        detect(&f("tobii_pro_split_nan.csv")).unwrap(),
+        DetectedFormat::TobiiProCsv { tuples: false }
+    );
+    assert_eq!(
+        detect(&f("pupil_core_bottom_left.csv")).unwrap(),
+        DetectedFormat::PupilCore
+    );
+    assert_eq!(
+        detect(&f("sranipal_semicolon_crlf.csv")).unwrap(),
+        DetectedFormat::SranipalCsv
+    );
+    assert_eq!(
+        detect(&f("plain_gaze_px.csv")).unwrap(),
+        DetectedFormat::PlainGazeCsv
     );
     assert_eq!(
         detect(&f("gripper_comma.csv")).unwrap(),

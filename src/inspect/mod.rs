@@ -15,10 +15,10 @@ pub mod outputs;
 
 use crate::clock::ClockMap;
 use crate::error::Result;
-use crate::readers::{self, camera, gripper_csv, rtde, tobii_g3, DetectedFormat};
+use crate::readers::{self, camera, gaze_csv, gripper_csv, rtde, tobii_g3, DetectedFormat};
 use crate::session::{
-    CameraStream, DropReason, GazeStream, GripperStream, ImageEncoding, RobotStream, Session,
-    StreamReport,
+    CameraStream, DropReason, FkCheck, GazeStream, GripperStream, ImageEncoding, RobotStream,
+    RobotTime, Session, StreamReport, TcpFrom,
 };
 
 /// An interval longer than this many median intervals is a gap.
@@ -27,6 +27,17 @@ pub const GAP_FACTOR: f64 = 1.5;
 pub const SPAN_TOLERANCE_S: f64 = 0.5;
 /// Gaze validity below this fraction is reported as a problem.
 pub const LOW_VALIDITY: f64 = 0.8;
+
+/// SRanipal directions need intrinsics to become points; a lone file is inspected with a
+/// 90-degree square view (validity and rate do not depend on it).
+const LONE_FILE_INTRINSICS: crate::geometry::Pinhole = crate::geometry::Pinhole {
+    width_px: 1000,
+    height_px: 1000,
+    fx_px: 500.0,
+    fy_px: 500.0,
+    cx_px: 500.0,
+    cy_px: 500.0,
+};
 
 /// What `inspect` found; one variant per kind of input.
 ///
@@ -187,6 +198,11 @@ pub struct RobotColumns {
     pub columns: usize,
     pub has_joints: bool,
     pub has_gripper: bool,
+    /// Where the sample times come from (a `timestamp` column or a given rate).
+    pub time: RobotTime,
+    pub tcp: TcpFrom,
+    /// How well the TCP pose and the joints agree, when the file has both.
+    pub fk_check: Option<FkCheck>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -231,9 +247,44 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
                 false,
             )))
         }
-        DetectedFormat::RtdeCsv => {
-            let stream = rtde::read_rtde(path, &id, None)?;
+        DetectedFormat::RtdeCsv { .. } | DetectedFormat::UrRtdeCsv { .. } => {
+            let opts = rtde::RtdeOptions {
+                allow_row_index_time: true,
+                ..Default::default()
+            };
+            let stream = rtde::read_rtde_with(path, &id, None, &opts)?;
             Ok(InspectReport::Stream(robot_inspect(
+                &stream,
+                format.clone(),
+                false,
+            )))
+        }
+        DetectedFormat::TobiiProCsv { .. }
+        | DetectedFormat::PupilCore
+        | DetectedFormat::SranipalCsv
+        | DetectedFormat::PlainGazeCsv => {
+            let stream = match &format {
+                DetectedFormat::TobiiProCsv { .. } => {
+                    gaze_csv::read_tobii_pro_csv(path, &id, gaze_csv::TOBII_PRO_DEFAULT_TIME)?
+                }
+                DetectedFormat::PupilCore => {
+                    gaze_csv::read_pupil_core(path, &id, gaze_csv::PUPIL_DEFAULT_MIN_CONFIDENCE)?
+                }
+                DetectedFormat::SranipalCsv => gaze_csv::read_sranipal_csv(
+                    path,
+                    &id,
+                    gaze_csv::SRANIPAL_DEFAULT_TIME,
+                    &LONE_FILE_INTRINSICS,
+                )?,
+                _ => gaze_csv::read_plain_csv(
+                    path,
+                    &id,
+                    gaze_csv::PLAIN_DEFAULT_COLUMNS,
+                    Default::default(),
+                    [1, 1],
+                )?,
+            };
+            Ok(InspectReport::Stream(gaze_inspect(
                 &stream,
                 format.clone(),
                 false,
@@ -274,20 +325,23 @@ pub fn inspect_session(session: &Session) -> SessionInspect {
         true,
         true,
     );
-    let gaze = gaze_inspect(
-        &session.gaze,
-        DetectedFormat::TobiiG3 {
+    // The formats as found in the files (session.toml chose the readers).
+    let gaze_format =
+        readers::detect(&session.gaze.report.file).unwrap_or(DetectedFormat::TobiiG3 {
             gzip: is_gzip(&session.gaze.report.file),
-        },
-        true,
-    );
-    let robot = robot_inspect(&session.robot, DetectedFormat::RtdeCsv, true);
+        });
+    let gaze = gaze_inspect(&session.gaze, gaze_format, true);
+    let robot_format =
+        readers::detect(&session.robot.report.file).unwrap_or(DetectedFormat::RtdeCsv {
+            timestamp: session.robot.time == RobotTime::TimestampColumn,
+        });
+    let robot = robot_inspect(&session.robot, robot_format.clone(), true);
     let gripper_format = if session.config.robot.gripper.file.is_some() {
         DetectedFormat::GripperCsv {
             columns: vec![session.config.robot.gripper.column.clone()],
         }
     } else {
-        DetectedFormat::RtdeCsv
+        robot_format
     };
     let gripper = gripper_inspect(&session.gripper, gripper_format, true);
 
@@ -572,6 +626,13 @@ fn robot_inspect(stream: &RobotStream, format: DetectedFormat, in_session: bool)
         lines: stream.samples.iter().map(|r| r.line).collect(),
     };
     let mut s = base_inspect(StreamKind::Robot, format, &stream.report, &t, in_session);
+    if stream.time == RobotTime::RowIndex {
+        // Row numbers are not times: no rate to report, and a session must give one.
+        s.rate = None;
+        s.problems.push(
+            "no timestamp column: the rate is unknown (times shown are row numbers); a session must give robot.rate_hz".into(),
+        );
+    }
     s.robot = Some(RobotColumns {
         columns: stream.columns.len(),
         has_joints: stream
@@ -579,6 +640,9 @@ fn robot_inspect(stream: &RobotStream, format: DetectedFormat, in_session: bool)
             .first()
             .is_some_and(|r| r.joints_rad.is_some()),
         has_gripper: stream.samples.iter().any(|r| r.gripper_raw.is_some()),
+        time: stream.time,
+        tcp: stream.tcp,
+        fk_check: stream.fk_check,
     });
     s
 }
@@ -722,13 +786,33 @@ fn write_stream_table(f: &mut fmt::Formatter<'_>, streams: &[StreamInspect]) -> 
             )?;
         }
         if let Some(r) = &s.robot {
+            let time = match r.time {
+                RobotTime::TimestampColumn => String::new(),
+                RobotTime::FixedRate { rate_hz } => {
+                    format!(", no timestamp: {rate_hz} Hz from robot.rate_hz")
+                }
+                RobotTime::RowIndex => ", no timestamp: rate unknown".to_string(),
+            };
+            let tcp = match r.tcp {
+                TcpFrom::PoseColumns => "",
+                TcpFrom::ForwardKinematics => ", TCP from UR5 forward kinematics",
+            };
             writeln!(
                 f,
-                "  robot columns: {}{}{}",
+                "  robot columns: {}{}{}{time}{tcp}",
                 r.columns,
                 if r.has_joints { ", joints" } else { "" },
                 if r.has_gripper { ", gripper" } else { "" }
             )?;
+            if let Some(c) = r.fk_check {
+                writeln!(
+                    f,
+                    "  TCP pose vs UR5 forward kinematics over {} rows: max {:.3} mm, {:.3} deg",
+                    c.rows,
+                    c.max_position_error_m * 1e3,
+                    c.max_rotation_error_rad.to_degrees()
+                )?;
+            }
         }
         if !s.dropped.is_empty() {
             let reasons: Vec<String> = s

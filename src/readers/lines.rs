@@ -163,28 +163,268 @@ pub(crate) fn text_lines(path: &Path, what: &str) -> Result<LineReader<BufReader
 /// How the fields of a CSV-like line are separated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Delimiter {
+    /// `,` with `"..."` quoting (pandas quotes the `"(x, y)"` tuple cells of a Tobii dump).
     Comma,
+    /// `;` (the SRanipal CSV loggers).
+    Semicolon,
     /// Runs of spaces or tabs (RTDE `record.py` writes one space).
     Whitespace,
 }
 
 impl Delimiter {
-    /// Comma when the header has one, else whitespace.
+    /// `;` when the header has one, else comma when it has one, else whitespace.
     pub fn sniff(header: &str) -> Delimiter {
-        if header.contains(',') {
+        if header.contains(';') {
+            Delimiter::Semicolon
+        } else if header.contains(',') {
             Delimiter::Comma
         } else {
             Delimiter::Whitespace
         }
     }
 
-    /// Split a line into fields (comma fields are trimmed of surrounding spaces).
+    pub fn name(self) -> &'static str {
+        match self {
+            Delimiter::Comma => "comma",
+            Delimiter::Semicolon => "semicolon",
+            Delimiter::Whitespace => "space",
+        }
+    }
+
+    /// Split a line into fields, trimmed of surrounding spaces. A field wholly inside double
+    /// quotes loses its quotes and keeps its delimiters (`""` escapes are left as they are:
+    /// no device format here writes them).
     pub fn split<'a>(self, line: &'a str, out: &mut Vec<&'a str>) {
         out.clear();
-        match self {
-            Delimiter::Comma => out.extend(line.split(',').map(str::trim)),
-            Delimiter::Whitespace => out.extend(line.split_ascii_whitespace()),
+        let sep = match self {
+            Delimiter::Whitespace => {
+                out.extend(line.split_ascii_whitespace());
+                return;
+            }
+            Delimiter::Comma => b',',
+            Delimiter::Semicolon => b';',
+        };
+        if !line.contains('"') {
+            out.extend(line.split(sep as char).map(str::trim));
+            return;
         }
+        let bytes = line.as_bytes();
+        let (mut start, mut quoted) = (0, false);
+        for (i, &b) in bytes.iter().enumerate() {
+            if b == b'"' {
+                quoted = !quoted;
+            } else if b == sep && !quoted {
+                out.push(unquote(&line[start..i]));
+                start = i + 1;
+            }
+        }
+        out.push(unquote(&line[start..]));
+    }
+}
+
+fn unquote(field: &str) -> &str {
+    let f = field.trim();
+    f.strip_prefix('"')
+        .and_then(|f| f.strip_suffix('"'))
+        .unwrap_or(f)
+}
+
+/// The header of a CSV-like file: its line, its column names and the delimiter they use.
+pub(crate) struct CsvHeader {
+    pub path: PathBuf,
+    pub line: u64,
+    pub columns: Vec<String>,
+    pub delim: Delimiter,
+}
+
+impl CsvHeader {
+    pub fn find(&self, name: &str) -> Option<usize> {
+        self.columns.iter().position(|c| c == name)
+    }
+
+    /// The positions of `names`, or an error at the header line naming the missing ones and
+    /// the columns that are there (a file with another delimiter shows up here as one column).
+    pub fn require(&self, names: &[&str], what: &str) -> Result<Vec<usize>> {
+        let missing: Vec<&str> = names
+            .iter()
+            .copied()
+            .filter(|n| self.find(n).is_none())
+            .collect();
+        if !missing.is_empty() {
+            return Err(Error::parse(
+                &self.path,
+                self.line,
+                format!(
+                    "missing column{} {} (expected a {what}); {} columns found ({} separated): {}",
+                    if missing.len() > 1 { "s" } else { "" },
+                    missing.join(", "),
+                    self.columns.len(),
+                    self.delim.name(),
+                    list_columns(&self.columns, 12)
+                ),
+            ));
+        }
+        Ok(names.iter().filter_map(|n| self.find(n)).collect())
+    }
+}
+
+/// A CSV-like text file opened at its first data row.
+pub(crate) struct CsvFile {
+    pub header: CsvHeader,
+    lines: LineReader<BufReader<File>>,
+}
+
+impl CsvFile {
+    /// Open `path` and read its header: the first non-blank line, with the delimiter `delim`
+    /// or, when `None`, the sniffed one. `what` names the format in errors.
+    pub fn open(path: &Path, what: &str, delim: Option<Delimiter>) -> Result<CsvFile> {
+        let mut lines = text_lines(path, what)?;
+        loop {
+            match lines.next_line()? {
+                Next::Line(l) if l.is_blank() => continue,
+                Next::Line(l) => {
+                    let text = l
+                        .text()
+                        .map_err(|_| Error::parse(path, l.no, "header is not UTF-8 text"))?;
+                    let delim = delim.unwrap_or_else(|| Delimiter::sniff(text));
+                    let mut fields = Vec::new();
+                    delim.split(text, &mut fields);
+                    let header = CsvHeader {
+                        path: path.to_path_buf(),
+                        line: l.no,
+                        columns: fields.iter().map(|s| s.to_string()).collect(),
+                        delim,
+                    };
+                    return Ok(CsvFile { header, lines });
+                }
+                Next::Eof | Next::Truncated { .. } => {
+                    return Err(Error::parse(
+                        path,
+                        1,
+                        format!("empty file: expected a {what}, starting with its header line"),
+                    ))
+                }
+            }
+        }
+    }
+
+    /// Call `row(line_no, fields, report)` for every data row that has as many fields as the
+    /// header. Blank lines are skipped; other rows are counted in `report.records`, and the
+    /// ones that are not UTF-8 or have the wrong field count are dropped here (a cut-off last
+    /// line as truncated).
+    pub fn rows(
+        &mut self,
+        report: &mut crate::session::StreamReport,
+        mut row: impl FnMut(u64, &[&str], &mut crate::session::StreamReport),
+    ) -> Result<()> {
+        use crate::session::DropReason;
+        let width = self.header.columns.len();
+        while let Next::Line(line) = self.lines.next_line()? {
+            let mut fields = Vec::with_capacity(width);
+            if line.is_blank() {
+                continue;
+            }
+            report.records += 1;
+            let Ok(text) = line.text() else {
+                report.drop_record(DropReason::Malformed, line.no, "not UTF-8 text");
+                continue;
+            };
+            self.header.delim.split(text, &mut fields);
+            if fields.len() != width {
+                if line.complete {
+                    report.drop_record(
+                        DropReason::Malformed,
+                        line.no,
+                        format!(
+                            "expected {width} {}-separated fields like the header, got {}",
+                            self.header.delim.name(),
+                            fields.len()
+                        ),
+                    );
+                } else {
+                    report.truncated = true;
+                    report.drop_record(
+                        DropReason::Truncated,
+                        line.no,
+                        format!(
+                            "the last line is cut off: {} of {width} fields and no line end",
+                            fields.len()
+                        ),
+                    );
+                }
+                continue;
+            }
+            if !line.complete {
+                // Every recorder read here ends each line; a last line without its end was
+                // cut while being written, so its last field may be short ("12" of "120").
+                report.truncated = true;
+                report.drop_record(
+                    DropReason::Truncated,
+                    line.no,
+                    format!("the last line is cut off: no line end after its {width} fields, the last may be incomplete"),
+                );
+                continue;
+            }
+            row(line.no, &fields, report);
+        }
+        Ok(())
+    }
+}
+
+/// A number field, or a message naming the column and what was there.
+pub(crate) fn number(fields: &[&str], col: usize, name: &str) -> std::result::Result<f64, String> {
+    let raw = fields.get(col).copied().unwrap_or("");
+    parse_f64(raw).ok_or_else(|| format!("column {name}: expected a number, got {raw:?}"))
+}
+
+/// A number field where an empty cell means "no value" (pandas writes NaN as an empty cell,
+/// Pupil writes a missing value as one).
+pub(crate) fn number_or_empty(
+    fields: &[&str],
+    col: usize,
+    name: &str,
+) -> std::result::Result<Option<f64>, String> {
+    match fields.get(col).copied().unwrap_or("").trim() {
+        "" => Ok(None),
+        _ => number(fields, col, name).map(Some),
+    }
+}
+
+/// A Python tuple cell `(x, y)` or `(x, y, z)` as pandas writes it (`nan` allowed).
+pub(crate) fn tuple_cell<const N: usize>(
+    fields: &[&str],
+    col: usize,
+    name: &str,
+) -> std::result::Result<[f64; N], String> {
+    let raw = fields.get(col).copied().unwrap_or("");
+    let bad = || {
+        format!("column {name}: expected a tuple of {N} numbers like \"(0.5, 0.5)\", got {raw:?}")
+    };
+    let inner = raw
+        .trim()
+        .strip_prefix('(')
+        .and_then(|r| r.strip_suffix(')'))
+        .ok_or_else(bad)?;
+    let mut out = [0.0; N];
+    let mut parts = inner.split(',');
+    for slot in out.iter_mut() {
+        *slot = parts.next().and_then(parse_f64).ok_or_else(bad)?;
+    }
+    if parts.next().is_some() {
+        return Err(bad());
+    }
+    Ok(out)
+}
+
+/// A validity cell: `0`/`1`, `True`/`False`, `Valid`/`Invalid` (any case).
+pub(crate) fn flag(fields: &[&str], col: usize, name: &str) -> std::result::Result<bool, String> {
+    let raw = fields.get(col).copied().unwrap_or("");
+    match raw.trim().to_ascii_lowercase().as_str() {
+        "1" | "true" | "valid" | "1.0" => Ok(true),
+        "0" | "false" | "invalid" | "0.0" => Ok(false),
+        _ => Err(format!(
+            "column {name}: expected a validity 0/1 (or true/false), got {raw:?}"
+        )),
     }
 }
 
@@ -238,6 +478,15 @@ mod tests {
         assert_eq!(v, ["1", "2", "3"]);
         Delimiter::Comma.split("1, 2,3", &mut v);
         assert_eq!(v, ["1", "2", "3"]);
+        Delimiter::Comma.split(r#"7,"(nan, nan)",0,,"(0.5, 0.25)""#, &mut v);
+        assert_eq!(v, ["7", "(nan, nan)", "0", "", "(0.5, 0.25)"]);
+        Delimiter::Semicolon.split("a;b;;c", &mut v);
+        assert_eq!(v, ["a", "b", "", "c"]);
+        let f = ["(0.5, nan)", "(1, 2, 3)"];
+        let t: [f64; 2] = tuple_cell(&f, 0, "p").unwrap();
+        assert_eq!(t[0], 0.5);
+        assert!(t[1].is_nan());
+        assert!(tuple_cell::<2>(&f, 1, "p").is_err());
         assert_eq!(parse_f64("1e-05"), Some(1e-5));
         assert_eq!(parse_f64("15327.456000000002"), Some(15327.456000000002));
         assert!(parse_f64("nan").unwrap().is_nan());

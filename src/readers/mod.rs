@@ -6,6 +6,7 @@
 //! `records == kept + dropped_total()` for every stream.
 
 pub mod camera;
+pub mod gaze_csv;
 pub mod gripper_csv;
 pub(crate) mod lines;
 pub mod rtde;
@@ -18,8 +19,10 @@ use flate2::read::MultiGzDecoder;
 use serde::Serialize;
 
 use crate::error::{Error, IoContext, Result};
+use crate::session::config::{GazeConfig, GazeFormat, RobotConfig};
 use crate::session::{
-    Annotations, ImageEncoding, Session, SessionConfig, ANNOTATIONS_FILE, SESSION_FILE,
+    Annotations, GazeStream, ImageEncoding, RobotStream, Session, SessionConfig, ANNOTATIONS_FILE,
+    SESSION_FILE,
 };
 
 pub use camera::{load_image, LoadedImage};
@@ -71,11 +74,8 @@ pub fn load_session(dir: &Path) -> Result<Session> {
         },
         || {
             rayon::join(
-                || tobii_g3::read_gazedata(&dir.join(&gaze_cfg.file), &gaze_cfg.clock),
-                || {
-                    let column_here = grip.file.is_none().then_some(grip.column.as_str());
-                    rtde::read_rtde(&dir.join(&robot_cfg.file), &robot_cfg.clock, column_here)
-                },
+                || read_gaze(&dir, gaze_cfg, &cam.intrinsics),
+                || read_robot(&dir, robot_cfg),
             )
         },
     );
@@ -100,6 +100,65 @@ pub fn load_session(dir: &Path) -> Result<Session> {
     })
 }
 
+/// Read the gaze stream that `cfg` names (its file relative to `dir`). `intrinsics`: the
+/// camera's, for formats whose gaze is a direction (SRanipal) or in pixels (plain CSV).
+pub fn read_gaze(
+    dir: &Path,
+    cfg: &GazeConfig,
+    intrinsics: &crate::geometry::Pinhole,
+) -> Result<GazeStream> {
+    let file = dir.join(&cfg.file);
+    let time = cfg.time_column.as_deref();
+    match cfg.format {
+        GazeFormat::TobiiG3 => tobii_g3::read_gazedata(&file, &cfg.clock),
+        GazeFormat::TobiiProCsv => gaze_csv::read_tobii_pro_csv(
+            &file,
+            &cfg.clock,
+            time.unwrap_or(gaze_csv::TOBII_PRO_DEFAULT_TIME),
+        ),
+        GazeFormat::PupilCore => gaze_csv::read_pupil_core(
+            &file,
+            &cfg.clock,
+            cfg.min_confidence
+                .unwrap_or(gaze_csv::PUPIL_DEFAULT_MIN_CONFIDENCE),
+        ),
+        GazeFormat::SranipalCsv => gaze_csv::read_sranipal_csv(
+            &file,
+            &cfg.clock,
+            time.unwrap_or(gaze_csv::SRANIPAL_DEFAULT_TIME),
+            intrinsics,
+        ),
+        GazeFormat::PlainCsv => {
+            let names = cfg
+                .columns
+                .clone()
+                .unwrap_or(gaze_csv::PLAIN_DEFAULT_COLUMNS.map(String::from));
+            let size = cfg
+                .image_size_px
+                .unwrap_or([intrinsics.width_px, intrinsics.height_px]);
+            gaze_csv::read_plain_csv(
+                &file,
+                &cfg.clock,
+                [&names[0], &names[1], &names[2], &names[3]].map(|s| s.as_str()),
+                cfg.units.unwrap_or_default(),
+                size,
+            )
+        }
+    }
+}
+
+/// Read the robot stream that `cfg` names (its file relative to `dir`).
+pub fn read_robot(dir: &Path, cfg: &RobotConfig) -> Result<RobotStream> {
+    let grip = &cfg.gripper;
+    let column_here = grip.file.is_none().then_some(grip.column.as_str());
+    let opts = rtde::RtdeOptions {
+        rate_hz: cfg.rate_hz,
+        tcp: cfg.tcp,
+        allow_row_index_time: false,
+    };
+    rtde::read_rtde_with(&dir.join(&cfg.file), &cfg.clock, column_here, &opts)
+}
+
 /// What a path holds, found from its content (never from its name).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 #[serde(tag = "format", rename_all = "snake_case")]
@@ -120,8 +179,24 @@ pub enum DetectedFormat {
     TobiiG3 {
         gzip: bool,
     },
-    /// Universal Robots RTDE CSV (`record.py`).
-    RtdeCsv,
+    /// Universal Robots RTDE CSV (`record.py`); `timestamp: false` when the recipe had none.
+    RtdeCsv {
+        timestamp: bool,
+    },
+    /// SDU `ur_rtde` `startFileRecording` CSV (comma, fixed 6 decimals).
+    UrRtdeCsv {
+        timestamp: bool,
+    },
+    /// Tobii Pro SDK screen-based gaze data as CSV (`tuples`: pandas `"(x, y)"` cells).
+    TobiiProCsv {
+        tuples: bool,
+    },
+    /// Pupil Core `gaze_positions.csv`.
+    PupilCore,
+    /// SRanipal (HTC Vive Pro Eye) CSV logger.
+    SranipalCsv,
+    /// A plain `time,x,y,valid` gaze table.
+    PlainGazeCsv,
     /// A gripper log: `timestamp` plus value columns; `columns` are the non-timestamp ones.
     GripperCsv {
         columns: Vec<String>,
@@ -144,7 +219,21 @@ impl DetectedFormat {
             DetectedFormat::CameraTimestamps => "camera timestamp CSV".into(),
             DetectedFormat::TobiiG3 { gzip: true } => "Tobii Glasses 3 gazedata (gzip)".into(),
             DetectedFormat::TobiiG3 { gzip: false } => "Tobii Glasses 3 gazedata (plain)".into(),
-            DetectedFormat::RtdeCsv => "UR RTDE CSV".into(),
+            DetectedFormat::RtdeCsv { timestamp } => format!(
+                "UR RTDE CSV{}",
+                if *timestamp { "" } else { " without timestamp" }
+            ),
+            DetectedFormat::UrRtdeCsv { timestamp } => format!(
+                "ur_rtde startFileRecording CSV{}",
+                if *timestamp { "" } else { " without timestamp" }
+            ),
+            DetectedFormat::TobiiProCsv { tuples: true } => {
+                "Tobii Pro SDK gaze CSV (pandas tuple cells)".into()
+            }
+            DetectedFormat::TobiiProCsv { tuples: false } => "Tobii Pro SDK gaze CSV".into(),
+            DetectedFormat::PupilCore => "Pupil Core gaze_positions.csv".into(),
+            DetectedFormat::SranipalCsv => "SRanipal eye CSV".into(),
+            DetectedFormat::PlainGazeCsv => "plain gaze CSV (time,x,y,valid)".into(),
             DetectedFormat::GripperCsv { .. } => "gripper CSV".into(),
             DetectedFormat::Image { encoding } => format!("{} image", encoding.as_str()),
             DetectedFormat::Mcap => "MCAP".into(),
@@ -207,11 +296,36 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
     if camera::TIMESTAMP_COLUMNS.iter().all(|c| has(c)) {
         return Ok(DetectedFormat::CameraTimestamps);
     }
+    if has("time(100ns)") || (has("eye_valid_L") && delim == lines::Delimiter::Semicolon) {
+        return Ok(DetectedFormat::SranipalCsv);
+    }
+    if has("gaze_timestamp") && has("norm_pos_x") {
+        return Ok(DetectedFormat::PupilCore);
+    }
+    if has("device_time_stamp") && has("system_time_stamp") {
+        if has("left_gaze_point_on_display_area") {
+            return Ok(DetectedFormat::TobiiProCsv { tuples: true });
+        }
+        if has("left_gaze_point_on_display_area_x") {
+            return Ok(DetectedFormat::TobiiProCsv { tuples: false });
+        }
+        return Err(unknown(
+            path,
+            "Tobii Pro SDK data without left_gaze_point_on_display_area (HMD gaze data has no 2-D point)",
+        ));
+    }
     if fields
         .iter()
         .any(|f| f.starts_with("actual_") || f.starts_with("target_"))
     {
-        return Ok(DetectedFormat::RtdeCsv);
+        let timestamp = has("timestamp");
+        if delim == lines::Delimiter::Comma && fixed_six_decimals(&head) {
+            return Ok(DetectedFormat::UrRtdeCsv { timestamp });
+        }
+        return Ok(DetectedFormat::RtdeCsv { timestamp });
+    }
+    if gaze_csv::PLAIN_DEFAULT_COLUMNS.iter().all(|c| has(c)) {
+        return Ok(DetectedFormat::PlainGazeCsv);
     }
     if has("timestamp") && fields.len() >= 2 {
         let columns = fields
@@ -236,9 +350,27 @@ fn unknown(path: &Path, found: &str) -> Error {
         path,
         format!(
             "unknown format: expected a session folder, camera timestamps CSV, Tobii G3 gazedata, \
-             RTDE CSV, gripper CSV, JPEG/PNG image, MCAP file or dataset folder; found {found}"
+             Tobii Pro SDK CSV, Pupil Core gaze_positions.csv, SRanipal CSV, plain gaze CSV \
+             (time,x,y,valid), RTDE or ur_rtde CSV, gripper CSV, JPEG/PNG image, MCAP file or \
+             dataset folder; found {found}"
         ),
     )
+}
+
+/// Whether the first data row's non-integer numbers all have exactly six decimals, as
+/// `ur_rtde` writes them (`std::fixed << setprecision(6)`); `record.py` writes Python `repr`.
+fn fixed_six_decimals(head: &[u8]) -> bool {
+    let Ok(text) = std::str::from_utf8(head) else {
+        return false;
+    };
+    let Some(row) = text.lines().map(str::trim).filter(|l| !l.is_empty()).nth(1) else {
+        return false;
+    };
+    let mut decimals = row
+        .split(',')
+        .filter_map(|f| f.trim().split_once('.').map(|(_, frac)| frac.len()))
+        .peekable();
+    decimals.peek().is_some() && decimals.all(|n| n == 6)
 }
 
 fn first_line(bytes: &[u8]) -> &[u8] {

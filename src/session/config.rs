@@ -79,12 +79,31 @@ pub enum DisplayedImage {
 #[serde(deny_unknown_fields)]
 pub struct GazeConfig {
     pub format: GazeFormat,
-    /// `gazedata.gz` or plain `gazedata` JSON lines.
+    /// The gaze file (see `docs/formats.md` for each format's layout).
     pub file: PathBuf,
     pub clock: ClockMap,
-    /// The displayed image that `gaze2d` is normalized to (origin top-left).
+    /// The displayed image that the 2-D gaze point is normalized to (origin top-left).
     #[serde(default)]
     pub displayed_image: DisplayedImage,
+    /// The clock column: `tobii_pro_csv` `device_time_stamp` or `system_time_stamp` (default,
+    /// the host clock), `sranipal_csv` `time(100ns)` (default) or `time_stamp(ms)`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_column: Option<String>,
+    /// `pupil_core`: samples below this confidence have no gaze point (default 0.6, Pupil
+    /// Player's `min_data_confidence`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_confidence: Option<f64>,
+    /// `plain_csv`: whether x, y are pixels or normalized to [0, 1] (default normalized).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub units: Option<GazeUnits>,
+    /// `plain_csv` in pixels: the size of the image the pixels refer to (default the camera
+    /// intrinsics' size).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_size_px: Option<[u32; 2]>,
+    /// `plain_csv`: the names of the time (s), x, y and valid columns (default
+    /// `["time", "x", "y", "valid"]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub columns: Option<[String; 4]>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -92,6 +111,26 @@ pub struct GazeConfig {
 pub enum GazeFormat {
     /// Tobii Pro Glasses 3 `gazedata(.gz)` JSON lines.
     TobiiG3,
+    /// Tobii Pro SDK (screen-based) gaze data as CSV: split `_x`/`_y` columns or the
+    /// `"(x, y)"` tuple cells of a pandas dump.
+    TobiiProCsv,
+    /// Pupil Core `gaze_positions.csv` (Pupil Player raw data exporter).
+    PupilCore,
+    /// HTC Vive Pro Eye SRanipal CSV logger (`;` separated).
+    SranipalCsv,
+    /// Rig software's own 2-D point: time, x, y, valid.
+    PlainCsv,
+}
+
+/// Units of a plain CSV's gaze point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GazeUnits {
+    /// [0, 1] over the displayed image, origin top-left.
+    #[default]
+    Normalized,
+    /// Pixels of the displayed image (`image_size_px`), origin top-left.
+    Px,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -101,13 +140,42 @@ pub struct RobotConfig {
     pub file: PathBuf,
     pub clock: ClockMap,
     pub gripper: GripperConfig,
+    /// Rows per second of a file without a `timestamp` column: row k is at `k / rate_hz` s
+    /// on the robot clock. Required for such files, ignored otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_hz: Option<f64>,
+    /// Where the TCP pose comes from.
+    #[serde(default, skip_serializing_if = "TcpSource::is_auto")]
+    pub tcp: TcpSource,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RobotFormat {
-    /// Universal Robots RTDE `record.py` CSV (space separated).
+    /// Universal Robots RTDE `record.py` CSV (space separated; comma in forks).
     RtdeCsv,
+    /// SDU `ur_rtde` `startFileRecording` CSV (comma separated, 6 decimals, repeated and
+    /// skipped rows from its own timer). Read by the same reader as `rtde_csv`.
+    UrRtdeCsv,
+}
+
+/// Where a robot row's TCP pose comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TcpSource {
+    /// `actual_TCP_pose_0..5` when the file has them, else forward kinematics of `actual_q`.
+    #[default]
+    Auto,
+    /// `actual_TCP_pose_0..5` (required).
+    PoseColumns,
+    /// UR5 forward kinematics (standard DH parameters, no TCP offset) of `actual_q_0..5`.
+    ForwardKinematics,
+}
+
+impl TcpSource {
+    pub fn is_auto(&self) -> bool {
+        *self == TcpSource::Auto
+    }
 }
 
 /// Where the Robotiq-style gripper position (0 = open .. 255 = closed) comes from.

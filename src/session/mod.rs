@@ -218,6 +218,44 @@ pub struct RobotStream {
     pub report: StreamReport,
     /// The header's column names, as written.
     pub columns: Vec<String>,
+    pub time: RobotTime,
+    pub tcp: TcpFrom,
+    /// Present when the file has both the TCP pose and the joints.
+    pub fk_check: Option<FkCheck>,
+}
+
+/// Where robot sample times come from.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[serde(tag = "source", rename_all = "snake_case")]
+pub enum RobotTime {
+    /// The file's `timestamp` column.
+    #[default]
+    TimestampColumn,
+    /// No timestamp column: row k at `k / rate_hz` (`robot.rate_hz`).
+    FixedRate { rate_hz: f64 },
+    /// No timestamp column and no rate given: row k at k seconds (inspect only).
+    RowIndex,
+}
+
+/// Where robot TCP poses come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TcpFrom {
+    /// `actual_TCP_pose_0..5`.
+    #[default]
+    PoseColumns,
+    /// UR5 forward kinematics of `actual_q_0..5` (standard DH, no TCP offset).
+    ForwardKinematics,
+}
+
+/// How far a file's `actual_TCP_pose` is from UR5 forward kinematics of its `actual_q`, over
+/// the kept rows. Near zero for a UR5 without a TCP offset; a tool offset or another arm model
+/// shows up here.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct FkCheck {
+    pub rows: u64,
+    pub max_position_error_m: f64,
+    pub max_rotation_error_rad: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]

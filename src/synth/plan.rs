@@ -418,6 +418,11 @@ impl SessionPlan {
                 file: PathBuf::from(GAZE_FILE),
                 clock: self.gaze_clock,
                 displayed_image: DisplayedImage::Left,
+                time_column: None,
+                min_confidence: None,
+                units: None,
+                image_size_px: None,
+                columns: None,
             },
             robot: RobotConfig {
                 format: RobotFormat::RtdeCsv,
@@ -430,6 +435,8 @@ impl SessionPlan {
                     open_raw: 0.0,
                     closed_raw: 255.0,
                 },
+                rate_hz: None,
+                tcp: Default::default(),
             },
             annotations: Some(PathBuf::from(ANNOTATIONS_FILE)),
         }
