@@ -120,8 +120,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             samples: robot,
             report: Default::default(),
             columns: vec![],
+            ..Default::default()
         },
         gripper: GripperStream::default(),
+        scratch: None,
     };
     let ep_frames = (0..20u32)
         .map(|i| {

@@ -440,13 +440,35 @@ fn source_files(session: &Session) -> Result<Vec<SourceFile>> {
     let cfg = &session.config;
     let mut files = vec![
         PathBuf::from(SESSION_FILE),
-        cfg.camera.timestamps.clone(),
         cfg.gaze.file.clone(),
         cfg.robot.file.clone(),
     ];
+    files.extend(cfg.camera.timestamps.clone());
+    files.extend(cfg.camera.bag.clone());
     if let Some(g) = &cfg.robot.gripper.file {
         files.push(g.clone());
     }
+    // A rosbag2 folder: its metadata.yaml and .mcap files.
+    let files: Vec<PathBuf> = files
+        .into_iter()
+        .flat_map(|rel| {
+            let abs = session.dir.join(&rel);
+            if abs.is_dir() {
+                let mut inside: Vec<PathBuf> = std::fs::read_dir(&abs)
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|e| e.ok())
+                    .filter(|e| e.path().is_file())
+                    .map(|e| rel.join(e.file_name()))
+                    .collect();
+                inside.sort();
+                inside
+            } else {
+                vec![rel]
+            }
+        })
+        .collect();
+    let mut files = files;
     files.sort();
     files.dedup();
     files

@@ -131,11 +131,13 @@ fn session(dir: &Path) -> Session {
             samples: robot,
             report: Default::default(),
             columns: vec![],
+            ..Default::default()
         },
         gripper: GripperStream {
             samples: gripper,
             report: Default::default(),
         },
+        scratch: None,
     }
 }
 

@@ -59,6 +59,17 @@ pub enum InspectReport {
     Dataset(outputs::DatasetInspect),
     /// An export folder: training shards or a LeRobot dataset.
     Export(export::ExportInspect),
+    /// A rosbag2 folder: its files and topics.
+    Ros2Bag(BagInspect),
+}
+
+/// A ROS 2 bag folder: the files `metadata.yaml` lists and every topic over all of them.
+#[derive(Debug, Clone, Serialize)]
+pub struct BagInspect {
+    pub path: PathBuf,
+    pub files: Vec<PathBuf>,
+    /// (topic, type, messages).
+    pub topics: Vec<(String, String, u64)>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -310,6 +321,18 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
             }))
         }
         DetectedFormat::Mcap => Ok(InspectReport::Mcap(outputs::inspect_mcap(path)?)),
+        DetectedFormat::Ros2Bag { .. } => {
+            let files = readers::ros2_bag::bag_files(path)?;
+            let topics = readers::ros2_bag::bag_topics(&files)?
+                .into_iter()
+                .map(|(t, (ty, n))| (t, ty, n))
+                .collect();
+            Ok(InspectReport::Ros2Bag(BagInspect {
+                path: path.to_path_buf(),
+                files,
+                topics,
+            }))
+        }
         DetectedFormat::DatasetDir => Ok(InspectReport::Dataset(outputs::inspect_dataset(path)?)),
         DetectedFormat::ExportDir { .. } => {
             Ok(InspectReport::Export(export::inspect_export(path)?))
@@ -319,12 +342,13 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
 
 /// Summarize a loaded session.
 pub fn inspect_session(session: &Session) -> SessionInspect {
-    let cam = camera_inspect(
-        &session.camera,
-        DetectedFormat::CameraTimestamps,
-        true,
-        true,
-    );
+    let camera_format = match session.config.camera.format {
+        crate::session::config::CameraFormat::ImageFolder => DetectedFormat::CameraTimestamps,
+        crate::session::config::CameraFormat::Ros2Bag => {
+            readers::detect(&session.camera.report.file).unwrap_or(DetectedFormat::Mcap)
+        }
+    };
+    let cam = camera_inspect(&session.camera, camera_format, true, true);
     // The formats as found in the files (session.toml chose the readers).
     let gaze_format =
         readers::detect(&session.gaze.report.file).unwrap_or(DetectedFormat::TobiiG3 {
@@ -681,6 +705,19 @@ impl fmt::Display for InspectReport {
             InspectReport::Mcap(m) => m.fmt(f),
             InspectReport::Dataset(d) => d.fmt(f),
             InspectReport::Export(e) => e.fmt(f),
+            InspectReport::Ros2Bag(b) => {
+                writeln!(
+                    f,
+                    "ROS 2 bag: {} ({} files)",
+                    b.path.display(),
+                    b.files.len()
+                )?;
+                for (topic, ty, n) in &b.topics {
+                    let ty = if ty.is_empty() { "(no schema)" } else { ty };
+                    writeln!(f, "  {topic:<40} {ty:<36} {n:>8} messages")?;
+                }
+                Ok(())
+            }
             InspectReport::Image(i) => writeln!(
                 f,
                 "{} image: {} ({} x {} px, {} bytes)",

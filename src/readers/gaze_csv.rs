@@ -293,7 +293,8 @@ pub fn read_sranipal_csv(
 
 /// A SRanipal gaze direction (+x left, +y up, +z forward) to the normalized image point.
 fn project_sranipal(d: [f64; 3], cam: &Pinhole) -> Option<[f64; 2]> {
-    if !(d[2] > 0.0) || !d.iter().all(|x| x.is_finite()) {
+    // NaN or a direction away from the display: no point.
+    if d[2].is_nan() || d[2] <= 0.0 || !d.iter().all(|x| x.is_finite()) {
         return None;
     }
     // Camera optical frame: x right = -x_sranipal, y down = -y_sranipal.

@@ -9,6 +9,7 @@ pub mod camera;
 pub mod gaze_csv;
 pub mod gripper_csv;
 pub(crate) mod lines;
+pub mod ros2_bag;
 pub mod rtde;
 pub mod tobii_g3;
 
@@ -19,7 +20,9 @@ use flate2::read::MultiGzDecoder;
 use serde::Serialize;
 
 use crate::error::{Error, IoContext, Result};
-use crate::session::config::{GazeConfig, GazeFormat, RobotConfig};
+use crate::session::config::{
+    CameraFormat, GazeConfig, GazeFormat, GazeUnits, RobotConfig, RobotFormat,
+};
 use crate::session::{
     Annotations, GazeStream, ImageEncoding, RobotStream, Session, SessionConfig, ANNOTATIONS_FILE,
     SESSION_FILE,
@@ -63,15 +66,18 @@ pub fn load_session(dir: &Path) -> Result<Session> {
     let gaze_cfg = &config.gaze;
     let robot_cfg = &config.robot;
     let grip = &robot_cfg.gripper;
+    // Bag images are written out as files; the folder lives as long as the session.
+    let scratch = match cam.format {
+        CameraFormat::ImageFolder => None,
+        CameraFormat::Ros2Bag => Some(std::sync::Arc::new(
+            tempfile::Builder::new()
+                .prefix("gazeline-bag-frames-")
+                .tempdir()
+                .map_err(|e| Error::io(std::env::temp_dir(), e))?,
+        )),
+    };
     let (camera, (gaze, robot)) = rayon::join(
-        || {
-            camera::read_camera(
-                &dir.join(&cam.timestamps),
-                &dir.join(&cam.left),
-                &dir.join(&cam.right),
-                &cam.clock,
-            )
-        },
+        || read_camera(&dir, &config, scratch.as_ref().map(|s| s.path())),
         || {
             rayon::join(
                 || read_gaze(&dir, gaze_cfg, &cam.intrinsics),
@@ -80,14 +86,24 @@ pub fn load_session(dir: &Path) -> Result<Session> {
         },
     );
     let (camera, gaze, robot) = (camera?, gaze?, robot?);
-    let gripper = match &grip.file {
+    let gripper = match (&grip.file, robot_cfg.format) {
         // A separate logger; without a clock of its own it shares the robot's.
-        Some(file) => gripper_csv::read_gripper_csv(
+        (Some(file), _) => gripper_csv::read_gripper_csv(
             &dir.join(file),
             &grip.column,
             grip.clock.as_ref().unwrap_or(&robot_cfg.clock),
         )?,
-        None => rtde::gripper_from_robot(&robot, &grip.column),
+        (None, RobotFormat::Ros2Bag) => ros2_bag::read_bag_gripper(
+            &dir.join(&robot_cfg.file),
+            robot_cfg
+                .topic
+                .as_deref()
+                .unwrap_or(ros2_bag::DEFAULT_JOINT_TOPIC),
+            &grip.column,
+            robot_cfg.stamp.unwrap_or_default(),
+            grip.clock.as_ref().unwrap_or(&robot_cfg.clock),
+        )?,
+        (None, _) => rtde::gripper_from_robot(&robot, &grip.column),
     };
     Ok(Session {
         dir,
@@ -97,7 +113,54 @@ pub fn load_session(dir: &Path) -> Result<Session> {
         gaze,
         robot,
         gripper,
+        scratch,
     })
+}
+
+/// The camera stream that `config.camera` names; `scratch`: where bag frames are written.
+fn read_camera(
+    dir: &Path,
+    config: &SessionConfig,
+    scratch: Option<&Path>,
+) -> Result<crate::session::CameraStream> {
+    let cam = &config.camera;
+    let file = dir.join(SESSION_FILE);
+    match cam.format {
+        CameraFormat::ImageFolder => camera::read_camera(
+            &dir.join(cam.required(&cam.timestamps, "timestamps", &file)?),
+            &dir.join(cam.required(&cam.left, "left", &file)?),
+            &dir.join(cam.required(&cam.right, "right", &file)?),
+            &cam.clock,
+        ),
+        CameraFormat::Ros2Bag => {
+            let need = |v: &Option<String>, key: &str| {
+                v.clone().ok_or_else(|| {
+                    Error::invalid(
+                        &file,
+                        format!("camera.{key} is required for camera.format = \"ros2_bag\""),
+                    )
+                })
+            };
+            let bag = cam.bag.as_ref().ok_or_else(|| {
+                Error::invalid(
+                    &file,
+                    "camera.bag is required for camera.format = \"ros2_bag\"",
+                )
+            })?;
+            let (left, right) = (
+                need(&cam.left_topic, "left_topic")?,
+                need(&cam.right_topic, "right_topic")?,
+            );
+            let scratch = scratch.unwrap_or(Path::new("."));
+            ros2_bag::read_bag_camera(
+                &dir.join(bag),
+                [&left, &right],
+                cam.stamp.unwrap_or_default(),
+                &cam.clock,
+                scratch,
+            )
+        }
+    }
 }
 
 /// Read the gaze stream that `cfg` names (its file relative to `dir`). `intrinsics`: the
@@ -128,6 +191,28 @@ pub fn read_gaze(
             time.unwrap_or(gaze_csv::SRANIPAL_DEFAULT_TIME),
             intrinsics,
         ),
+        GazeFormat::Ros2Bag => {
+            let topic = cfg.topic.as_deref().ok_or_else(|| {
+                Error::invalid(
+                    dir.join(SESSION_FILE),
+                    "gaze.topic is required for gaze.format = \"ros2_bag\"",
+                )
+            })?;
+            let [w, h] = cfg
+                .image_size_px
+                .unwrap_or([intrinsics.width_px, intrinsics.height_px]);
+            let scale = match cfg.units.unwrap_or(GazeUnits::Px) {
+                GazeUnits::Px => [1.0 / w.max(1) as f64, 1.0 / h.max(1) as f64],
+                GazeUnits::Normalized => [1.0, 1.0],
+            };
+            ros2_bag::read_bag_gaze(
+                &file,
+                topic,
+                cfg.stamp.unwrap_or_default(),
+                &cfg.clock,
+                scale,
+            )
+        }
         GazeFormat::PlainCsv => {
             let names = cfg
                 .columns
@@ -149,6 +234,22 @@ pub fn read_gaze(
 
 /// Read the robot stream that `cfg` names (its file relative to `dir`).
 pub fn read_robot(dir: &Path, cfg: &RobotConfig) -> Result<RobotStream> {
+    if cfg.format == RobotFormat::Ros2Bag {
+        let names = cfg
+            .joint_names
+            .clone()
+            .unwrap_or(ros2_bag::UR_JOINT_NAMES.map(String::from));
+        return ros2_bag::read_bag_robot(
+            &dir.join(&cfg.file),
+            cfg.topic
+                .as_deref()
+                .unwrap_or(ros2_bag::DEFAULT_JOINT_TOPIC),
+            cfg.tcp_topic.as_deref(),
+            &names,
+            cfg.stamp.unwrap_or_default(),
+            &cfg.clock,
+        );
+    }
     let grip = &cfg.gripper;
     let column_here = grip.file.is_none().then_some(grip.column.as_str());
     let opts = rtde::RtdeOptions {
@@ -206,6 +307,10 @@ pub enum DetectedFormat {
     },
     /// An MCAP file (gazeline episodes, ROS 2 bags, ZED SVO2).
     Mcap,
+    /// A rosbag2 folder (`metadata.yaml` + `.mcap` files) with this many files.
+    Ros2Bag {
+        files: usize,
+    },
 }
 
 impl DetectedFormat {
@@ -237,6 +342,10 @@ impl DetectedFormat {
             DetectedFormat::GripperCsv { .. } => "gripper CSV".into(),
             DetectedFormat::Image { encoding } => format!("{} image", encoding.as_str()),
             DetectedFormat::Mcap => "MCAP".into(),
+            DetectedFormat::Ros2Bag { files } => format!(
+                "ROS 2 bag folder ({files} MCAP file{})",
+                if *files == 1 { "" } else { "s" }
+            ),
         }
     }
 }
@@ -253,10 +362,14 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
         if let Some(export) = crate::export::detect(path) {
             return Ok(DetectedFormat::ExportDir { export });
         }
+        if path.join("metadata.yaml").is_file() {
+            let files = ros2_bag::bag_files(path)?;
+            return Ok(DetectedFormat::Ros2Bag { files: files.len() });
+        }
         return Err(Error::invalid(
             path,
             format!(
-                "unknown folder: expected a session folder (with {SESSION_FILE}) or a dataset folder (with {DATASET_FILE})"
+                "unknown folder: expected a session folder (with {SESSION_FILE}), a dataset folder (with {DATASET_FILE}) or a ROS 2 bag folder (with metadata.yaml)"
             ),
         ));
     }

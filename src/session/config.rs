@@ -44,11 +44,26 @@ fn default_task() -> String {
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
     pub format: CameraFormat,
-    /// Folder of left-eye frames named `<frame_index>.jpg|png` (any zero padding).
-    pub left: PathBuf,
-    pub right: PathBuf,
-    /// CSV `frame_index,t_left_s,t_right_s` in the host clock.
-    pub timestamps: PathBuf,
+    /// `image_folder`: folder of left-eye frames named `<frame_index>.jpg|png` (any zero
+    /// padding).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub left: Option<PathBuf>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub right: Option<PathBuf>,
+    /// `image_folder`: CSV `frame_index,t_left_s,t_right_s` in the host clock.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timestamps: Option<PathBuf>,
+    /// `ros2_bag`: the bag (one `.mcap` file, or a rosbag2 folder with `metadata.yaml`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bag: Option<PathBuf>,
+    /// `ros2_bag`: the image topics (`sensor_msgs/msg/CompressedImage` or `Image`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub left_topic: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub right_topic: Option<String>,
+    /// `ros2_bag`: which time of a message is its device time (default `log_time`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stamp: Option<BagStamp>,
     pub clock: ClockMap,
     /// Intrinsics of each eye in pixels of the stored frames.
     pub intrinsics: Pinhole,
@@ -64,6 +79,36 @@ pub struct CameraConfig {
 #[serde(rename_all = "snake_case")]
 pub enum CameraFormat {
     ImageFolder,
+    /// Two image topics of a ROS 2 bag (MCAP storage).
+    Ros2Bag,
+}
+
+/// The clock of a ROS 2 bag message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum BagStamp {
+    /// MCAP `log_time`: when the recorder received the message (ns, recorder's clock).
+    #[default]
+    LogTime,
+    /// The message's `header.stamp` (ns, the publisher's clock: capture time for cameras).
+    HeaderStamp,
+}
+
+impl CameraConfig {
+    /// A path `image_folder` needs, or an error naming the key.
+    pub fn required<'a>(
+        &self,
+        value: &'a Option<PathBuf>,
+        key: &str,
+        file: &Path,
+    ) -> Result<&'a PathBuf> {
+        value.as_ref().ok_or_else(|| {
+            Error::invalid(
+                file,
+                format!("camera.{key} is required for camera.format = \"image_folder\""),
+            )
+        })
+    }
 }
 
 /// Which displayed image a normalized 2-D gaze point refers to.
@@ -104,6 +149,13 @@ pub struct GazeConfig {
     /// `["time", "x", "y", "valid"]`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub columns: Option<[String; 4]>,
+    /// `ros2_bag`: the gaze topic (`geometry_msgs/msg/PointStamped`, x and y in `units`,
+    /// default px); `file` is the bag.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub topic: Option<String>,
+    /// `ros2_bag`: which time of a message is its device time (default `log_time`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stamp: Option<BagStamp>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -120,6 +172,8 @@ pub enum GazeFormat {
     SranipalCsv,
     /// Rig software's own 2-D point: time, x, y, valid.
     PlainCsv,
+    /// A `geometry_msgs/msg/PointStamped` topic of a ROS 2 bag.
+    Ros2Bag,
 }
 
 /// Units of a plain CSV's gaze point.
@@ -147,6 +201,21 @@ pub struct RobotConfig {
     /// Where the TCP pose comes from.
     #[serde(default, skip_serializing_if = "TcpSource::is_auto")]
     pub tcp: TcpSource,
+    /// `ros2_bag`: the `sensor_msgs/msg/JointState` topic (default `/joint_states`); `file` is
+    /// the bag. The gripper's `column` names its joint there.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub topic: Option<String>,
+    /// `ros2_bag`: a `geometry_msgs/msg/PoseStamped` TCP topic (the UR driver's
+    /// `/tcp_pose_broadcaster/pose`); without it the TCP is UR5 forward kinematics of the joints.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tcp_topic: Option<String>,
+    /// `ros2_bag`: the six arm joints in kinematic order, matched by name (a name also matches
+    /// a prefixed one, `ur5_shoulder_pan_joint`); default the UR driver's names.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joint_names: Option<[String; 6]>,
+    /// `ros2_bag`: which time of a message is its device time (default `log_time`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stamp: Option<BagStamp>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -157,6 +226,8 @@ pub enum RobotFormat {
     /// SDU `ur_rtde` `startFileRecording` CSV (comma separated, 6 decimals, repeated and
     /// skipped rows from its own timer). Read by the same reader as `rtde_csv`.
     UrRtdeCsv,
+    /// `JointState` (and optionally `PoseStamped`) topics of a ROS 2 bag.
+    Ros2Bag,
 }
 
 /// Where a robot row's TCP pose comes from.

@@ -283,6 +283,9 @@ pub struct Session {
     pub robot: RobotStream,
     /// The gripper: from the robot file's column, or from its own file.
     pub gripper: GripperStream,
+    /// Where frames of a ROS 2 bag were written as files (removed when the last clone of the
+    /// session goes).
+    pub scratch: Option<std::sync::Arc<tempfile::TempDir>>,
 }
 
 impl Session {
