@@ -1221,3 +1221,45 @@ fn ros2_bag_without_a_needed_topic_lists_what_it_has() {
     );
     assert!(err.contains("/rosout (no schema, 0 messages)"), "{err}");
 }
+
+#[test]
+fn ros2_bag_malformed_variants_name_file_and_record() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("s");
+    let files = bag::write(
+        &dir.join("bag"),
+        &bag::Options {
+            summary: true,
+            split_at_ms: None,
+            with_gaze: true,
+        },
+    );
+    // Joint names the arm does not have: every JointState is dropped, by record number.
+    std::fs::write(
+        dir.join("session.toml"),
+        bag::session_toml("bag/run_0.mcap", "log_time", false).replace(
+            "[robot.gripper]",
+            "joint_names = [\"a\", \"b\", \"c\", \"d\", \"e\", \"f\"]\n\n[robot.gripper]",
+        ),
+    )
+    .unwrap();
+    let s = load_session(&dir).unwrap();
+    assert_eq!((s.robot.report.records, s.robot.report.kept), (31, 0));
+    assert_eq!(dropped(&s.robot.report, DropReason::Malformed), 31);
+    assert!(
+        s.robot.report.warnings[1].starts_with(&format!(
+            "{}:2: JointState has no joint \"a\" (robot.joint_names); it has [\"elbow_joint\"",
+            files[0].display()
+        )),
+        "{:?}",
+        s.robot.report.warnings
+    );
+    // A bag cut off while recording: an error naming the file.
+    let bytes = std::fs::read(&files[0]).unwrap();
+    std::fs::write(&files[0], &bytes[..bytes.len() / 2]).unwrap();
+    let err = load_session(&dir).unwrap_err().to_string();
+    assert!(
+        err.starts_with(&format!("{}: not a readable MCAP file", files[0].display())),
+        "{err}"
+    );
+}
