@@ -1263,3 +1263,19 @@ fn ros2_bag_malformed_variants_name_file_and_record() {
         "{err}"
     );
 }
+
+/// Without the `hdf5` feature an HDF5 episode is still recognised, and refused with the way to
+/// get support (the reader itself is tested in `tests/hdf5_episode.rs`, `--features hdf5`).
+#[cfg(not(feature = "hdf5"))]
+#[test]
+fn hdf5_episode_without_the_feature_says_how_to_get_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let h5 = tmp.path().join("Pick_0.h5");
+    std::fs::write(&h5, b"\x89HDF\r\n\x1a\n\x00\x00\x00\x00").unwrap();
+    assert_eq!(detect(&h5).unwrap(), DetectedFormat::Hdf5);
+    let err = inspect(&h5).unwrap_err().to_string();
+    assert!(
+        err.contains("built without HDF5 support: rebuild it with `cargo build --features hdf5`"),
+        "{err}"
+    );
+}

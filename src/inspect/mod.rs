@@ -61,6 +61,18 @@ pub enum InspectReport {
     Export(export::ExportInspect),
     /// A rosbag2 folder: its files and topics.
     Ros2Bag(BagInspect),
+    /// An HDF5 episode: its datasets, and the gaze and arm streams at the dataset's rate.
+    Hdf5(Hdf5Inspect),
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Hdf5Inspect {
+    pub path: PathBuf,
+    pub summary: readers::hdf5_episode::EpisodeSummary,
+    /// The row rate assumed (the file has no timestamps).
+    pub rate_hz: f64,
+    /// Gaze (left eye), then the left and the right arm where present.
+    pub streams: Vec<StreamInspect>,
 }
 
 /// A ROS 2 bag folder: the files `metadata.yaml` lists and every topic over all of them.
@@ -321,6 +333,36 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
             }))
         }
         DetectedFormat::Mcap => Ok(InspectReport::Mcap(outputs::inspect_mcap(path)?)),
+        DetectedFormat::Hdf5 => {
+            let summary = readers::hdf5_episode::summary(path)?;
+            let id = ClockMap::IDENTITY;
+            let rate = readers::hdf5_episode::DEFAULT_RATE_HZ;
+            let mut streams = vec![gaze_inspect(
+                &readers::hdf5_episode::read_gaze(
+                    path,
+                    crate::session::config::DisplayedImage::Left,
+                    readers::hdf5_episode::GAZE_IMAGE_SIZE_PX,
+                    rate,
+                    &id,
+                )?,
+                format.clone(),
+                false,
+            )];
+            for arm in [
+                crate::session::config::Arm::Left,
+                crate::session::config::Arm::Right,
+            ] {
+                if let Ok((robot, _)) = readers::hdf5_episode::read_robot(path, arm, rate, &id) {
+                    streams.push(robot_inspect(&robot, format.clone(), false));
+                }
+            }
+            Ok(InspectReport::Hdf5(Hdf5Inspect {
+                path: path.to_path_buf(),
+                summary,
+                rate_hz: rate,
+                streams,
+            }))
+        }
         DetectedFormat::Ros2Bag { .. } => {
             let files = readers::ros2_bag::bag_files(path)?;
             let topics = readers::ros2_bag::bag_topics(&files)?
@@ -347,6 +389,7 @@ pub fn inspect_session(session: &Session) -> SessionInspect {
         crate::session::config::CameraFormat::Ros2Bag => {
             readers::detect(&session.camera.report.file).unwrap_or(DetectedFormat::Mcap)
         }
+        crate::session::config::CameraFormat::Hdf5Episode => DetectedFormat::Hdf5,
     };
     let cam = camera_inspect(&session.camera, camera_format, true, true);
     // The formats as found in the files (session.toml chose the readers).
@@ -705,6 +748,32 @@ impl fmt::Display for InspectReport {
             InspectReport::Mcap(m) => m.fmt(f),
             InspectReport::Dataset(d) => d.fmt(f),
             InspectReport::Export(e) => e.fmt(f),
+            InspectReport::Hdf5(h) => {
+                writeln!(
+                    f,
+                    "HDF5 episode: {} ({} rows at {} Hz, no timestamps)",
+                    h.path.display(),
+                    h.summary.rows,
+                    h.rate_hz
+                )?;
+                if let Some(i) = &h.summary.instruction {
+                    writeln!(f, "instruction: {i}")?;
+                }
+                for (name, shape) in &h.summary.datasets {
+                    writeln!(f, "  {name:<24} {shape:?}")?;
+                }
+                write_stream_table(f, &h.streams)?;
+                let problems: Vec<String> = h
+                    .streams
+                    .iter()
+                    .flat_map(|s| {
+                        s.problems
+                            .iter()
+                            .map(move |p| format!("{}: {p}", s.stream.as_str()))
+                    })
+                    .collect();
+                write_problems(f, &problems)
+            }
             InspectReport::Ros2Bag(b) => {
                 writeln!(
                     f,

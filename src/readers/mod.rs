@@ -8,6 +8,7 @@
 pub mod camera;
 pub mod gaze_csv;
 pub mod gripper_csv;
+pub mod hdf5_episode;
 pub(crate) mod lines;
 pub mod ros2_bag;
 pub mod rtde;
@@ -49,7 +50,10 @@ pub fn load_session(dir: &Path) -> Result<Session> {
             format!("not a session folder: expected a {SESSION_FILE} in it"),
         ));
     }
-    let config = SessionConfig::load(&dir)?;
+    let mut config = SessionConfig::load(&dir)?;
+    if config.instruction.is_none() && config.robot.format == RobotFormat::Hdf5Episode {
+        config.instruction = hdf5_episode::read_instruction(&dir.join(&config.robot.file));
+    }
     let annotations = match &config.annotations {
         Some(file) => Some(Annotations::load(&dir.join(file))?),
         None => {
@@ -69,7 +73,7 @@ pub fn load_session(dir: &Path) -> Result<Session> {
     // Bag images are written out as files; the folder lives as long as the session.
     let scratch = match cam.format {
         CameraFormat::ImageFolder => None,
-        CameraFormat::Ros2Bag => Some(std::sync::Arc::new(
+        CameraFormat::Ros2Bag | CameraFormat::Hdf5Episode => Some(std::sync::Arc::new(
             tempfile::Builder::new()
                 .prefix("gazeline-bag-frames-")
                 .tempdir()
@@ -80,7 +84,7 @@ pub fn load_session(dir: &Path) -> Result<Session> {
         || read_camera(&dir, &config, scratch.as_ref().map(|s| s.path())),
         || {
             rayon::join(
-                || read_gaze(&dir, gaze_cfg, &cam.intrinsics),
+                || read_gaze(&dir, gaze_cfg, &cam.intrinsics, row_rate_hz(&config)),
                 || read_robot(&dir, robot_cfg),
             )
         },
@@ -103,6 +107,15 @@ pub fn load_session(dir: &Path) -> Result<Session> {
             robot_cfg.stamp.unwrap_or_default(),
             grip.clock.as_ref().unwrap_or(&robot_cfg.clock),
         )?,
+        (None, RobotFormat::Hdf5Episode) => {
+            hdf5_episode::read_robot(
+                &dir.join(&robot_cfg.file),
+                robot_arm(&dir, robot_cfg)?,
+                row_rate_hz(&config),
+                grip.clock.as_ref().unwrap_or(&robot_cfg.clock),
+            )?
+            .1
+        }
         (None, _) => rtde::gripper_from_robot(&robot, &grip.column),
     };
     Ok(Session {
@@ -132,6 +145,22 @@ fn read_camera(
             &dir.join(cam.required(&cam.right, "right", &file)?),
             &cam.clock,
         ),
+        CameraFormat::Hdf5Episode => {
+            let path = cam.file.as_ref().ok_or_else(|| {
+                Error::invalid(
+                    &file,
+                    "camera.file is required for camera.format = \"hdf5_episode\"",
+                )
+            })?;
+            hdf5_episode::read_camera(
+                &dir.join(path),
+                cam.images.unwrap_or_default(),
+                cam.channel_order.unwrap_or_default(),
+                row_rate_hz(config),
+                &cam.clock,
+                scratch.unwrap_or(Path::new(".")),
+            )
+        }
         CameraFormat::Ros2Bag => {
             let need = |v: &Option<String>, key: &str| {
                 v.clone().ok_or_else(|| {
@@ -163,12 +192,33 @@ fn read_camera(
     }
 }
 
+/// The row rate of formats whose rows carry no time (an HDF5 episode's streams share it):
+/// `robot.rate_hz`, default the dataset's 5 Hz.
+fn row_rate_hz(config: &SessionConfig) -> f64 {
+    config
+        .robot
+        .rate_hz
+        .filter(|r| r.is_finite() && *r > 0.0)
+        .unwrap_or(hdf5_episode::DEFAULT_RATE_HZ)
+}
+
+fn robot_arm(dir: &Path, cfg: &RobotConfig) -> Result<crate::session::config::Arm> {
+    cfg.arm.ok_or_else(|| {
+        Error::invalid(
+            dir.join(SESSION_FILE),
+            "robot.arm (\"left\" or \"right\") is required for robot.format = \"hdf5_episode\"",
+        )
+    })
+}
+
 /// Read the gaze stream that `cfg` names (its file relative to `dir`). `intrinsics`: the
-/// camera's, for formats whose gaze is a direction (SRanipal) or in pixels (plain CSV).
+/// camera's, for formats whose gaze is a direction (SRanipal) or in pixels (plain CSV);
+/// `row_rate_hz`: for formats whose rows carry no time (HDF5 episodes).
 pub fn read_gaze(
     dir: &Path,
     cfg: &GazeConfig,
     intrinsics: &crate::geometry::Pinhole,
+    row_rate_hz: f64,
 ) -> Result<GazeStream> {
     let file = dir.join(&cfg.file);
     let time = cfg.time_column.as_deref();
@@ -190,6 +240,14 @@ pub fn read_gaze(
             &cfg.clock,
             time.unwrap_or(gaze_csv::SRANIPAL_DEFAULT_TIME),
             intrinsics,
+        ),
+        GazeFormat::Hdf5Episode => hdf5_episode::read_gaze(
+            &file,
+            cfg.displayed_image,
+            cfg.image_size_px
+                .unwrap_or(hdf5_episode::GAZE_IMAGE_SIZE_PX),
+            row_rate_hz,
+            &cfg.clock,
         ),
         GazeFormat::Ros2Bag => {
             let topic = cfg.topic.as_deref().ok_or_else(|| {
@@ -234,6 +292,19 @@ pub fn read_gaze(
 
 /// Read the robot stream that `cfg` names (its file relative to `dir`).
 pub fn read_robot(dir: &Path, cfg: &RobotConfig) -> Result<RobotStream> {
+    if cfg.format == RobotFormat::Hdf5Episode {
+        let rate = cfg
+            .rate_hz
+            .filter(|r| r.is_finite() && *r > 0.0)
+            .unwrap_or(hdf5_episode::DEFAULT_RATE_HZ);
+        return Ok(hdf5_episode::read_robot(
+            &dir.join(&cfg.file),
+            robot_arm(dir, cfg)?,
+            rate,
+            &cfg.clock,
+        )?
+        .0);
+    }
     if cfg.format == RobotFormat::Ros2Bag {
         let names = cfg
             .joint_names
@@ -311,6 +382,8 @@ pub enum DetectedFormat {
     Ros2Bag {
         files: usize,
     },
+    /// An HDF5 file (the group's episodes: `Pick_0.h5`).
+    Hdf5,
 }
 
 impl DetectedFormat {
@@ -342,6 +415,7 @@ impl DetectedFormat {
             DetectedFormat::GripperCsv { .. } => "gripper CSV".into(),
             DetectedFormat::Image { encoding } => format!("{} image", encoding.as_str()),
             DetectedFormat::Mcap => "MCAP".into(),
+            DetectedFormat::Hdf5 => "HDF5 episode".into(),
             DetectedFormat::Ros2Bag { files } => format!(
                 "ROS 2 bag folder ({files} MCAP file{})",
                 if *files == 1 { "" } else { "s" }
@@ -376,6 +450,9 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
     let head = lines::head_bytes(path, 64 * 1024)?;
     if head.starts_with(MCAP_MAGIC) {
         return Ok(DetectedFormat::Mcap);
+    }
+    if head.starts_with(hdf5_episode::HDF5_MAGIC) {
+        return Ok(DetectedFormat::Hdf5);
     }
     if let Some(encoding) = ImageEncoding::sniff(&head) {
         return Ok(DetectedFormat::Image { encoding });

@@ -64,6 +64,15 @@ pub struct CameraConfig {
     /// `ros2_bag`: which time of a message is its device time (default `log_time`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stamp: Option<BagStamp>,
+    /// `hdf5_episode`: the episode file (`Pick_0.h5`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub file: Option<PathBuf>,
+    /// `hdf5_episode`: which images (default `global`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub images: Option<Hdf5Images>,
+    /// `hdf5_episode`: the channel order of the stored images (default `rgb`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channel_order: Option<ChannelOrder>,
     pub clock: ClockMap,
     /// Intrinsics of each eye in pixels of the stored frames.
     pub intrinsics: Pinhole,
@@ -81,6 +90,46 @@ pub enum CameraFormat {
     ImageFolder,
     /// Two image topics of a ROS 2 bag (MCAP storage).
     Ros2Bag,
+    /// `left/right_global_img` or `_foveated_img` of an HDF5 episode (feature `hdf5`).
+    Hdf5Episode,
+}
+
+/// Which images of an HDF5 episode are the frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Hdf5Images {
+    /// `left/right_global_img` (T, 144, 256, 3): the 1280x720 view downsampled x5.
+    #[default]
+    Global,
+    /// `left/right_foveated_img` (T, 320, 360, 3): a crop centred on each eye's gaze.
+    Foveated,
+}
+
+/// The byte order of the three channels of stored pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ChannelOrder {
+    #[default]
+    Rgb,
+    /// OpenCV's order (the lab's later datasets store BGR).
+    Bgr,
+}
+
+/// One arm of a dual-arm recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Arm {
+    Left,
+    Right,
+}
+
+impl Arm {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Arm::Left => "left",
+            Arm::Right => "right",
+        }
+    }
 }
 
 /// The clock of a ROS 2 bag message.
@@ -174,6 +223,8 @@ pub enum GazeFormat {
     PlainCsv,
     /// A `geometry_msgs/msg/PointStamped` topic of a ROS 2 bag.
     Ros2Bag,
+    /// `gaze` (T, 4) of an HDF5 episode: px of the 1280x720 image of each eye (feature `hdf5`).
+    Hdf5Episode,
 }
 
 /// Units of a plain CSV's gaze point.
@@ -216,6 +267,9 @@ pub struct RobotConfig {
     /// `ros2_bag`: which time of a message is its device time (default `log_time`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stamp: Option<BagStamp>,
+    /// `hdf5_episode`: the arm whose state is the robot stream (required there).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm: Option<Arm>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -228,6 +282,8 @@ pub enum RobotFormat {
     UrRtdeCsv,
     /// `JointState` (and optionally `PoseStamped`) topics of a ROS 2 bag.
     Ros2Bag,
+    /// `<arm>_state` (T, 7) of an HDF5 episode: six UR5 joints + gripper (feature `hdf5`).
+    Hdf5Episode,
 }
 
 /// Where a robot row's TCP pose comes from.

@@ -412,6 +412,9 @@ impl SessionPlan {
                 left_topic: None,
                 right_topic: None,
                 stamp: None,
+                file: None,
+                images: None,
+                channel_order: None,
                 clock: self.camera_clock,
                 intrinsics: rig.intrinsics,
                 base_from_left_camera: Some(rig.pose_config()),
@@ -447,6 +450,7 @@ impl SessionPlan {
                 tcp_topic: None,
                 joint_names: None,
                 stamp: None,
+                arm: None,
             },
             annotations: Some(PathBuf::from(ANNOTATIONS_FILE)),
         }

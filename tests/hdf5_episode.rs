@@ -1,0 +1,334 @@
+//! The group's HDF5 episodes (`Pick_0.h5` layout), written here with the HDF5 library the
+//! reader uses: 11 rows at 5 Hz, per-eye gaze in px of 1280x720, global and foveated images,
+//! 7-value arm states, a fixed-length `desc`. Needs `--features hdf5` (and libhdf5).
+#![cfg(feature = "hdf5")]
+
+use std::path::{Path, PathBuf};
+
+use gazeline::inspect::{inspect, InspectReport};
+use gazeline::readers::{detect, hdf5_episode, load_session, DetectedFormat};
+use gazeline::session::config::{Arm, ChannelOrder, DisplayedImage, Hdf5Images};
+use gazeline::session::{DropReason, TcpFrom};
+
+const T: usize = 11;
+/// The right arm's state of the sample (README): six UR5 joints (rad) + gripper.
+const RIGHT_STATE: [f32; 7] = [1.089, -2.534, -1.675, -0.939, 0.503, -1.291, -11.82];
+const INSTRUCTION: &str = "pick 10 yen coin with right white gripper.";
+
+/// Gaze row k: left (717 + k, 376 + k), right (630 + 2k, 380 + k) px; row 4 lost (NaN).
+fn gaze_row(k: usize) -> [f32; 4] {
+    if k == 4 {
+        return [f32::NAN; 4];
+    }
+    let k = k as f32;
+    [717.0 + k, 376.0 + k, 630.0 + 2.0 * k, 380.0 + k]
+}
+
+/// Pixel (x, y) of row k's image on `side` (0 left, 1 right): (k, x, y + side).
+fn px(k: usize, side: u8, x: usize, y: usize) -> [u8; 3] {
+    [k as u8, x as u8, (y as u8).wrapping_add(side)]
+}
+
+struct Edit {
+    nan_state_row: Option<usize>,
+    gaze_cols: usize,
+    drop: Option<&'static str>,
+}
+
+const GOOD: Edit = Edit {
+    nan_state_row: None,
+    gaze_cols: 4,
+    drop: None,
+};
+
+fn write_episode(path: &Path, edit: &Edit) {
+    use hdf5::types::FixedAscii;
+    let f = hdf5::File::create(path).unwrap();
+    let put = |name: &str| edit.drop != Some(name);
+    if put("desc") {
+        let d = f
+            .new_dataset::<FixedAscii<42>>()
+            .shape((1,))
+            .create("desc")
+            .unwrap();
+        d.write_raw(&[FixedAscii::<42>::from_ascii(INSTRUCTION.as_bytes()).unwrap()])
+            .unwrap();
+    }
+    if put("gaze") {
+        let c = edit.gaze_cols;
+        let g: Vec<f32> = (0..T).flat_map(|k| gaze_row(k)[..c].to_vec()).collect();
+        let d = f.new_dataset::<f32>().shape((T, c)).create("gaze").unwrap();
+        d.write_raw(&g).unwrap();
+    }
+    for (arm, base) in [("left", [0.0f32; 7]), ("right", RIGHT_STATE)] {
+        let mut s: Vec<f32> = (0..T)
+            .flat_map(|k| {
+                let mut r = base;
+                r[6] += k as f32; // the gripper moves
+                r
+            })
+            .collect();
+        if let (Some(row), "right") = (edit.nan_state_row, arm) {
+            s[row * 7 + 2] = f32::NAN;
+        }
+        let d = f
+            .new_dataset::<f32>()
+            .shape((T, 7))
+            .create(format!("{arm}_state").as_str())
+            .unwrap();
+        d.write_raw(&s).unwrap();
+        let d = f
+            .new_dataset::<f32>()
+            .shape((T, 7))
+            .create(format!("{arm}_hstate").as_str())
+            .unwrap();
+        d.write_raw(&s).unwrap();
+        let d = f
+            .new_dataset::<i64>()
+            .shape((T,))
+            .create(format!("{arm}_dual").as_str())
+            .unwrap();
+        d.write_raw(&[0i64; T]).unwrap();
+    }
+    for (kind, h, w) in [("global", 144, 256), ("foveated", 320, 360)] {
+        for (side, name) in [(0u8, "left"), (1u8, "right")] {
+            let mut data = Vec::with_capacity(T * h * w * 3);
+            for k in 0..T {
+                for y in 0..h {
+                    for x in 0..w {
+                        data.extend_from_slice(&px(k, side, x, y));
+                    }
+                }
+            }
+            let d = f
+                .new_dataset::<u8>()
+                .shape((T, h, w, 3))
+                .create(format!("{name}_{kind}_img").as_str())
+                .unwrap();
+            d.write_raw(&data).unwrap();
+        }
+    }
+    let d = f
+        .new_dataset::<f32>()
+        .shape((T, 2))
+        .create("head_state")
+        .unwrap();
+    d.write_raw(&[-0.0042f32, -0.909].repeat(T)).unwrap();
+}
+
+fn session(dir: &Path, edit: &Edit) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    write_episode(&dir.join("Pick_0.h5"), edit);
+    std::fs::write(
+        dir.join("session.toml"),
+        r#"format_version = 1
+session_id = "pick_0"
+
+[camera]
+format = "hdf5_episode"
+file = "Pick_0.h5"
+clock = { offset_s = 0.0 }
+intrinsics = { width_px = 256, height_px = 144, fx_px = 135.7, fy_px = 135.7, cx_px = 126.4, cy_px = 72.8 }
+
+[gaze]
+format = "hdf5_episode"
+file = "Pick_0.h5"
+displayed_image = "left"
+clock = { offset_s = 0.0 }
+
+[robot]
+format = "hdf5_episode"
+file = "Pick_0.h5"
+arm = "right"
+clock = { offset_s = 0.0 }
+
+[robot.gripper]
+column = "gripper"
+open_raw = -11.82
+closed_raw = 8.18
+"#,
+    )
+    .unwrap();
+    dir.to_path_buf()
+}
+
+#[test]
+fn pick_episode_reads_into_a_session_and_an_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = session(&tmp.path().join("s"), &GOOD);
+    let h5 = dir.join("Pick_0.h5");
+    assert_eq!(detect(&h5).unwrap(), DetectedFormat::Hdf5);
+
+    let s = load_session(&dir).unwrap();
+    assert_eq!(s.config.instruction.as_deref(), Some(INSTRUCTION));
+    // 11 rows at 5 Hz.
+    assert_eq!(s.camera.frames.len(), T);
+    assert_eq!(s.camera.frames[10].t_session_s, 2.0);
+    let img = image::open(&s.camera.frames[3].right_path)
+        .unwrap()
+        .to_rgb8();
+    assert_eq!((img.width(), img.height()), (256, 144));
+    assert_eq!(img.get_pixel(200, 100).0, px(3, 1, 200, 100));
+    // Gaze of the left eye, normalized by 1280 x 720; row 4 is lost.
+    assert_eq!(s.gaze.samples.len(), T);
+    let p = s.gaze.samples[1].point.unwrap().in_norm;
+    assert!(
+        (p[0] - 718.0 / 1280.0).abs() < 1e-9 && (p[1] - 377.0 / 720.0).abs() < 1e-9,
+        "{p:?}"
+    );
+    assert_eq!(s.gaze.samples[4].point, None);
+    // The right arm: joints as stored, TCP by UR5 forward kinematics, gripper the 7th value.
+    assert_eq!(s.robot.tcp, TcpFrom::ForwardKinematics);
+    let q = s.robot.samples[0].joints_rad.unwrap();
+    assert_eq!(q[0], 1.089f32 as f64);
+    let (tcp, _) = gazeline::geometry::ur5_forward_kinematics(q);
+    assert_eq!(s.robot.samples[0].tcp_in_base_m, tcp);
+    let grip: Vec<f64> = s.gripper.samples.iter().map(|g| g.raw).collect();
+    assert_eq!(grip[0], -11.82f32 as f64);
+    assert_eq!(grip[10], (-11.82f32 + 10.0) as f64);
+
+    let opts = gazeline::sync::SyncOptions {
+        fps: 5,
+        ..Default::default()
+    };
+    let (episode, _) = gazeline::sync::synchronize(&s, &opts).unwrap();
+    assert_eq!(episode.frames.len(), T);
+    assert_eq!(episode.instruction.as_deref(), Some(INSTRUCTION));
+    let xyz: Vec<f64> = episode.frames[0].state[..3]
+        .iter()
+        .map(|&v| v as f64)
+        .collect();
+    assert!(
+        xyz.iter().zip(tcp).all(|(a, b)| (a - b).abs() < 1e-6),
+        "{xyz:?} vs {tcp:?}"
+    );
+    // Gripper -11.82 + k over open -11.82 .. closed 8.18: closure k / 20.
+    assert!((episode.frames[5].state[9] - 0.25).abs() < 1e-5);
+    assert!((episode.frames[10].state[9] - 0.5).abs() < 1e-5);
+    // Gaze at 256 x 256 stored: (717 / 1280 * 256, 376 / 720 * 256).
+    let g = episode.frames[0].gaze_left_px.unwrap();
+    assert!(
+        (g[0] - 143.4).abs() < 1e-3 && (g[1] - 133.68889).abs() < 1e-3,
+        "{g:?}"
+    );
+
+    // inspect on the lone file: datasets, 11 rows, 5 Hz, 10 of 11 gaze points.
+    let text = inspect(&h5).unwrap().to_string();
+    assert!(
+        text.starts_with(&format!("HDF5 episode: {} (11 rows at 5 Hz", h5.display())),
+        "{text}"
+    );
+    assert!(text.contains(INSTRUCTION), "{text}");
+    let InspectReport::Hdf5(r) = inspect(&h5).unwrap() else {
+        panic!()
+    };
+    assert_eq!(r.streams.len(), 3);
+    assert!((r.streams[0].rate.unwrap().rate_hz - 5.0).abs() < 1e-9);
+    assert!((r.streams[0].gaze.unwrap().valid_fraction - 10.0 / 11.0).abs() < 1e-12);
+    assert_eq!(r.streams[2].samples, 11);
+}
+
+#[test]
+fn foveated_images_bgr_and_the_left_arm() {
+    let tmp = tempfile::tempdir().unwrap();
+    let h5 = tmp.path().join("Pick_0.h5");
+    write_episode(&h5, &GOOD);
+    let scratch = tmp.path().join("frames");
+    let cam = hdf5_episode::read_camera(
+        &h5,
+        Hdf5Images::Foveated,
+        ChannelOrder::Bgr,
+        5.0,
+        &gazeline::clock::ClockMap::IDENTITY,
+        &scratch,
+    )
+    .unwrap();
+    let img = image::open(&cam.frames[2].left_path).unwrap().to_rgb8();
+    assert_eq!((img.width(), img.height()), (360, 320));
+    let [b, g, r] = px(2, 0, 300, 310);
+    assert_eq!(img.get_pixel(300, 310).0, [r, g, b]);
+    let (left, _) =
+        hdf5_episode::read_robot(&h5, Arm::Left, 5.0, &gazeline::clock::ClockMap::IDENTITY)
+            .unwrap();
+    // All joints 0: the UR5 zero pose.
+    let p = left.samples[0].tcp_in_base_m;
+    assert!(
+        (p[0] + 0.81725).abs() < 1e-12 && (p[1] + 0.19145).abs() < 1e-12,
+        "{p:?}"
+    );
+    let right_eye = hdf5_episode::read_gaze(
+        &h5,
+        DisplayedImage::Right,
+        [1280, 720],
+        5.0,
+        &gazeline::clock::ClockMap::IDENTITY,
+    )
+    .unwrap();
+    assert_eq!(
+        right_eye.samples[0].point.unwrap().in_norm,
+        [630.0 / 1280.0, 380.0 / 720.0]
+    );
+}
+
+#[test]
+fn malformed_episodes_name_the_file_the_dataset_and_the_row() {
+    let tmp = tempfile::tempdir().unwrap();
+    // A state row with NaN: dropped and counted by row.
+    let dir = session(
+        &tmp.path().join("nan"),
+        &Edit {
+            nan_state_row: Some(6),
+            ..GOOD
+        },
+    );
+    let s = load_session(&dir).unwrap();
+    assert_eq!((s.robot.report.records, s.robot.report.kept), (11, 10));
+    assert_eq!(s.robot.report.dropped.get(&DropReason::NonFinite), Some(&1));
+    assert!(
+        s.robot.report.warnings[0].starts_with(&format!(
+            "{}:7: right_state row 7: joints",
+            dir.join("Pick_0.h5").display()
+        )),
+        "{:?}",
+        s.robot.report.warnings
+    );
+    // Gaze of the wrong width.
+    let dir = session(
+        &tmp.path().join("cols"),
+        &Edit {
+            gaze_cols: 3,
+            ..GOOD
+        },
+    );
+    let err = load_session(&dir).unwrap_err().to_string();
+    assert_eq!(
+        err,
+        format!(
+            "{}: dataset gaze has shape [11, 3], expected (T, 4)",
+            dir.join("Pick_0.h5").display()
+        )
+    );
+    // A missing dataset: the error lists what the file has.
+    let dir = session(
+        &tmp.path().join("missing"),
+        &Edit {
+            drop: Some("gaze"),
+            ..GOOD
+        },
+    );
+    let err = load_session(&dir).unwrap_err().to_string();
+    assert!(
+        err.contains("missing dataset gaze; the file has desc, head_state, left_dual"),
+        "{err}"
+    );
+    // Not an HDF5 file at all (cut to its first bytes).
+    let h5 = tmp.path().join("cut.h5");
+    write_episode(&h5, &GOOD);
+    let bytes = std::fs::read(&h5).unwrap();
+    std::fs::write(&h5, &bytes[..64]).unwrap();
+    let err = hdf5_episode::summary(&h5).unwrap_err().to_string();
+    assert!(
+        err.starts_with(&format!("{}: not a readable HDF5 file", h5.display())),
+        "{err}"
+    );
+}
