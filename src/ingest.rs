@@ -445,6 +445,7 @@ fn source_files(session: &Session) -> Result<Vec<SourceFile>> {
     ];
     files.extend(cfg.camera.timestamps.clone());
     files.extend(cfg.camera.bag.clone());
+    files.extend(cfg.camera.file.clone());
     if let Some(g) = &cfg.robot.gripper.file {
         files.push(g.clone());
     }

@@ -45,9 +45,21 @@ fn push(
     });
 }
 
-fn finish(samples: Vec<GazeSample>, mut report: StreamReport) -> GazeStream {
+/// Every row of `csv` through `parse` (its time and point, or why it is malformed).
+fn read_rows(
+    csv: &mut CsvFile,
+    path: &Path,
+    clock: &ClockMap,
+    mut parse: impl FnMut(&[&str]) -> std::result::Result<(f64, Option<GazePoint>), String>,
+) -> Result<GazeStream> {
+    let mut report = StreamReport::new(path);
+    let mut samples = Vec::new();
+    csv.rows(&mut report, |no, f, report| match parse(f) {
+        Ok((t, point)) => push(&mut samples, report, clock, no, t, point),
+        Err(msg) => report.drop_record(DropReason::Malformed, no, msg),
+    })?;
     report.kept = samples.len() as u64;
-    GazeStream { samples, report }
+    Ok(GazeStream { samples, report })
 }
 
 /// The mean of the eyes' points that exist; which eyes they were.
@@ -116,31 +128,22 @@ pub fn read_tobii_pro_csv(path: &Path, clock: &ClockMap, time_column: &str) -> R
     let eyes = [eye("left")?, eye("right")?];
     let t_name = time_column.to_string();
 
-    let mut report = StreamReport::new(path);
-    let mut samples = Vec::new();
-    csv.rows(&mut report, |no, f, report| {
-        let parsed = (|| -> std::result::Result<(f64, Option<GazePoint>), String> {
-            let t_us = number(f, t_col, &t_name)?;
-            let mut points = [None, None];
-            for (slot, (cols, v_col, name, v_name)) in points.iter_mut().zip(&eyes) {
-                let valid = flag(f, *v_col, v_name)?;
-                let p = match cols {
-                    PointColumns::Tuple(c) => tuple_cell::<2>(f, *c, name)?,
-                    PointColumns::Split(cx, cy) => [
-                        number_or_empty(f, *cx, name)?.unwrap_or(f64::NAN),
-                        number_or_empty(f, *cy, name)?.unwrap_or(f64::NAN),
-                    ],
-                };
-                *slot = (valid && p.iter().all(|x| x.is_finite())).then_some(p);
-            }
-            Ok((t_us / 1e6, combine(points[0], points[1])))
-        })();
-        match parsed {
-            Ok((t, point)) => push(&mut samples, report, clock, no, t, point),
-            Err(msg) => report.drop_record(DropReason::Malformed, no, msg),
+    read_rows(&mut csv, path, clock, |f| {
+        let t_us = number(f, t_col, &t_name)?;
+        let mut points = [None, None];
+        for (slot, (cols, v_col, name, v_name)) in points.iter_mut().zip(&eyes) {
+            let valid = flag(f, *v_col, v_name)?;
+            let p = match cols {
+                PointColumns::Tuple(c) => tuple_cell::<2>(f, *c, name)?,
+                PointColumns::Split(cx, cy) => [
+                    number_or_empty(f, *cx, name)?.unwrap_or(f64::NAN),
+                    number_or_empty(f, *cy, name)?.unwrap_or(f64::NAN),
+                ],
+            };
+            *slot = (valid && p.iter().all(|x| x.is_finite())).then_some(p);
         }
-    })?;
-    Ok(finish(samples, report))
+        Ok((t_us / 1e6, combine(points[0], points[1])))
+    })
 }
 
 // ------------------------------------------------------------------------- Pupil Core
@@ -163,44 +166,35 @@ pub fn read_pupil_core(path: &Path, clock: &ClockMap, min_confidence: f64) -> Re
     let (t_col, c_col, x_col, y_col) = (idx[0], idx[1], idx[2], idx[3]);
     let base_col = csv.header.find("base_data");
 
-    let mut report = StreamReport::new(path);
-    let mut samples = Vec::new();
-    csv.rows(&mut report, |no, f, report| {
-        let parsed = (|| -> std::result::Result<(f64, Option<GazePoint>), String> {
-            let t = number(f, t_col, "gaze_timestamp")?;
-            let confidence = number(f, c_col, "confidence")?;
-            let x = number_or_empty(f, x_col, "norm_pos_x")?;
-            let y = number_or_empty(f, y_col, "norm_pos_y")?;
-            let (left, right) = match base_col.and_then(|c| f.get(c)) {
-                Some(base) => {
-                    let eye = |id: &str| {
-                        base.split_whitespace()
-                            .any(|tok| tok.rsplit('-').next() == Some(id))
-                    };
-                    (eye("1"), eye("0"))
-                }
-                None => (true, true),
-            };
-            let point = match (x, y) {
-                (Some(x), Some(y))
-                    if confidence >= min_confidence && x.is_finite() && y.is_finite() =>
-                {
-                    Some(GazePoint {
-                        in_norm: [x, 1.0 - y],
-                        left_eye_seen: left,
-                        right_eye_seen: right,
-                    })
-                }
-                _ => None,
-            };
-            Ok((t, point))
-        })();
-        match parsed {
-            Ok((t, point)) => push(&mut samples, report, clock, no, t, point),
-            Err(msg) => report.drop_record(DropReason::Malformed, no, msg),
-        }
-    })?;
-    Ok(finish(samples, report))
+    read_rows(&mut csv, path, clock, |f| {
+        let t = number(f, t_col, "gaze_timestamp")?;
+        let confidence = number(f, c_col, "confidence")?;
+        let x = number_or_empty(f, x_col, "norm_pos_x")?;
+        let y = number_or_empty(f, y_col, "norm_pos_y")?;
+        let (left, right) = match base_col.and_then(|c| f.get(c)) {
+            Some(base) => {
+                let eye = |id: &str| {
+                    base.split_whitespace()
+                        .any(|tok| tok.rsplit('-').next() == Some(id))
+                };
+                (eye("1"), eye("0"))
+            }
+            None => (true, true),
+        };
+        let point = match (x, y) {
+            (Some(x), Some(y))
+                if confidence >= min_confidence && x.is_finite() && y.is_finite() =>
+            {
+                Some(GazePoint {
+                    in_norm: [x, 1.0 - y],
+                    left_eye_seen: left,
+                    right_eye_seen: right,
+                })
+            }
+            _ => None,
+        };
+        Ok((t, point))
+    })
 }
 
 // ------------------------------------------------------------------------- SRanipal
@@ -244,51 +238,42 @@ pub fn read_sranipal_csv(
     // (previous raw ms, wraps so far) for the int32 millisecond counter.
     let mut ms_state: Option<(i64, i64)> = None;
 
-    let mut report = StreamReport::new(path);
-    let mut samples = Vec::new();
-    csv.rows(&mut report, |no, f, report| {
-        let parsed = (|| -> std::result::Result<(f64, Option<GazePoint>), String> {
-            let raw_t = f.get(idx[0]).copied().unwrap_or("").trim();
-            let int = raw_t
-                .parse::<i64>()
-                .map_err(|_| format!("column {t_name}: expected an integer, got {raw_t:?}"))?;
-            let t = if ticks {
-                (int - DOTNET_TICKS_AT_UNIX_EPOCH) as f64 * 1e-7
+    read_rows(&mut csv, path, clock, |f| {
+        let raw_t = f.get(idx[0]).copied().unwrap_or("").trim();
+        let int = raw_t
+            .parse::<i64>()
+            .map_err(|_| format!("column {t_name}: expected an integer, got {raw_t:?}"))?;
+        let t = if ticks {
+            (int - DOTNET_TICKS_AT_UNIX_EPOCH) as f64 * 1e-7
+        } else {
+            let (prev, wraps) = ms_state.unwrap_or((int, 0));
+            let wraps = if prev - int > 1 << 31 {
+                wraps + 1
             } else {
-                let (prev, wraps) = ms_state.unwrap_or((int, 0));
-                let wraps = if prev - int > 1 << 31 {
-                    wraps + 1
-                } else {
-                    wraps
-                };
-                ms_state = Some((int, wraps));
-                (int + wraps * (1i64 << 32)) as f64 * 1e-3
+                wraps
             };
-            let mut points = [None, None];
-            for (k, slot) in points.iter_mut().enumerate() {
-                let (v_col, d0) = (idx[1 + k], 3 + 3 * k);
-                let v_name = names[1 + k];
-                let raw = f.get(v_col).copied().unwrap_or("").trim();
-                let mask = raw.parse::<u64>().map_err(|_| {
-                    format!("column {v_name}: expected a validity bit mask (0..31), got {raw:?}")
-                })?;
-                let d = [
-                    number(f, idx[d0], names[d0])?,
-                    number(f, idx[d0 + 1], names[d0 + 1])?,
-                    number(f, idx[d0 + 2], names[d0 + 2])?,
-                ];
-                if (mask >> SRANIPAL_GAZE_DIRECTION_BIT) & 1 == 1 {
-                    *slot = project_sranipal(d, intrinsics);
-                }
+            ms_state = Some((int, wraps));
+            (int + wraps * (1i64 << 32)) as f64 * 1e-3
+        };
+        let mut points = [None, None];
+        for (k, slot) in points.iter_mut().enumerate() {
+            let (v_col, d0) = (idx[1 + k], 3 + 3 * k);
+            let v_name = names[1 + k];
+            let raw = f.get(v_col).copied().unwrap_or("").trim();
+            let mask = raw.parse::<u64>().map_err(|_| {
+                format!("column {v_name}: expected a validity bit mask (0..31), got {raw:?}")
+            })?;
+            let d = [
+                number(f, idx[d0], names[d0])?,
+                number(f, idx[d0 + 1], names[d0 + 1])?,
+                number(f, idx[d0 + 2], names[d0 + 2])?,
+            ];
+            if (mask >> SRANIPAL_GAZE_DIRECTION_BIT) & 1 == 1 {
+                *slot = project_sranipal(d, intrinsics);
             }
-            Ok((t, combine(points[0], points[1])))
-        })();
-        match parsed {
-            Ok((t, point)) => push(&mut samples, report, clock, no, t, point),
-            Err(msg) => report.drop_record(DropReason::Malformed, no, msg),
         }
-    })?;
-    Ok(finish(samples, report))
+        Ok((t, combine(points[0], points[1])))
+    })
 }
 
 /// A SRanipal gaze direction (+x left, +y up, +z forward) to the normalized image point.
@@ -328,28 +313,19 @@ pub fn read_plain_csv(
             1.0 / size_px[1].max(1) as f64,
         ],
     };
-    let mut report = StreamReport::new(path);
-    let mut samples = Vec::new();
-    csv.rows(&mut report, |no, f, report| {
-        let parsed = (|| -> std::result::Result<(f64, Option<GazePoint>), String> {
-            let t = number(f, idx[0], columns[0])?;
-            let x = number_or_empty(f, idx[1], columns[1])?;
-            let y = number_or_empty(f, idx[2], columns[2])?;
-            let valid = flag(f, idx[3], columns[3])?;
-            let point = match (x, y) {
-                (Some(x), Some(y)) if valid && x.is_finite() && y.is_finite() => Some(GazePoint {
-                    in_norm: [x * scale[0], y * scale[1]],
-                    left_eye_seen: true,
-                    right_eye_seen: true,
-                }),
-                _ => None,
-            };
-            Ok((t, point))
-        })();
-        match parsed {
-            Ok((t, point)) => push(&mut samples, report, clock, no, t, point),
-            Err(msg) => report.drop_record(DropReason::Malformed, no, msg),
-        }
-    })?;
-    Ok(finish(samples, report))
+    read_rows(&mut csv, path, clock, |f| {
+        let t = number(f, idx[0], columns[0])?;
+        let x = number_or_empty(f, idx[1], columns[1])?;
+        let y = number_or_empty(f, idx[2], columns[2])?;
+        let valid = flag(f, idx[3], columns[3])?;
+        let point = match (x, y) {
+            (Some(x), Some(y)) if valid && x.is_finite() && y.is_finite() => Some(GazePoint {
+                in_norm: [x * scale[0], y * scale[1]],
+                left_eye_seen: true,
+                right_eye_seen: true,
+            }),
+            _ => None,
+        };
+        Ok((t, point))
+    })
 }

@@ -29,14 +29,7 @@ use crate::session::{
 };
 
 /// The UR ROS driver's joint names in kinematic order (it publishes them in another order).
-pub const UR_JOINT_NAMES: [&str; 6] = [
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
-];
+pub use crate::writers::mcap::UR_JOINT_NAMES;
 /// The default joint-state topic.
 pub const DEFAULT_JOINT_TOPIC: &str = "/joint_states";
 
