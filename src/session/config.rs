@@ -44,11 +44,35 @@ fn default_task() -> String {
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
     pub format: CameraFormat,
-    /// Folder of left-eye frames named `<frame_index>.jpg|png` (any zero padding).
-    pub left: PathBuf,
-    pub right: PathBuf,
-    /// CSV `frame_index,t_left_s,t_right_s` in the host clock.
-    pub timestamps: PathBuf,
+    /// `image_folder`: folder of left-eye frames named `<frame_index>.jpg|png` (any zero
+    /// padding).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub left: Option<PathBuf>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub right: Option<PathBuf>,
+    /// `image_folder`: CSV `frame_index,t_left_s,t_right_s` in the host clock.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timestamps: Option<PathBuf>,
+    /// `ros2_bag`: the bag (one `.mcap` file, or a rosbag2 folder with `metadata.yaml`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bag: Option<PathBuf>,
+    /// `ros2_bag`: the image topics (`sensor_msgs/msg/CompressedImage` or `Image`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub left_topic: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub right_topic: Option<String>,
+    /// `ros2_bag`: which time of a message is its device time (default `log_time`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stamp: Option<BagStamp>,
+    /// `hdf5_episode`: the episode file (`Pick_0.h5`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub file: Option<PathBuf>,
+    /// `hdf5_episode`: which images (default `global`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub images: Option<Hdf5Images>,
+    /// `hdf5_episode`: the channel order of the stored images (default `rgb`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channel_order: Option<ChannelOrder>,
     pub clock: ClockMap,
     /// Intrinsics of each eye in pixels of the stored frames.
     pub intrinsics: Pinhole,
@@ -64,6 +88,76 @@ pub struct CameraConfig {
 #[serde(rename_all = "snake_case")]
 pub enum CameraFormat {
     ImageFolder,
+    /// Two image topics of a ROS 2 bag (MCAP storage).
+    Ros2Bag,
+    /// `left/right_global_img` or `_foveated_img` of an HDF5 episode (feature `hdf5`).
+    Hdf5Episode,
+}
+
+/// Which images of an HDF5 episode are the frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Hdf5Images {
+    /// `left/right_global_img` (T, 144, 256, 3): the 1280x720 view downsampled x5.
+    #[default]
+    Global,
+    /// `left/right_foveated_img` (T, 320, 360, 3): a crop centred on each eye's gaze.
+    Foveated,
+}
+
+/// The byte order of the three channels of stored pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ChannelOrder {
+    #[default]
+    Rgb,
+    /// OpenCV's order (the lab's later datasets store BGR).
+    Bgr,
+}
+
+/// One arm of a dual-arm recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Arm {
+    Left,
+    Right,
+}
+
+impl Arm {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Arm::Left => "left",
+            Arm::Right => "right",
+        }
+    }
+}
+
+/// The clock of a ROS 2 bag message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum BagStamp {
+    /// MCAP `log_time`: when the recorder received the message (ns, recorder's clock).
+    #[default]
+    LogTime,
+    /// The message's `header.stamp` (ns, the publisher's clock: capture time for cameras).
+    HeaderStamp,
+}
+
+impl CameraConfig {
+    /// A path `image_folder` needs, or an error naming the key.
+    pub fn required<'a>(
+        &self,
+        value: &'a Option<PathBuf>,
+        key: &str,
+        file: &Path,
+    ) -> Result<&'a PathBuf> {
+        value.as_ref().ok_or_else(|| {
+            Error::invalid(
+                file,
+                format!("camera.{key} is required for camera.format = \"image_folder\""),
+            )
+        })
+    }
 }
 
 /// Which displayed image a normalized 2-D gaze point refers to.
@@ -79,12 +173,38 @@ pub enum DisplayedImage {
 #[serde(deny_unknown_fields)]
 pub struct GazeConfig {
     pub format: GazeFormat,
-    /// `gazedata.gz` or plain `gazedata` JSON lines.
+    /// The gaze file (see `docs/formats.md` for each format's layout).
     pub file: PathBuf,
     pub clock: ClockMap,
-    /// The displayed image that `gaze2d` is normalized to (origin top-left).
+    /// The displayed image that the 2-D gaze point is normalized to (origin top-left).
     #[serde(default)]
     pub displayed_image: DisplayedImage,
+    /// The clock column: `tobii_pro_csv` `device_time_stamp` or `system_time_stamp` (default,
+    /// the host clock), `sranipal_csv` `time(100ns)` (default) or `time_stamp(ms)`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_column: Option<String>,
+    /// `pupil_core`: samples below this confidence have no gaze point (default 0.6, Pupil
+    /// Player's `min_data_confidence`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_confidence: Option<f64>,
+    /// `plain_csv`: whether x, y are pixels or normalized to [0, 1] (default normalized).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub units: Option<GazeUnits>,
+    /// `plain_csv` in pixels: the size of the image the pixels refer to (default the camera
+    /// intrinsics' size).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_size_px: Option<[u32; 2]>,
+    /// `plain_csv`: the names of the time (s), x, y and valid columns (default
+    /// `["time", "x", "y", "valid"]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub columns: Option<[String; 4]>,
+    /// `ros2_bag`: the gaze topic (`geometry_msgs/msg/PointStamped`, x and y in `units`,
+    /// default px); `file` is the bag.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub topic: Option<String>,
+    /// `ros2_bag`: which time of a message is its device time (default `log_time`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stamp: Option<BagStamp>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -92,6 +212,30 @@ pub struct GazeConfig {
 pub enum GazeFormat {
     /// Tobii Pro Glasses 3 `gazedata(.gz)` JSON lines.
     TobiiG3,
+    /// Tobii Pro SDK (screen-based) gaze data as CSV: split `_x`/`_y` columns or the
+    /// `"(x, y)"` tuple cells of a pandas dump.
+    TobiiProCsv,
+    /// Pupil Core `gaze_positions.csv` (Pupil Player raw data exporter).
+    PupilCore,
+    /// HTC Vive Pro Eye SRanipal CSV logger (`;` separated).
+    SranipalCsv,
+    /// Rig software's own 2-D point: time, x, y, valid.
+    PlainCsv,
+    /// A `geometry_msgs/msg/PointStamped` topic of a ROS 2 bag.
+    Ros2Bag,
+    /// `gaze` (T, 4) of an HDF5 episode: px of the 1280x720 image of each eye (feature `hdf5`).
+    Hdf5Episode,
+}
+
+/// Units of a plain CSV's gaze point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GazeUnits {
+    /// [0, 1] over the displayed image, origin top-left.
+    #[default]
+    Normalized,
+    /// Pixels of the displayed image (`image_size_px`), origin top-left.
+    Px,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -101,13 +245,64 @@ pub struct RobotConfig {
     pub file: PathBuf,
     pub clock: ClockMap,
     pub gripper: GripperConfig,
+    /// Rows per second of a file without a `timestamp` column: row k is at `k / rate_hz` s
+    /// on the robot clock. Required for such files, ignored otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_hz: Option<f64>,
+    /// Where the TCP pose comes from.
+    #[serde(default, skip_serializing_if = "TcpSource::is_auto")]
+    pub tcp: TcpSource,
+    /// `ros2_bag`: the `sensor_msgs/msg/JointState` topic (default `/joint_states`); `file` is
+    /// the bag. The gripper's `column` names its joint there.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub topic: Option<String>,
+    /// `ros2_bag`: a `geometry_msgs/msg/PoseStamped` TCP topic (the UR driver's
+    /// `/tcp_pose_broadcaster/pose`); without it the TCP is UR5 forward kinematics of the joints.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tcp_topic: Option<String>,
+    /// `ros2_bag`: the six arm joints in kinematic order, matched by name (a name also matches
+    /// a prefixed one, `ur5_shoulder_pan_joint`); default the UR driver's names.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joint_names: Option<[String; 6]>,
+    /// `ros2_bag`: which time of a message is its device time (default `log_time`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stamp: Option<BagStamp>,
+    /// `hdf5_episode`: the arm whose state is the robot stream (required there).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arm: Option<Arm>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RobotFormat {
-    /// Universal Robots RTDE `record.py` CSV (space separated).
+    /// Universal Robots RTDE `record.py` CSV (space separated; comma in forks).
     RtdeCsv,
+    /// SDU `ur_rtde` `startFileRecording` CSV (comma separated, 6 decimals, repeated and
+    /// skipped rows from its own timer). Read by the same reader as `rtde_csv`.
+    UrRtdeCsv,
+    /// `JointState` (and optionally `PoseStamped`) topics of a ROS 2 bag.
+    Ros2Bag,
+    /// `<arm>_state` (T, 7) of an HDF5 episode: six UR5 joints + gripper (feature `hdf5`).
+    Hdf5Episode,
+}
+
+/// Where a robot row's TCP pose comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TcpSource {
+    /// `actual_TCP_pose_0..5` when the file has them, else forward kinematics of `actual_q`.
+    #[default]
+    Auto,
+    /// `actual_TCP_pose_0..5` (required).
+    PoseColumns,
+    /// UR5 forward kinematics (standard DH parameters, no TCP offset) of `actual_q_0..5`.
+    ForwardKinematics,
+}
+
+impl TcpSource {
+    pub fn is_auto(&self) -> bool {
+        *self == TcpSource::Auto
+    }
 }
 
 /// Where the Robotiq-style gripper position (0 = open .. 255 = closed) comes from.
