@@ -46,7 +46,13 @@ fn main() {
                     .map(|_| {
                         let t = Instant::now();
                         let out = model.forward(&images, 10000.0, &mut None).unwrap();
-                        out.mdn.to_dtype(DType::F32).unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+                        out.mdn
+                            .to_dtype(DType::F32)
+                            .unwrap()
+                            .sum_all()
+                            .unwrap()
+                            .to_scalar::<f32>()
+                            .unwrap();
                         t.elapsed().as_secs_f64()
                     })
                     .collect(),
@@ -64,7 +70,10 @@ fn main() {
                 }
             }
             let inc = t.elapsed().as_secs_f64();
-            println!("| {} | {l} | {full:.3} | {inc:.3} | {last_ms:.2} |", arch.as_str());
+            println!(
+                "| {} | {l} | {full:.3} | {inc:.3} | {last_ms:.2} |",
+                arch.as_str()
+            );
         }
     }
 
@@ -105,9 +114,17 @@ fn main() {
                 }
                 Model::Policy(m) => {
                     let out = m
-                        .forward(&batch.images, &batch.gaze_input, &batch.state, 5000.0, &mut None)
+                        .forward(
+                            &batch.images,
+                            &batch.gaze_input,
+                            &batch.state,
+                            5000.0,
+                            &mut None,
+                        )
                         .unwrap();
-                    let (a, p) = m.loss(&out, &batch.action, &batch.action_mask, &batch.step_mask).unwrap();
+                    let (a, p) = m
+                        .loss(&out, &batch.action, &batch.action_mask, &batch.step_mask)
+                        .unwrap();
                     (a + p).unwrap()
                 }
             };

@@ -16,14 +16,19 @@ use crate::ingest::{self, IngestOptions};
 pub const MODEL: &str = "gaze_transformer";
 pub const BASELINES: [&str; 2] = ["gaze_lstm", "gaze_nonseq"];
 
-/// With three sample sessions the usual 10 % rounds to no validation episode; the demo
-/// splits one of three off so the split step shows.
+/// With three sample sessions the usual 10 % rounds to no validation episode; the demo holds
+/// one of three out so the split shows. Ingest decides the split (sides never change once
+/// given), and the `split` step after it confirms it.
 pub const DEMO_VAL_FRACTION: f64 = 1.0 / 3.0;
 
 pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
     let models = sample_logs.join("models");
     for m in std::iter::once(MODEL).chain(BASELINES) {
-        if !models.join(m).join(crate::model::config::CONFIG_FILE).is_file() {
+        if !models
+            .join(m)
+            .join(crate::model::config::CONFIG_FILE)
+            .is_file()
+        {
             return Err(Error::invalid(
                 models.join(m),
                 "shipped model missing; run the demo from the repository root or pass --sample-logs",
@@ -34,22 +39,41 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
     let dataset = out.join("dataset");
     let ingest_opts = IngestOptions {
         progress,
+        val_fraction: DEMO_VAL_FRACTION,
         ..IngestOptions::default()
     };
     let summary = ingest::run(&[sample_logs.to_path_buf()], &dataset, &ingest_opts)?;
     if !summary.failures.is_empty() {
-        return Err(Error::invalid(sample_logs, format!("{} session(s) failed to ingest", summary.failures.len())));
+        return Err(Error::invalid(
+            sample_logs,
+            format!("{} session(s) failed to ingest", summary.failures.len()),
+        ));
     }
     s.push_str(&ingest::render_summary(&summary));
-    let sides = crate::split::run(&dataset, DEMO_VAL_FRACTION, 0, Some(crate::split::STRATUM_GREEN_PLATE))?;
-    let n_val = sides.values().filter(|v| **v == crate::split::Side::Val).count();
-    let _ = writeln!(s, "split    {} train, {n_val} val (1/3 for the demo, stratified by green_plate)", sides.len() - n_val);
+    let sides = crate::split::run(
+        &dataset,
+        DEMO_VAL_FRACTION,
+        0,
+        Some(crate::split::STRATUM_GREEN_PLATE),
+    )?;
+    let n_val = sides
+        .values()
+        .filter(|v| **v == crate::split::Side::Val)
+        .count();
+    let _ = writeln!(
+        s,
+        "split    {} train, {n_val} val (1/3 for the demo; `gazeline split` keeps sides once given)",
+        sides.len() - n_val
+    );
     let seg = crate::segment::run_with_progress(&dataset, None, None, progress)?;
     s.push_str(&crate::segment::render_summary(&seg));
 
     let shards = out.join("shards");
     let lerobot = out.join("lerobot_v3");
-    for (format, dir) in [(ExportFormat::Shards, &shards), (ExportFormat::LerobotV3, &lerobot)] {
+    for (format, dir) in [
+        (ExportFormat::Shards, &shards),
+        (ExportFormat::LerobotV3, &lerobot),
+    ] {
         let opts = ExportOptions {
             progress,
             ..ExportOptions::new(format)

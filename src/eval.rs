@@ -218,7 +218,10 @@ pub fn evaluate_models(
     let dev = Device::Cpu;
     let all = crate::train::data::load_dataset(
         dataset,
-        crate::train::data::LoadOptions { fovea: false, ..Default::default() },
+        crate::train::data::LoadOptions {
+            fovea: false,
+            ..Default::default()
+        },
         None,
     )?;
     let eps: Vec<&TrainEpisode> = all.iter().filter(|e| split.keeps(e.split)).collect();

@@ -425,7 +425,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             layer,
         } => {
             if rrd.is_none() && connect.is_none() && figures.is_none() && report.is_none() {
-                tracing::info!("no --rrd, --connect, --figures or --report: printing the table only");
+                tracing::info!(
+                    "no --rrd, --connect, --figures or --report: printing the table only"
+                );
             }
             let opts = gazeline::analysis::AnalyzeOptions {
                 model,

@@ -36,7 +36,12 @@ fn tiny(arch: Arch) -> TrainOptions {
 fn analyze_writes_a_recording_figures_and_a_report() {
     let tmp = tempfile::tempdir().unwrap();
     let ds = tmp.path().join("ds");
-    ingest::run(&[root().join("sample_logs")], &ds, &IngestOptions::default()).unwrap();
+    ingest::run(
+        &[root().join("sample_logs")],
+        &ds,
+        &IngestOptions::default(),
+    )
+    .unwrap();
     let model = tmp.path().join("tf");
     let baseline = tmp.path().join("lstm");
     train(&ds, &model, &tiny(Arch::Transformer)).unwrap();
@@ -69,7 +74,11 @@ fn analyze_writes_a_recording_figures_and_a_report() {
     for ep in &report.episodes {
         // Causal attention: no step attends to a later one.
         assert_eq!(ep.most_attended.len(), ep.frames);
-        assert!(ep.most_attended.iter().enumerate().all(|(i, &j)| j <= i), "{}", ep.id);
+        assert!(
+            ep.most_attended.iter().enumerate().all(|(i, &j)| j <= i),
+            "{}",
+            ep.id
+        );
         let s = ep.subtask_attention.as_ref().expect("segmented episode");
         assert_eq!(s.len(), 4);
         // Above the diagonal the segments only see zeros (a target cannot see a later source).
@@ -80,13 +89,17 @@ fn analyze_writes_a_recording_figures_and_a_report() {
             assert!(s[t][t].unwrap() > 0.0);
         }
     }
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
     assert_eq!(json["format"], "gazeline-analysis/1");
     assert_eq!(json["episodes"].as_array().unwrap().len(), 3);
 
     // The recording, read back with rerun's decoder.
     let info = inspect_rrd(&rrd).unwrap();
-    assert!(!info.has_log_time, "the recording carries a wall-clock log_time");
+    assert!(
+        !info.has_log_time,
+        "the recording carries a wall-clock log_time"
+    );
     assert_eq!(info.recordings.len(), 3);
     assert!(info.blueprints >= 1);
     let eps = gazeline::dataset::load_episode_entries(&ds).unwrap();
@@ -96,7 +109,11 @@ fn analyze_writes_a_recording_figures_and_a_report() {
         assert!(rec.blueprint);
         let n = ep.frames as u64;
         assert_eq!(rec.frames, n);
-        let rows = |e: &str| rec.entities.get(e).copied().unwrap_or_else(|| panic!("{}: no entity {e}; has {:?}", ep.id, rec.entities.keys()));
+        let rows = |e: &str| {
+            rec.entities.get(e).copied().unwrap_or_else(|| {
+                panic!("{}: no entity {e}; has {:?}", ep.id, rec.entities.keys())
+            })
+        };
         for e in [
             "/camera/left",
             "/camera/right",
@@ -111,7 +128,12 @@ fn analyze_writes_a_recording_figures_and_a_report() {
         ] {
             assert_eq!(rows(e), n, "{} {e}", ep.id);
         }
-        for e in ["/attention/map", "/attention/subtask", "/summary/subtask_attention", "/summary/table_i"] {
+        for e in [
+            "/attention/map",
+            "/attention/subtask",
+            "/summary/subtask_attention",
+            "/summary/table_i",
+        ] {
             assert!(rows(e) >= 1, "{} {e}", ep.id);
         }
         let entry = eps.iter().find(|e| e.id == ep.id).unwrap();
@@ -121,7 +143,11 @@ fn analyze_writes_a_recording_figures_and_a_report() {
     }
 
     // Figures decode, with the sizes their layout gives.
-    let png = |name: &str| image::open(figures.join(name)).unwrap_or_else(|e| panic!("{name}: {e}")).to_rgb8();
+    let png = |name: &str| {
+        image::open(figures.join(name))
+            .unwrap_or_else(|e| panic!("{name}: {e}"))
+            .to_rgb8()
+    };
     let s = png("subtask_attention.png");
     assert_eq!(s.dimensions(), (14 + 4 * 96, 14 + 4 * 96));
     for ep in &report.episodes {
@@ -140,11 +166,22 @@ fn analyze_writes_a_recording_figures_and_a_report() {
 
     // inspect reads the recording and the model folders.
     let bin = env!("CARGO_BIN_EXE_gazeline");
-    let out = Command::new(bin).args(["inspect"]).arg(&rrd).output().unwrap();
+    let out = Command::new(bin)
+        .args(["inspect"])
+        .arg(&rrd)
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}");
-    assert!(text.contains("3 recording(s)") && text.contains("log_time absent"), "{text}");
-    let out = Command::new(bin).args(["inspect"]).arg(&model).output().unwrap();
+    assert!(
+        text.contains("3 recording(s)") && text.contains("log_time absent"),
+        "{text}"
+    );
+    let out = Command::new(bin)
+        .args(["inspect"])
+        .arg(&model)
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}");
     assert!(text.contains("net gaze, arch transformer"), "{text}");
@@ -161,11 +198,16 @@ fn shipped_models_load_and_record_how_they_were_made() {
         ("policy_transformer", "policy", "transformer"),
     ] {
         let dir = models.join(name);
-        let m = gazeline::inspect::artifacts::inspect_model(&dir).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let m = gazeline::inspect::artifacts::inspect_model(&dir)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!((m.net.as_str(), m.arch.as_str()), (net, arch));
         let t = m.training.expect("training record");
         assert!(t.command.starts_with("gazeline train "), "{}", t.command);
         assert_eq!(t.train_episodes + t.val_episodes, 200);
-        assert!(m.weights_bytes < 3_000_000, "{name}: {} bytes", m.weights_bytes);
+        assert!(
+            m.weights_bytes < 3_000_000,
+            "{name}: {} bytes",
+            m.weights_bytes
+        );
     }
 }

@@ -67,7 +67,15 @@ fn loss_on(model_dir: &Path, eps: &[TrainEpisode]) -> f64 {
 fn gaze_training_lowers_the_loss_reproducibly_and_resumes_exactly() {
     let ds = dataset();
     let tmp = tempfile::tempdir().unwrap();
-    let eps = load_dataset(ds, LoadOptions { fovea: false, ..Default::default() }, None).unwrap();
+    let eps = load_dataset(
+        ds,
+        LoadOptions {
+            fovea: false,
+            ..Default::default()
+        },
+        None,
+    )
+    .unwrap();
     assert_eq!(eps.len(), 3);
 
     let mut init = small(Net::Gaze, Arch::Transformer);
@@ -155,7 +163,15 @@ fn every_arch_and_the_policy_train_on_sample_logs() {
         match (net, model) {
             (Net::Policy, Model::Policy(p)) => {
                 // Algorithm 1 over a recorded episode: one decision per frame.
-                let eps = load_dataset(ds, LoadOptions { fovea: true, ..Default::default() }, None).unwrap();
+                let eps = load_dataset(
+                    ds,
+                    LoadOptions {
+                        fovea: true,
+                        ..Default::default()
+                    },
+                    None,
+                )
+                .unwrap();
                 let ep = &eps[0];
                 let b =
                     gazeline::train::batch::Batch::new(&[ep], p.config(), &Device::Cpu).unwrap();

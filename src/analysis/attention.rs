@@ -76,7 +76,10 @@ pub struct SubtaskAttention {
     pub episodes: Vec<Vec<usize>>,
 }
 
-pub fn mean_subtask_attention(names: &[String], per_episode: &[Vec<Vec<Option<f64>>>]) -> SubtaskAttention {
+pub fn mean_subtask_attention(
+    names: &[String],
+    per_episode: &[Vec<Vec<Option<f64>>>],
+) -> SubtaskAttention {
     let k = names.len();
     let mut sum = vec![vec![0f64; k]; k];
     let mut n = vec![vec![0usize; k]; k];
@@ -93,7 +96,11 @@ pub fn mean_subtask_attention(names: &[String], per_episode: &[Vec<Vec<Option<f6
     SubtaskAttention {
         subtasks: names.to_vec(),
         values: (0..k)
-            .map(|t| (0..k).map(|j| (n[t][j] > 0).then(|| sum[t][j] / n[t][j] as f64)).collect())
+            .map(|t| {
+                (0..k)
+                    .map(|j| (n[t][j] > 0).then(|| sum[t][j] / n[t][j] as f64))
+                    .collect()
+            })
             .collect(),
         episodes: n,
     }

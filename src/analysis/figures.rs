@@ -11,7 +11,12 @@ pub const MODEL: [u8; 3] = [40, 110, 255];
 pub const BASELINE: [u8; 3] = [255, 150, 20];
 
 /// Subtask colours in task order (green pick/place light/dark green, red pick/place).
-pub const SUBTASK_COLOURS: [[u8; 3]; 4] = [[120, 220, 120], [20, 130, 40], [250, 130, 130], [190, 20, 30]];
+pub const SUBTASK_COLOURS: [[u8; 3]; 4] = [
+    [120, 220, 120],
+    [20, 130, 40],
+    [250, 130, 130],
+    [190, 20, 30],
+];
 
 fn subtask_colour(k: usize) -> [u8; 3] {
     SUBTASK_COLOURS.get(k).copied().unwrap_or([128, 128, 128])
@@ -30,7 +35,11 @@ pub fn viridis(v: f64) -> [u8; 3] {
         [170.0, 220.0, 50.0],
         [253.0, 231.0, 37.0],
     ];
-    let x = if v.is_finite() { v.clamp(0.0, 1.0) } else { 0.0 } * 8.0;
+    let x = if v.is_finite() {
+        v.clamp(0.0, 1.0)
+    } else {
+        0.0
+    } * 8.0;
     let i = (x.floor() as usize).min(7);
     let f = x - i as f64;
     let mut out = [0u8; 3];
@@ -67,7 +76,14 @@ pub fn draw_text(img: &mut RgbImage, x: u32, y: u32, text: &str, scale: u32, col
         for (row, bits) in g.iter().enumerate() {
             for col in 0..3 {
                 if bits & (0b100 >> col) != 0 {
-                    fill_rect(img, gx + col * scale, y + row as u32 * scale, scale, scale, colour);
+                    fill_rect(
+                        img,
+                        gx + col * scale,
+                        y + row as u32 * scale,
+                        scale,
+                        scale,
+                        colour,
+                    );
                 }
             }
         }
@@ -103,7 +119,13 @@ pub fn draw_marker(img: &mut RgbImage, cx: f32, cy: f32, r: f32, colour: [u8; 3]
 }
 
 /// Colour bars along the top and left edges marking which subtask each row/column is in.
-fn axis_bars(img: &mut RgbImage, offset: u32, cell: u32, segs: &[std::ops::Range<usize>], bar: u32) {
+fn axis_bars(
+    img: &mut RgbImage,
+    offset: u32,
+    cell: u32,
+    segs: &[std::ops::Range<usize>],
+    bar: u32,
+) {
     for (k, seg) in segs.iter().enumerate() {
         let c = subtask_colour(k);
         let (a, b) = (seg.start as u32 * cell, seg.end as u32 * cell);
@@ -121,7 +143,14 @@ pub fn attention_map(m: &[Vec<f32>], segs: &[std::ops::Range<usize>], cell: u32)
     let mut img = RgbImage::from_pixel(off + l * cell, off + l * cell, Rgb([255, 255, 255]));
     for (i, row) in m.iter().enumerate() {
         for (j, v) in row.iter().enumerate() {
-            fill_rect(&mut img, off + j as u32 * cell, off + i as u32 * cell, cell, cell, viridis(*v as f64));
+            fill_rect(
+                &mut img,
+                off + j as u32 * cell,
+                off + i as u32 * cell,
+                cell,
+                cell,
+                viridis(*v as f64),
+            );
         }
     }
     for seg in segs.iter().skip(1) {
@@ -150,7 +179,14 @@ pub fn subtask_matrix(s: &[Vec<Option<f64>>], cell: u32) -> RgbImage {
                     let scale = (cell / 24).max(1);
                     let tw = text.len() as u32 * 4 * scale;
                     let ink = if *v > 0.6 { [0, 0, 0] } else { [255, 255, 255] };
-                    draw_text(&mut img, x + cell.saturating_sub(tw) / 2, y + cell / 2 - 2 * scale, &text, scale, ink);
+                    draw_text(
+                        &mut img,
+                        x + cell.saturating_sub(tw) / 2,
+                        y + cell / 2 - 2 * scale,
+                        &text,
+                        scale,
+                        ink,
+                    );
                 }
                 None => fill_rect(&mut img, x, y, cell, cell, [200, 200, 200]),
             }
@@ -172,7 +208,8 @@ pub fn gaze_strip(frames: &[StripFrame<'_>]) -> RgbImage {
     let (w, h) = frames.first().map_or((1, 1), |f| f.image.dimensions());
     let gap = 4;
     let n = frames.len() as u32;
-    let mut img = RgbImage::from_pixel(n * w + (n.saturating_sub(1)) * gap, h, Rgb([255, 255, 255]));
+    let mut img =
+        RgbImage::from_pixel(n * w + (n.saturating_sub(1)) * gap, h, Rgb([255, 255, 255]));
     for (k, f) in frames.iter().enumerate() {
         let x0 = k as u32 * (w + gap);
         image::imageops::replace(&mut img, f.image, x0 as i64, 0);

@@ -108,13 +108,20 @@ fn load_gaze(path: &Path, dev: &Device) -> Result<NamedModel> {
             path: path.to_path_buf(),
             model,
         }),
-        Model::Policy(_) => Err(Error::invalid(path, "a policy model; analyze takes gaze models")),
+        Model::Policy(_) => Err(Error::invalid(
+            path,
+            "a policy model; analyze takes gaze models",
+        )),
     }
 }
 
 /// Subtask segments when every subtask of the task is present, in order.
 fn task_segments(ep: &TrainEpisode) -> Option<(Vec<usize>, Vec<std::ops::Range<usize>>)> {
-    let starts: Option<Vec<usize>> = ep.subtask_names.iter().map(|n| ep.segment(n).map(|r| r.start)).collect();
+    let starts: Option<Vec<usize>> = ep
+        .subtask_names
+        .iter()
+        .map(|n| ep.segment(n).map(|r| r.start))
+        .collect();
     let starts = starts?;
     if starts.windows(2).any(|w| w[0] >= w[1]) {
         return None;
@@ -133,7 +140,10 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
     // Two baselines of one arch get their folder names to stay apart.
     for i in 0..models.len() {
         if models.iter().filter(|m| m.name == models[i].name).count() > 1 {
-            models[i].name = models[i].path.file_name().map_or(models[i].name.clone(), |f| f.to_string_lossy().into_owned());
+            models[i].name = models[i]
+                .path
+                .file_name()
+                .map_or(models[i].name.clone(), |f| f.to_string_lossy().into_owned());
         }
     }
     let episodes = data::load_dataset(
@@ -152,18 +162,32 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
     if selected.is_empty() {
         return Err(Error::invalid(
             dataset,
-            format!("no episodes in split {:?}; pick another with --split or --episodes", opts.split),
+            format!(
+                "no episodes in split {:?}; pick another with --split or --episodes",
+                opts.split
+            ),
         ));
     }
     let main = &models[0].model;
-    let n_layers = if main.config().arch == Arch::Transformer { main.config().n_layers } else { 0 };
+    let n_layers = if main.config().arch == Arch::Transformer {
+        main.config().n_layers
+    } else {
+        0
+    };
     let layer = match (opts.layer, n_layers) {
         (_, 0) => {
-            tracing::warn!("{}: a {} model has no attention; M and S are left out", opts.model.display(), main.config().arch.as_str());
+            tracing::warn!(
+                "{}: a {} model has no attention; M and S are left out",
+                opts.model.display(),
+                main.config().arch.as_str()
+            );
             None
         }
         (Some(l), n) if l >= n => {
-            return Err(Error::Usage(format!("--layer {l}: the model has {n} layers (0..{})", n - 1)))
+            return Err(Error::Usage(format!(
+                "--layer {l}: the model has {n} layers (0..{})",
+                n - 1
+            )))
         }
         (Some(l), _) => Some(l),
         (None, n) => Some(n - 1),
@@ -174,11 +198,14 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
     for ep in &selected {
         let mut predictions = Vec::with_capacity(models.len());
         for m in &models {
-            let p = eval::predict(&m.model, ep, &dev)
-                .map_err(|e| Error::invalid(&m.path, format!("running on episode {}: {e}", ep.id)))?;
+            let p = eval::predict(&m.model, ep, &dev).map_err(|e| {
+                Error::invalid(&m.path, format!("running on episode {}: {e}", ep.id))
+            })?;
             predictions.push(p);
         }
-        let map = layer.and_then(|l| predictions[0].attention.get(l)).map(|a| attention::sequential_map(a));
+        let map = layer
+            .and_then(|l| predictions[0].attention.get(l))
+            .map(|a| attention::sequential_map(a));
         let segs = task_segments(ep);
         let subtask_attention = match (&map, &segs) {
             (Some(m), Some((_, s))) => Some(attention::subtask_average(m, s)),
@@ -189,12 +216,18 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
             frames: ep.len(),
             subtask_starts: segs.as_ref().map(|(s, _)| s.clone()),
             subtask_attention,
-            most_attended: map.as_ref().map(|m| attention::most_attended(m)).unwrap_or_default(),
+            most_attended: map
+                .as_ref()
+                .map(|m| attention::most_attended(m))
+                .unwrap_or_default(),
             models: models
                 .iter()
                 .zip(&predictions)
                 .map(|(m, p)| {
-                    let d: Vec<f64> = eval::distances(ep, &p.gaze_px).into_iter().flatten().collect();
+                    let d: Vec<f64> = eval::distances(ep, &p.gaze_px)
+                        .into_iter()
+                        .flatten()
+                        .collect();
                     ModelEpisode {
                         model: m.name.clone(),
                         distance_mean_px: d.iter().sum::<f64>() / d.len().max(1) as f64,
@@ -218,7 +251,10 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
         .iter()
         .enumerate()
         .map(|(k, m)| {
-            let preds: Vec<Vec<[f32; 2]>> = analyses.iter().map(|a| a.predictions[k].gaze_px.clone()).collect();
+            let preds: Vec<Vec<[f32; 2]>> = analyses
+                .iter()
+                .map(|a| a.predictions[k].gaze_px.clone())
+                .collect();
             ModelSummary {
                 name: m.name.clone(),
                 path: m.path.display().to_string(),
@@ -228,13 +264,21 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
         })
         .collect();
     let subtasks = selected[0].subtask_names.clone();
-    let per_episode: Vec<_> = analyses.iter().filter_map(|a| a.report.subtask_attention.clone()).collect();
-    let subtask_attention = (!per_episode.is_empty()).then(|| attention::mean_subtask_attention(&subtasks, &per_episode));
+    let per_episode: Vec<_> = analyses
+        .iter()
+        .filter_map(|a| a.report.subtask_attention.clone())
+        .collect();
+    let subtask_attention = (!per_episode.is_empty())
+        .then(|| attention::mean_subtask_attention(&subtasks, &per_episode));
 
     let mut report = AnalysisReport {
         format: "gazeline-analysis/1".into(),
         dataset: dataset.display().to_string(),
-        split: if opts.episodes.is_some() { "episodes".into() } else { format!("{:?}", opts.split).to_lowercase() },
+        split: if opts.episodes.is_some() {
+            "episodes".into()
+        } else {
+            format!("{:?}", opts.split).to_lowercase()
+        },
         attention_layer: layer,
         subtasks,
         table_i,
@@ -245,16 +289,26 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
     let names: Vec<String> = models.iter().map(|m| m.name.clone()).collect();
     if let Some(dir) = &opts.figures {
         let n = write_figures(dir, &analyses, &report)?;
-        report.outputs.push(format!("{} ({n} PNG files)", dir.display()));
+        report
+            .outputs
+            .push(format!("{} ({n} PNG files)", dir.display()));
     }
     if opts.rrd.is_some() || opts.connect.is_some() {
-        rrd::write(opts.rrd.as_deref(), opts.connect.as_deref(), &analyses, &report, &names, models[0].model.config().mdn_components)?;
+        rrd::write(
+            opts.rrd.as_deref(),
+            opts.connect.as_deref(),
+            &analyses,
+            &report,
+            &names,
+            models[0].model.config().mdn_components,
+        )?;
         if let Some(p) = &opts.rrd {
             report.outputs.push(p.display().to_string());
         }
     }
     if let Some(path) = &opts.report {
-        let mut text = serde_json::to_string_pretty(&report).map_err(|e| Error::invalid(path, e.to_string()))?;
+        let mut text = serde_json::to_string_pretty(&report)
+            .map_err(|e| Error::invalid(path, e.to_string()))?;
         text.push('\n');
         crate::fsutil::write_bytes_atomic(path, text.as_bytes())?;
         report.outputs.push(path.display().to_string());
@@ -265,7 +319,8 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
 fn decode(ep: &TrainEpisode, t: usize) -> Result<image::RgbImage> {
     let [w, h] = ep.frame_size;
     let bytes = ep.encoded.get(t).map(|e| &e[0][..]).unwrap_or(&[]);
-    crate::export::images::decode_rgb8(bytes, w, h).map_err(|e| Error::Usage(format!("episode {} frame {t}: {e}", ep.id)))
+    crate::export::images::decode_rgb8(bytes, w, h)
+        .map_err(|e| Error::Usage(format!("episode {} frame {t}: {e}", ep.id)))
 }
 
 fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
@@ -276,7 +331,11 @@ fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
 /// The frames a strip shows: the middle of each subtask and the success-check frame.
 fn strip_frames(a: &EpisodeAnalysis<'_>) -> Vec<usize> {
     let mut frames: Vec<usize> = match &a.segments {
-        Some(segs) => segs.iter().filter(|s| !s.is_empty()).map(|s| (s.start + s.end) / 2).collect(),
+        Some(segs) => segs
+            .iter()
+            .filter(|s| !s.is_empty())
+            .map(|s| (s.start + s.end) / 2)
+            .collect(),
         None => (1..=4).map(|k| k * a.episode.len() / 5).collect(),
     };
     if let Some(c) = a.report.models.first().and_then(|m| m.success.as_ref()) {
@@ -287,23 +346,39 @@ fn strip_frames(a: &EpisodeAnalysis<'_>) -> Vec<usize> {
     frames
 }
 
-fn write_figures(dir: &Path, analyses: &[EpisodeAnalysis<'_>], report: &AnalysisReport) -> Result<usize> {
+fn write_figures(
+    dir: &Path,
+    analyses: &[EpisodeAnalysis<'_>],
+    report: &AnalysisReport,
+) -> Result<usize> {
     let mut n = 0;
     if let Some(s) = &report.subtask_attention {
-        write_png(&dir.join("subtask_attention.png"), &figures::subtask_matrix(&s.values, 96))?;
+        write_png(
+            &dir.join("subtask_attention.png"),
+            &figures::subtask_matrix(&s.values, 96),
+        )?;
         n += 1;
     }
     for a in analyses {
         let id = &a.episode.id;
         if let (Some(m), Some(segs)) = (&a.map, &a.segments) {
-            write_png(&dir.join(format!("{id}_attention_map.png")), &figures::attention_map(m, segs, 4))?;
+            write_png(
+                &dir.join(format!("{id}_attention_map.png")),
+                &figures::attention_map(m, segs, 4),
+            )?;
             n += 1;
         } else if let Some(m) = &a.map {
-            write_png(&dir.join(format!("{id}_attention_map.png")), &figures::attention_map(m, &[], 4))?;
+            write_png(
+                &dir.join(format!("{id}_attention_map.png")),
+                &figures::attention_map(m, &[], 4),
+            )?;
             n += 1;
         }
         let ts = strip_frames(a);
-        let imgs: Vec<image::RgbImage> = ts.iter().map(|&t| decode(a.episode, t)).collect::<Result<_>>()?;
+        let imgs: Vec<image::RgbImage> = ts
+            .iter()
+            .map(|&t| decode(a.episode, t))
+            .collect::<Result<_>>()?;
         let strip: Vec<figures::StripFrame<'_>> = ts
             .iter()
             .zip(&imgs)
@@ -314,13 +389,20 @@ fn write_figures(dir: &Path, analyses: &[EpisodeAnalysis<'_>], report: &Analysis
                 baselines: a.predictions[1..].iter().map(|p| p.gaze_px[t]).collect(),
             })
             .collect();
-        write_png(&dir.join(format!("{id}_gaze_strip.png")), &figures::gaze_strip(&strip))?;
+        write_png(
+            &dir.join(format!("{id}_gaze_strip.png")),
+            &figures::gaze_strip(&strip),
+        )?;
         n += 1;
         if !a.report.most_attended.is_empty() {
             let sub = |t: usize| -> usize {
-                a.segments.as_ref().and_then(|s| s.iter().position(|r| r.contains(&t))).unwrap_or(usize::MAX)
+                a.segments
+                    .as_ref()
+                    .and_then(|s| s.iter().position(|r| r.contains(&t)))
+                    .unwrap_or(usize::MAX)
             };
-            let pairs_t: Vec<(usize, usize)> = ts.iter().map(|&t| (t, a.report.most_attended[t])).collect();
+            let pairs_t: Vec<(usize, usize)> =
+                ts.iter().map(|&t| (t, a.report.most_attended[t])).collect();
             let mut frames = Vec::new();
             for &(t, s) in &pairs_t {
                 frames.push((decode(a.episode, t)?, decode(a.episode, s)?));
@@ -330,7 +412,10 @@ fn write_figures(dir: &Path, analyses: &[EpisodeAnalysis<'_>], report: &Analysis
                 .zip(&frames)
                 .map(|(&(t, s), (ti, si))| (ti, sub(t), si, sub(s)))
                 .collect();
-            write_png(&dir.join(format!("{id}_attended_pairs.png")), &figures::attended_pairs(&pairs))?;
+            write_png(
+                &dir.join(format!("{id}_attended_pairs.png")),
+                &figures::attended_pairs(&pairs),
+            )?;
             n += 1;
         }
     }
@@ -346,10 +431,24 @@ pub fn render_table(report: &AnalysisReport) -> String {
     );
     for r in &report.table_i {
         let m = &r.metrics;
-        let rate = m.success_rate.map_or("-".into(), |v| format!("{:.1} % ({}/{})", 100.0 * v, m.success_count, m.success_episodes));
-        s.push_str(&format!("| {} | {rate} | {:.2} ({:.2}) |\n", r.name, m.distance_mean_px, m.distance_sd_px));
+        let rate = m.success_rate.map_or("-".into(), |v| {
+            format!(
+                "{:.1} % ({}/{})",
+                100.0 * v,
+                m.success_count,
+                m.success_episodes
+            )
+        });
+        s.push_str(&format!(
+            "| {} | {rate} | {:.2} ({:.2}) |\n",
+            r.name, m.distance_mean_px, m.distance_sd_px
+        ));
     }
-    if let Some(h) = report.table_i.first().and_then(|r| r.metrics.human_success_rate) {
+    if let Some(h) = report
+        .table_i
+        .first()
+        .and_then(|r| r.metrics.human_success_rate)
+    {
         s.push_str(&format!("\nhuman gaze, same check: {:.1} %\n", 100.0 * h));
     }
     if let Some(sa) = &report.subtask_attention {

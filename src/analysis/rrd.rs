@@ -1,7 +1,7 @@
 //! The Rerun recording of an analysis: one recording per episode (recording id = episode id,
 //! application `gazeline_analysis`) on a `frame` and a `time` timeline, with a blueprint that
-//! lays out the views; several episodes are concatenated into one `.rrd` (the format allows
-//! it, and the viewer lists each as a recording). No `log_time` is written.
+//! lays out the views; all episodes go into one `.rrd` stream (the viewer lists each as a
+//! recording). No `log_time` is written.
 //!
 //! Entities (paths are the contract the tests check):
 //! - `camera/left`, `camera/right`: the stored frames (JPEG as logged, not re-encoded);
@@ -25,7 +25,7 @@ use rerun::{
 
 use super::figures::{BASELINE, HUMAN, MODEL};
 use super::{AnalysisReport, EpisodeAnalysis};
-use crate::error::{Error, IoContext, Result};
+use crate::error::{Error, Result};
 use crate::model::mdn::norm_to_px;
 
 pub const APPLICATION_ID: &str = "gazeline_analysis";
@@ -36,7 +36,9 @@ fn blueprint() -> Blueprint {
             Spatial2DView::new("left eye: human (white), model (blue), baselines (orange)")
                 .with_origin("/camera/left")
                 .into(),
-            Spatial2DView::new("right eye").with_origin("/camera/right").into(),
+            Spatial2DView::new("right eye")
+                .with_origin("/camera/right")
+                .into(),
             Spatial2DView::new("most-attended source frame")
                 .with_origin("/attention/source")
                 .into(),
@@ -46,8 +48,12 @@ fn blueprint() -> Blueprint {
             TensorView::new("sequential attention M (target x source)")
                 .with_origin("/attention/map")
                 .into(),
-            BarChartView::new("current row of M").with_origin("/attention/row").into(),
-            TimeSeriesView::new("gaze error (px)").with_origin("/metrics").into(),
+            BarChartView::new("current row of M")
+                .with_origin("/attention/row")
+                .into(),
+            TimeSeriesView::new("gaze error (px)")
+                .with_origin("/metrics")
+                .into(),
         ])
         .into(),
         Vertical::new([
@@ -57,9 +63,15 @@ fn blueprint() -> Blueprint {
             Spatial2DView::new("subtask attention S (all episodes)")
                 .with_origin("/summary/subtask_attention")
                 .into(),
-            TextDocumentView::new("subtask").with_origin("/subtask").into(),
-            TextDocumentView::new("Table I").with_origin("/summary/table_i").into(),
-            TextDocumentView::new("most attended").with_origin("/attention/source_info").into(),
+            TextDocumentView::new("subtask")
+                .with_origin("/subtask")
+                .into(),
+            TextDocumentView::new("Table I")
+                .with_origin("/summary/table_i")
+                .into(),
+            TextDocumentView::new("most attended")
+                .with_origin("/attention/source_info")
+                .into(),
         ])
         .into(),
     ]))
@@ -72,9 +84,17 @@ fn rerr(what: &str) -> impl Fn(rerun::RecordingStreamError) -> Error + '_ {
 }
 
 /// S as a colour-mapped 4x4 depth image with each value and the subtask names as labels.
-fn log_subtask_matrix(rec: &RecordingStream, path: &str, s: &[Vec<Option<f64>>], names: &[String]) -> Result<()> {
+fn log_subtask_matrix(
+    rec: &RecordingStream,
+    path: &str,
+    s: &[Vec<Option<f64>>],
+    names: &[String],
+) -> Result<()> {
     let k = s.len();
-    let values: Vec<f32> = s.iter().flat_map(|r| r.iter().map(|v| v.unwrap_or(0.0) as f32)).collect();
+    let values: Vec<f32> = s
+        .iter()
+        .flat_map(|r| r.iter().map(|v| v.unwrap_or(0.0) as f32))
+        .collect();
     let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
     rec.log_static(
         path,
@@ -118,10 +138,24 @@ fn table_markdown(report: &AnalysisReport) -> String {
     );
     for r in &report.table_i {
         let m = &r.metrics;
-        let rate = m.success_rate.map_or("-".into(), |v| format!("{:.1} % ({}/{})", 100.0 * v, m.success_count, m.success_episodes));
-        s.push_str(&format!("| {} | {rate} | {:.2} ({:.2}) |\n", r.name, m.distance_mean_px, m.distance_sd_px));
+        let rate = m.success_rate.map_or("-".into(), |v| {
+            format!(
+                "{:.1} % ({}/{})",
+                100.0 * v,
+                m.success_count,
+                m.success_episodes
+            )
+        });
+        s.push_str(&format!(
+            "| {} | {rate} | {:.2} ({:.2}) |\n",
+            r.name, m.distance_mean_px, m.distance_sd_px
+        ));
     }
-    if let Some(h) = report.table_i.first().and_then(|r| r.metrics.human_success_rate) {
+    if let Some(h) = report
+        .table_i
+        .first()
+        .and_then(|r| r.metrics.human_success_rate)
+    {
         s.push_str(&format!("\nHuman gaze, same check: {:.1} %.\n", 100.0 * h));
     }
     s
@@ -154,15 +188,26 @@ fn log_episode(
         log_subtask_matrix(rec, "attention/subtask", s, &report.subtasks)?;
     }
     if let Some(s) = &report.subtask_attention {
-        log_subtask_matrix(rec, "summary/subtask_attention", &s.values, &report.subtasks)?;
+        log_subtask_matrix(
+            rec,
+            "summary/subtask_attention",
+            &s.values,
+            &report.subtasks,
+        )?;
     }
-    rec.log_static("summary/table_i", &TextDocument::from_markdown(table_markdown(report)))
-        .map_err(rerr("summary/table_i"))?;
+    rec.log_static(
+        "summary/table_i",
+        &TextDocument::from_markdown(table_markdown(report)),
+    )
+    .map_err(rerr("summary/table_i"))?;
     for (i, n) in names.iter().enumerate() {
         let c = if i == 0 { MODEL } else { BASELINE };
         rec.log_static(
             format!("metrics/gaze_error/{n}"),
-            &SeriesLines::new().with_colors([c]).with_names([format!("{n} (px)")]).with_widths([2.0]),
+            &SeriesLines::new()
+                .with_colors([c])
+                .with_names([format!("{n} (px)")])
+                .with_widths([2.0]),
         )
         .map_err(rerr("metrics"))?;
     }
@@ -170,24 +215,50 @@ fn log_episode(
     for t in 0..ep.len() {
         rec.set_time_sequence("frame", t as i64);
         rec.set_duration_secs("time", t as f64 / ep.fps as f64);
-        let enc = ep.encoded.get(t).ok_or_else(|| Error::Usage(format!("episode {} frame {t}: no image", ep.id)))?;
-        rec.log("camera/left", &EncodedImage::from_file_contents(enc[0].clone()))
-            .map_err(rerr("camera/left"))?;
-        rec.log("camera/right", &EncodedImage::from_file_contents(enc[1].clone()))
-            .map_err(rerr("camera/right"))?;
+        let enc = ep
+            .encoded
+            .get(t)
+            .ok_or_else(|| Error::Usage(format!("episode {} frame {t}: no image", ep.id)))?;
+        rec.log(
+            "camera/left",
+            &EncodedImage::from_file_contents(enc[0].clone()),
+        )
+        .map_err(rerr("camera/left"))?;
+        rec.log(
+            "camera/right",
+            &EncodedImage::from_file_contents(enc[1].clone()),
+        )
+        .map_err(rerr("camera/right"))?;
         let human: Vec<[f32; 2]> = ep.gaze_px[t].into_iter().collect();
         rec.log(
             "camera/left/gaze/human",
-            &Points2D::new(human).with_colors([Color::from_rgb(HUMAN[0], HUMAN[1], HUMAN[2])]).with_radii([6.0]),
+            &Points2D::new(human)
+                .with_colors([Color::from_rgb(HUMAN[0], HUMAN[1], HUMAN[2])])
+                .with_radii([6.0]),
         )
         .map_err(rerr("gaze"))?;
         for (i, (n, p)) in names.iter().zip(&a.predictions).enumerate() {
-            let (path, c) = if i == 0 { ("camera/left/gaze/model".to_string(), MODEL) } else { (format!("camera/left/gaze/baseline/{n}"), BASELINE) };
-            rec.log(path.as_str(), &Points2D::new([p.gaze_px[t]]).with_colors([Color::from_rgb(c[0], c[1], c[2])]).with_radii([4.0]).with_labels([n.clone()]))
-                .map_err(rerr("gaze"))?;
+            let (path, c) = if i == 0 {
+                ("camera/left/gaze/model".to_string(), MODEL)
+            } else {
+                (format!("camera/left/gaze/baseline/{n}"), BASELINE)
+            };
+            rec.log(
+                path.as_str(),
+                &Points2D::new([p.gaze_px[t]])
+                    .with_colors([Color::from_rgb(c[0], c[1], c[2])])
+                    .with_radii([4.0])
+                    .with_labels([n.clone()]),
+            )
+            .map_err(rerr("gaze"))?;
             if let Some(hg) = ep.gaze_px[t] {
-                let e = ((p.gaze_px[t][0] - hg[0]).powi(2) + (p.gaze_px[t][1] - hg[1]).powi(2)).sqrt();
-                rec.log(format!("metrics/gaze_error/{n}"), &Scalars::single(e as f64)).map_err(rerr("metrics"))?;
+                let e =
+                    ((p.gaze_px[t][0] - hg[0]).powi(2) + (p.gaze_px[t][1] - hg[1]).powi(2)).sqrt();
+                rec.log(
+                    format!("metrics/gaze_error/{n}"),
+                    &Scalars::single(e as f64),
+                )
+                .map_err(rerr("metrics"))?;
             }
         }
         // The model's mixture: component means, radius by weight.
@@ -196,29 +267,53 @@ fn log_episode(
         let radii: Vec<f32> = mix.weights.iter().map(|wt| 1.0 + 12.0 * wt).collect();
         rec.log(
             "camera/left/gaze/mixture",
-            &Points2D::new(means).with_radii(radii).with_colors([Color::from_unmultiplied_rgba(MODEL[0], MODEL[1], MODEL[2], 110)]),
+            &Points2D::new(means)
+                .with_radii(radii)
+                .with_colors([Color::from_unmultiplied_rgba(
+                    MODEL[0], MODEL[1], MODEL[2], 110,
+                )]),
         )
         .map_err(rerr("mixture"))?;
 
         if let Some(m) = &a.map {
             let row = m[t].clone();
-            rec.log("attention/row", &BarChart::new(TensorData::new(vec![row.len() as u64], TensorBuffer::F32(row.into()))))
-                .map_err(rerr("attention/row"))?;
+            rec.log(
+                "attention/row",
+                &BarChart::new(TensorData::new(
+                    vec![row.len() as u64],
+                    TensorBuffer::F32(row.into()),
+                )),
+            )
+            .map_err(rerr("attention/row"))?;
             let s = a.report.most_attended[t];
-            rec.log("attention/source", &EncodedImage::from_file_contents(ep.encoded[s][0].clone()))
-                .map_err(rerr("attention/source"))?;
+            rec.log(
+                "attention/source",
+                &EncodedImage::from_file_contents(ep.encoded[s][0].clone()),
+            )
+            .map_err(rerr("attention/source"))?;
             let sub = |f: usize| -> String {
-                ep.subtask_index[f].and_then(|i| ep.subtask_names.get(i as usize).cloned()).unwrap_or_else(|| "-".into())
+                ep.subtask_index[f]
+                    .and_then(|i| ep.subtask_names.get(i as usize).cloned())
+                    .unwrap_or_else(|| "-".into())
             };
             rec.log(
                 "attention/source_info",
-                &TextDocument::from_markdown(format!("frame **{t}** ({}) attends most to frame **{s}** ({})", sub(t), sub(s))),
+                &TextDocument::from_markdown(format!(
+                    "frame **{t}** ({}) attends most to frame **{s}** ({})",
+                    sub(t),
+                    sub(s)
+                )),
             )
             .map_err(rerr("attention/source_info"))?;
         }
-        let current = ep.subtask_index[t].and_then(|i| ep.subtask_names.get(i as usize).cloned()).unwrap_or_else(|| "(unsegmented)".into());
-        rec.log("subtask", &TextDocument::new(format!("{current}  (frame {t} of {})", ep.len())))
-            .map_err(rerr("subtask"))?;
+        let current = ep.subtask_index[t]
+            .and_then(|i| ep.subtask_names.get(i as usize).cloned())
+            .unwrap_or_else(|| "(unsegmented)".into());
+        rec.log(
+            "subtask",
+            &TextDocument::new(format!("{current}  (frame {t} of {})", ep.len())),
+        )
+        .map_err(rerr("subtask"))?;
     }
     Ok(())
 }
@@ -242,34 +337,29 @@ pub fn write(
                 .connect_grpc_opts(url.to_string())
                 .map_err(rerr("connect"))?;
             log_episode(&rec, a, report, names, mdn_components)?;
-            rec.flush_blocking().map_err(|e| Error::Usage(format!("streaming to {url}: {e}")))?;
+            rec.flush_blocking()
+                .map_err(|e| Error::Usage(format!("streaming to {url}: {e}")))?;
         }
         return Ok(());
     }
     let Some(path) = path else { return Ok(()) };
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).at(dir)?;
-    let parts = tempfile::Builder::new().prefix(".gazeline-tmp-rrd-").tempdir_in(dir).at(dir)?;
-    let mut files = Vec::new();
-    for (i, a) in analyses.iter().enumerate() {
-        let part = parts.path().join(format!("{i:05}.rrd"));
-        let rec = RecordingStreamBuilder::new(APPLICATION_ID)
+    // Each episode records into memory; the encoder then writes all recordings as one stream
+    // with one footer (plain concatenation of finished files is not read by rerun-sdk's reader).
+    let mut sinks = Vec::with_capacity(analyses.len());
+    for a in analyses {
+        let (rec, storage) = RecordingStreamBuilder::new(APPLICATION_ID)
             .recording_id(a.episode.id.clone())
             .recording_name(a.episode.id.clone())
             .with_blueprint(blueprint())
-            .save(&part)
+            .memory()
             .map_err(rerr("open"))?;
         log_episode(&rec, a, report, names, mdn_components)?;
-        rec.flush_blocking().map_err(|e| Error::Usage(format!("writing {}: {e}", part.display())))?;
-        // Dropping the stream writes the footer; the file is complete only then.
-        drop(rec);
-        files.push(part);
+        rec.flush_blocking()
+            .map_err(|e| Error::Usage(format!("writing {}: {e}", path.display())))?;
+        sinks.push(storage);
     }
-    crate::fsutil::write_atomic(path, |w| {
-        for f in &files {
-            let mut r = std::fs::File::open(f).at(f)?;
-            std::io::copy(&mut r, w).at(path)?;
-        }
-        Ok(())
-    })
+    let refs: Vec<&rerun::sink::MemorySinkStorage> = sinks.iter().collect();
+    let bytes = rerun::sink::MemorySinkStorage::concat_memory_sinks_as_bytes(&refs)
+        .map_err(|e| Error::invalid(path, format!("encoding the recording: {e}")))?;
+    crate::fsutil::write_bytes_atomic(path, &bytes)
 }

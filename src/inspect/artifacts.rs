@@ -43,13 +43,16 @@ pub fn inspect_model(dir: &Path) -> Result<ModelInspect> {
     let weights = dir.join(WEIGHTS_FILE);
     // Loading checks every name and shape against the config.
     crate::model::io::load_weights(&cfg, &weights, &candle_core::Device::Cpu)?;
-    let shapes = crate::model::io::parameter_shapes(&cfg).map_err(|e| Error::invalid(dir, e.to_string()))?;
+    let shapes =
+        crate::model::io::parameter_shapes(&cfg).map_err(|e| Error::invalid(dir, e.to_string()))?;
     let mut by_module = BTreeMap::new();
     let mut total = 0;
     for (name, shape) in &shapes {
         let n: usize = shape.iter().product();
         total += n;
-        *by_module.entry(name.split('.').next().unwrap_or("").to_string()).or_insert(0) += n;
+        *by_module
+            .entry(name.split('.').next().unwrap_or("").to_string())
+            .or_insert(0) += n;
     }
     let metrics_path = dir.join(METRICS_FILE);
     let (epochs_recorded, last_val_loss) = match std::fs::read_to_string(&metrics_path) {
@@ -79,7 +82,11 @@ impl fmt::Display for ModelInspect {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let c = &self.config;
         writeln!(f, "gazeline model: {}", self.dir.display())?;
-        writeln!(f, "  net {}, arch {}, {} parameters ({} bytes of weights)", self.net, self.arch, self.parameters, self.weights_bytes)?;
+        writeln!(
+            f,
+            "  net {}, arch {}, {} parameters ({} bytes of weights)",
+            self.net, self.arch, self.parameters, self.weights_bytes
+        )?;
         for (m, n) in &self.parameters_by_module {
             writeln!(f, "    {m:<12} {n:>9}")?;
         }
@@ -88,11 +95,37 @@ impl fmt::Display for ModelInspect {
             "  conv {:?} strides {:?}, d_model {}, heads {}, layers {}, ff {}, dropout {}, MDN K {}",
             c.conv_channels, c.conv_strides, c.d_model, c.n_heads, c.n_layers, c.ff_dim, c.dropout, c.mdn_components
         )?;
-        writeln!(f, "  frames {}x{}, image {}x{}, PE base {} (train {:?})", c.frame_size[0], c.frame_size[1], c.image_size, c.image_size, c.pe_base, c.pe_base_train_range)?;
+        writeln!(
+            f,
+            "  frames {}x{}, image {}x{}, PE base {} (train {:?})",
+            c.frame_size[0],
+            c.frame_size[1],
+            c.image_size,
+            c.image_size,
+            c.pe_base,
+            c.pe_base_train_range
+        )?;
         match &self.training {
             Some(t) => {
-                writeln!(f, "  trained on {} ({} train / {} val episodes, sha256 {}…)", t.dataset, t.train_episodes, t.val_episodes, t.dataset_sha256.get(..12).unwrap_or(""))?;
-                writeln!(f, "    seed {}, {} epochs, {} steps, batch {}, {} lr {} wd {}", t.seed, t.epochs, t.steps, t.batch_size, t.optimizer, t.learning_rate, t.weight_decay)?;
+                writeln!(
+                    f,
+                    "  trained on {} ({} train / {} val episodes, sha256 {}…)",
+                    t.dataset,
+                    t.train_episodes,
+                    t.val_episodes,
+                    t.dataset_sha256.get(..12).unwrap_or("")
+                )?;
+                writeln!(
+                    f,
+                    "    seed {}, {} epochs, {} steps, batch {}, {} lr {} wd {}",
+                    t.seed,
+                    t.epochs,
+                    t.steps,
+                    t.batch_size,
+                    t.optimizer,
+                    t.learning_rate,
+                    t.weight_decay
+                )?;
                 writeln!(
                     f,
                     "    final train loss {}, val loss {}",
@@ -146,35 +179,45 @@ pub fn inspect_rrd(path: &Path) -> Result<RrdInspect> {
     let mut blueprints = std::collections::BTreeSet::new();
     let mut has_log_time = false;
     for msg in DecoderApp::decode_lazy(std::io::BufReader::new(file)) {
-        let msg = msg.map_err(|e| Error::invalid(path, format!("not a readable Rerun recording: {e}")))?;
+        let msg =
+            msg.map_err(|e| Error::invalid(path, format!("not a readable Rerun recording: {e}")))?;
         let store = msg.store_id().clone();
         let key = format!("{}/{}", store.application_id(), store.recording_id());
         if store.kind() == StoreKind::Blueprint {
             blueprints.insert(key.clone());
             continue;
         }
-        let rec = recordings.entry(key.clone()).or_insert_with(|| RrdRecording {
-            application_id: store.application_id().to_string(),
-            recording_id: store.recording_id().to_string(),
-            ..Default::default()
-        });
+        let rec = recordings
+            .entry(key.clone())
+            .or_insert_with(|| RrdRecording {
+                application_id: store.application_id().to_string(),
+                recording_id: store.recording_id().to_string(),
+                ..Default::default()
+            });
         if let LogMsg::ArrowMsg(_, arrow) = &msg {
-            let chunk = rerun::Chunk::from_arrow_msg(arrow)
+            let chunk = rerun::log::Chunk::from_arrow_msg(arrow)
                 .map_err(|e| Error::invalid(path, format!("a chunk does not decode: {e}")))?;
-            *rec.entities.entry(chunk.entity_path().to_string()).or_insert(0) += chunk.num_rows() as u64;
+            *rec.entities
+                .entry(chunk.entity_path().to_string())
+                .or_insert(0) += chunk.num_rows() as u64;
             for (name, col) in chunk.timelines() {
                 if name.as_str() == "log_time" {
                     has_log_time = true;
                 }
                 if name.as_str() == "frame" {
-                    frames.entry(key.clone()).or_default().extend(col.times_raw().iter().copied());
+                    frames
+                        .entry(key.clone())
+                        .or_default()
+                        .extend(col.times_raw().iter().copied());
                 }
             }
         }
     }
     for (key, rec) in recordings.iter_mut() {
         rec.frames = frames.get(key).map_or(0, |f| f.len() as u64);
-        rec.blueprint = blueprints.iter().any(|b| b.starts_with(&format!("{}/", rec.application_id)));
+        rec.blueprint = blueprints
+            .iter()
+            .any(|b| b.starts_with(&format!("{}/", rec.application_id)));
     }
     Ok(RrdInspect {
         file: path.to_path_buf(),
@@ -187,10 +230,32 @@ pub fn inspect_rrd(path: &Path) -> Result<RrdInspect> {
 
 impl fmt::Display for RrdInspect {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        writeln!(f, "Rerun recording: {} ({} bytes)", self.file.display(), self.bytes)?;
-        writeln!(f, "  {} recording(s), {} blueprint(s), log_time {}", self.recordings.len(), self.blueprints, if self.has_log_time { "present" } else { "absent" })?;
+        writeln!(
+            f,
+            "Rerun recording: {} ({} bytes)",
+            self.file.display(),
+            self.bytes
+        )?;
+        writeln!(
+            f,
+            "  {} recording(s), {} blueprint(s), log_time {}",
+            self.recordings.len(),
+            self.blueprints,
+            if self.has_log_time {
+                "present"
+            } else {
+                "absent"
+            }
+        )?;
         for r in &self.recordings {
-            writeln!(f, "  {} / {}: {} frames, {} entities", r.application_id, r.recording_id, r.frames, r.entities.len())?;
+            writeln!(
+                f,
+                "  {} / {}: {} frames, {} entities",
+                r.application_id,
+                r.recording_id,
+                r.frames,
+                r.entities.len()
+            )?;
             for (e, n) in &r.entities {
                 writeln!(f, "    {e:<40} {n:>6} rows")?;
             }

@@ -188,7 +188,10 @@ pub fn load_dataset(
                 global,
                 fovea: if opts.fovea { fovea } else { Vec::new() },
                 encoded: if opts.encoded {
-                    frames.iter().map(|f| [f.image_left.clone(), f.image_right.clone()]).collect()
+                    frames
+                        .iter()
+                        .map(|f| [f.image_left.clone(), f.image_right.clone()])
+                        .collect()
                 } else {
                     Vec::new()
                 },
@@ -395,7 +398,8 @@ fn read_shard(
                 ep.fovea.push(crops);
             }
             if opts.encoded {
-                ep.encoded.push([il.value(row).to_vec(), ir.value(row).to_vec()]);
+                ep.encoded
+                    .push([il.value(row).to_vec(), ir.value(row).to_vec()]);
             }
         }
     }
