@@ -12,9 +12,12 @@ pub mod episode;
 pub mod error;
 pub mod export;
 pub mod fsutil;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod geometry;
 pub mod ingest;
 pub mod inspect;
+pub mod lock;
 pub mod mcap_read;
 pub mod model;
 pub mod progress;
@@ -26,6 +29,7 @@ pub mod split;
 pub mod stats;
 pub mod sync;
 pub mod synth;
+pub mod verify;
 pub mod writers;
 
 pub use error::{Error, Result};

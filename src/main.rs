@@ -122,6 +122,17 @@ enum Command {
         #[arg(long, default_value_t = 100)]
         data_file_size_mb: u64,
     },
+    /// Check a dataset or export folder: hashes, MCAP CRCs and indexes, Parquet schema and
+    /// counts, split and subtask labels. Exit code 0 only when every check holds.
+    #[command(
+        after_help = "Examples:\n  gazeline verify /tmp/ds\n  gazeline verify /tmp/shards --json\n\nExit codes: 0 every check holds, 2 some check failed (each is listed), 1 not a dataset or export folder."
+    )]
+    Verify {
+        path: PathBuf,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -202,6 +213,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 progress,
                 ..IngestOptions::default()
             };
+            let _lock = lock(&out, "ingest")?;
             let summary = gazeline::ingest::run(&inputs, &out, &opts)
                 .with_context(|| format!("ingesting into {}", out.display()))?;
             print!("{}", gazeline::ingest::render_summary(&summary));
@@ -217,6 +229,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             seed,
             stratify,
         } => {
+            let _lock = lock(&dataset, "split")?;
             let sides = gazeline::split::run(&dataset, val, seed, stratify.as_deref())
                 .with_context(|| format!("splitting {}", dataset.display()))?;
             let n_val = sides
@@ -239,6 +252,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             task,
             overrides,
         } => {
+            let _lock = lock(&dataset, "segment")?;
             let summary = gazeline::segment::run_with_progress(
                 &dataset,
                 task.as_deref(),
@@ -266,10 +280,31 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 progress,
                 ..gazeline::export::ExportOptions::new(format)
             };
+            let _lock = lock(&out, "export")?;
             let summary = gazeline::export::run(&dataset, &out, &opts)
                 .with_context(|| format!("exporting {} as {format}", dataset.display()))?;
             print!("{}", gazeline::export::render_summary(&summary));
             Ok(ExitCode::SUCCESS)
         }
+        Command::Verify { path, json } => {
+            let report = gazeline::verify::verify(&path)
+                .with_context(|| format!("verifying {}", path.display()))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{report}");
+            }
+            Ok(if report.ok() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(2)
+            })
+        }
     }
+}
+
+/// The output folder's lock, held until the command returns (see `gazeline::lock`).
+fn lock(dir: &std::path::Path, command: &str) -> anyhow::Result<gazeline::lock::OutputLock> {
+    gazeline::lock::OutputLock::acquire(dir, command)
+        .with_context(|| format!("locking {} for {command}", dir.display()))
 }

@@ -127,6 +127,11 @@ pub struct PlannedEpisode {
     pub split: Split,
 }
 
+/// Written into the export folder before its first file and removed after its last: an
+/// export that was killed leaves it, and the next export of the same format takes the
+/// folder over (instead of refusing it as "not a gazeline export").
+pub const EXPORT_IN_PROGRESS_FILE: &str = ".gazeline-export-in-progress";
+
 /// Export `dataset_dir` to `out` in `opts.format`.
 pub fn run(dataset_dir: &Path, out: &Path, opts: &ExportOptions) -> Result<ExportSummary> {
     let manifest = dataset::load_manifest(dataset_dir)?;
@@ -138,12 +143,18 @@ pub fn run(dataset_dir: &Path, out: &Path, opts: &ExportOptions) -> Result<Expor
         ));
     }
     prepare_out(out, opts.format)?;
+    let marker = out.join(EXPORT_IN_PROGRESS_FILE);
+    crate::fsutil::write_bytes_atomic(&marker, format!("{}\n", opts.format).as_bytes())?;
     let files = match opts.format {
         ExportFormat::Shards => shards::write(dataset_dir, &manifest, &plan, out, opts)?,
         ExportFormat::LerobotV21 | ExportFormat::LerobotV3 => {
             lerobot::write(dataset_dir, &manifest, &plan, out, opts)?
         }
     };
+    {
+        use crate::error::IoContext;
+        std::fs::remove_file(&marker).at(&marker)?;
+    }
     let val_episodes = plan.iter().filter(|p| p.split == Split::Val).count();
     if val_episodes == 0 {
         notes.push("no validation episodes: run `gazeline split` to hold some out".into());
@@ -185,8 +196,9 @@ pub fn plan(manifest: &DatasetManifest) -> (Vec<PlannedEpisode>, Vec<String>) {
     (plan, notes)
 }
 
-/// The output folder must be new, empty, or an earlier export of the same format (whose files
-/// are then replaced). Anything else is refused rather than overwritten.
+/// The output folder must be new, empty, or an earlier export of the same format, finished or
+/// interrupted (whose files are then replaced). Anything else is refused rather than
+/// overwritten. The lock file and temp files of gazeline's own writers do not count.
 fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
     use crate::error::IoContext;
     if !out.exists() {
@@ -195,10 +207,25 @@ fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
     if !out.is_dir() {
         return Err(Error::invalid(out, "exists and is not a folder"));
     }
-    if std::fs::read_dir(out).at(out)?.next().is_none() {
+    let mut others = false;
+    for item in std::fs::read_dir(out).at(out)? {
+        let name = item.at(out)?.file_name();
+        let name = name.to_string_lossy();
+        if name != crate::lock::LOCK_FILE && !name.starts_with(crate::fsutil::TEMP_PREFIX) {
+            others = true;
+        }
+    }
+    if !others {
         return Ok(());
     }
-    match detect(out) {
+    let interrupted = std::fs::read_to_string(out.join(EXPORT_IN_PROGRESS_FILE))
+        .ok()
+        .map(|s| s.trim().to_string());
+    let found = match interrupted {
+        Some(name) => ExportFormat::from_str(&name).ok(),
+        None => detect(out),
+    };
+    match found {
         Some(found) if found == format => {
             for name in owned_paths(format) {
                 let p = out.join(name);

@@ -22,3 +22,93 @@ pub fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     }
     out
 }
+
+/// A short real-format session: the first `seconds` of `sample_logs/replace_s7_0000` (every
+/// stream cut at that session time, images copied), with session id `id`. Small enough that a
+/// test can ingest it many times.
+#[allow(dead_code)]
+pub fn small_session(parent: &Path, id: &str, seconds: f64) -> PathBuf {
+    use std::io::{Read, Write};
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_logs/replace_s7_0000");
+    let session = gazeline::readers::load_session(&src).unwrap();
+    let dst = parent.join(id);
+    let cfg = &session.config;
+    // Keep the file's lines up to the last record before the cut (header included).
+    let keep_lines = |bytes: &[u8], last_line: u64| -> Vec<u8> {
+        let mut out = Vec::new();
+        for (i, line) in bytes.split_inclusive(|&b| b == b'\n').enumerate() {
+            if i as u64 + 1 > last_line {
+                break;
+            }
+            out.extend_from_slice(line);
+        }
+        out
+    };
+    let last = |lines: Vec<(u64, f64)>| {
+        lines
+            .into_iter()
+            .filter(|(_, t)| *t < seconds)
+            .map(|(l, _)| l)
+            .max()
+            .unwrap()
+    };
+    let write = |rel: &Path, bytes: &[u8]| {
+        let p = dst.join(rel);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, bytes).unwrap();
+    };
+
+    let cam_last = last(
+        session
+            .camera
+            .frames
+            .iter()
+            .map(|f| (f.line, f.t_session_s))
+            .collect(),
+    );
+    let ts = std::fs::read(src.join(&cfg.camera.timestamps)).unwrap();
+    write(&cfg.camera.timestamps, &keep_lines(&ts, cam_last));
+    for f in session.camera.frames.iter().filter(|f| f.line <= cam_last) {
+        for p in [&f.left_path, &f.right_path] {
+            let rel = p.strip_prefix(&src).unwrap();
+            write(rel, &std::fs::read(p).unwrap());
+        }
+    }
+
+    let gaze_last = last(
+        session
+            .gaze
+            .samples
+            .iter()
+            .map(|s| (s.line, s.t_session_s))
+            .collect(),
+    );
+    let mut text = Vec::new();
+    flate2::read::MultiGzDecoder::new(std::fs::File::open(src.join(&cfg.gaze.file)).unwrap())
+        .read_to_end(&mut text)
+        .unwrap();
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    gz.write_all(&keep_lines(&text, gaze_last)).unwrap();
+    write(&cfg.gaze.file, &gz.finish().unwrap());
+
+    let robot_last = last(
+        session
+            .robot
+            .samples
+            .iter()
+            .map(|s| (s.line, s.t_session_s))
+            .collect(),
+    );
+    let robot = std::fs::read(src.join(&cfg.robot.file)).unwrap();
+    write(&cfg.robot.file, &keep_lines(&robot, robot_last));
+
+    let toml = std::fs::read_to_string(src.join("session.toml")).unwrap();
+    write(
+        Path::new("session.toml"),
+        toml.replace("\"replace_s7_0000\"", &format!("\"{id}\""))
+            .as_bytes(),
+    );
+    let ann = std::fs::read(src.join("annotations.toml")).unwrap();
+    write(Path::new("annotations.toml"), &ann);
+    dst
+}
