@@ -209,6 +209,20 @@ fn files_below(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
+/// An error's text without its path when it names `file` (the failure names it already).
+fn detail(e: &Error, file: &Path) -> String {
+    match e {
+        Error::Io { path, source } if path == file => source.to_string(),
+        Error::Parse {
+            path,
+            line,
+            message,
+        } if path == file => format!("line {line}: {message}"),
+        Error::Invalid { path, message } if path == file => message.clone(),
+        other => other.to_string(),
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Dataset folders
 
@@ -217,7 +231,7 @@ fn verify_dataset(root: &Path, report: &mut VerifyReport) {
     let manifest = match dataset::load_manifest(root) {
         Ok(m) => Some(m),
         Err(e) => {
-            report.fail(Check::Manifest, &manifest_path, e.to_string());
+            report.fail(Check::Manifest, &manifest_path, detail(&e, &manifest_path));
             None
         }
     };
@@ -311,7 +325,7 @@ fn verify_episode(
     match std::fs::read(&mcap_path) {
         Err(e) => report.fail(Check::Files, &mcap_path, format!("cannot read: {e}")),
         Ok(bytes) => match check_mcap_bytes(&mcap_path, &bytes) {
-            Err(e) => report.fail(Check::McapCrc, &mcap_path, e.to_string()),
+            Err(e) => report.fail(Check::McapCrc, &mcap_path, detail(&e, &mcap_path)),
             Ok(m) => {
                 for problem in m.index_problems {
                     report.fail(Check::McapIndex, &mcap_path, problem);
@@ -326,7 +340,7 @@ fn verify_episode(
     let parquet_path = root.join(&entry.parquet);
     report.count("parquet");
     match crate::writers::parquet::read_episode(&parquet_path) {
-        Err(e) => report.fail(Check::Parquet, &parquet_path, e.to_string()),
+        Err(e) => report.fail(Check::Parquet, &parquet_path, detail(&e, &parquet_path)),
         Ok(table) => {
             if table.frames.len() != entry.frames as usize {
                 report.fail(
@@ -758,7 +772,7 @@ fn verify_shards(root: &Path, report: &mut VerifyReport) {
         report.count("sha256");
         match dataset::sha256_file(&path) {
             Err(e) => {
-                report.fail(Check::Files, &path, e.to_string());
+                report.fail(Check::Files, &path, detail(&e, &path));
                 continue;
             }
             Ok((got, n)) => {
