@@ -305,6 +305,16 @@ fn ingest_session(
         Some(t) => t,
         None => {
             let path = dir.join(format!("{}.task.toml", session.config.task));
+            if !path.is_file() {
+                return Err(Error::invalid(
+                    dir.join(SESSION_FILE),
+                    format!(
+                        "task {:?} is not built in (built in: replace) and {} does not exist: add that task file or fix `task`",
+                        session.config.task,
+                        path.display()
+                    ),
+                ));
+            }
             TaskDef::load(&path)?
         }
     };

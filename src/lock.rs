@@ -154,7 +154,9 @@ mod tests {
     fn a_second_writer_is_refused_and_the_lock_file_goes_with_the_first() {
         let tmp = tempfile::tempdir().unwrap();
         let first = OutputLock::acquire(tmp.path(), "ingest").unwrap();
-        let err = OutputLock::acquire(tmp.path(), "export").unwrap_err().to_string();
+        let err = OutputLock::acquire(tmp.path(), "export")
+            .unwrap_err()
+            .to_string();
         assert!(
             err.contains(&format!("pid {}, `gazeline ingest`", std::process::id())),
             "{err}"

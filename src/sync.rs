@@ -85,6 +85,98 @@ pub struct SyncReport {
     pub warnings: Vec<String>,
 }
 
+/// A gap longer than this in a stream, inside the episode, is reported (a clock jump, a pause).
+pub const MAX_QUIET_GAP_S: f64 = 1.0;
+
+/// Warnings about the streams' coverage of the episode: a stream that ends (or starts) well
+/// inside the camera's span and so shortens the episode, and gaps inside the episode.
+fn stream_warnings(
+    session: &Session,
+    camera_span: (f64, f64),
+    episode_span: (f64, f64),
+    out: &mut Vec<String>,
+) {
+    let (c0, c1) = camera_span;
+    let (t0, t1) = episode_span;
+    let streams: [(&str, &crate::session::StreamReport, Vec<(f64, u64)>); 4] = [
+        (
+            "camera",
+            &session.camera.report,
+            session
+                .camera
+                .frames
+                .iter()
+                .map(|f| (f.t_session_s, f.line))
+                .collect(),
+        ),
+        (
+            "gaze",
+            &session.gaze.report,
+            session
+                .gaze
+                .samples
+                .iter()
+                .map(|s| (s.t_session_s, s.line))
+                .collect(),
+        ),
+        (
+            "robot",
+            &session.robot.report,
+            session
+                .robot
+                .samples
+                .iter()
+                .map(|s| (s.t_session_s, s.line))
+                .collect(),
+        ),
+        (
+            "gripper",
+            &session.gripper.report,
+            session
+                .gripper
+                .samples
+                .iter()
+                .map(|s| (s.t_session_s, s.line))
+                .collect(),
+        ),
+    ];
+    for (name, report, times) in &streams {
+        // A gripper column of the robot file says the same as the robot stream.
+        if *name == "gripper" && report.file == session.robot.report.file {
+            continue;
+        }
+        let file = report.file.display();
+        if let (Some(first), Some(last)) = (times.first(), times.last()) {
+            if *name != "camera" && *name != "gaze" {
+                if last.0 < c1 - MAX_QUIET_GAP_S {
+                    out.push(format!(
+                        "{file}:{}: the {name} log ends at session time {:.3} s, {:.3} s before the camera's last frame: the episode stops there",
+                        last.1, last.0, c1 - last.0
+                    ));
+                }
+                if first.0 > c0 + MAX_QUIET_GAP_S {
+                    out.push(format!(
+                        "{file}:{}: the {name} log starts at session time {:.3} s, {:.3} s after the camera's first frame: the episode starts there",
+                        first.1, first.0, first.0 - c0
+                    ));
+                }
+            }
+        }
+        let gap = times
+            .windows(2)
+            .filter(|w| w[1].0 > t0 && w[0].0 < t1)
+            .map(|w| (w[1].0 - w[0].0, w[0], w[1]))
+            .filter(|(d, _, _)| *d > MAX_QUIET_GAP_S)
+            .max_by(|a, b| a.0.total_cmp(&b.0));
+        if let Some((d, a, b)) = gap {
+            out.push(format!(
+                "{file}:{}: the {name} stream has no sample for {d:.3} s (session time {:.3} s to {:.3} s, lines {} to {}): a clock jump or a recording pause inside the episode",
+                b.1, a.0, b.0, a.1, b.1
+            ));
+        }
+    }
+}
+
 /// Build the episode of `session` on the grid of `opts`. Subtasks are left empty (see
 /// [`crate::segment`]).
 pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, SyncReport)> {
@@ -95,27 +187,42 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
     let robot = &session.robot.samples;
     let gripper = &session.gripper.samples;
     let dir = &session.dir;
-    let span = |name: &str, first: Option<f64>, last: Option<f64>| -> Result<(f64, f64)> {
+    // A stream without samples names its file, how many records it had and why they went.
+    let span = |name: &str,
+                r: &crate::session::StreamReport,
+                first: Option<f64>,
+                last: Option<f64>|
+     -> Result<(f64, f64)> {
         match (first, last) {
             (Some(a), Some(b)) => Ok((a, b)),
             _ => Err(Error::invalid(
-                dir,
-                format!("the {name} stream has no usable samples; nothing to synchronize"),
+                &r.file,
+                format!(
+                    "no usable {name} samples ({} records, all dropped{}); nothing to synchronize: fix or replace this file",
+                    r.records,
+                    r.warnings
+                        .first()
+                        .map(|w| format!(", first: {w}"))
+                        .unwrap_or_default()
+                ),
             )),
         }
     };
     let (c0, c1) = span(
         "camera",
+        &session.camera.report,
         cam.first().map(|f| f.t_session_s),
         cam.last().map(|f| f.t_session_s),
     )?;
     let (r0, r1) = span(
         "robot",
+        &session.robot.report,
         robot.first().map(|s| s.t_session_s),
         robot.last().map(|s| s.t_session_s),
     )?;
     let (g0, g1) = span(
         "gripper",
+        &session.gripper.report,
         gripper.first().map(|s| s.t_session_s),
         gripper.last().map(|s| s.t_session_s),
     )?;
@@ -136,6 +243,7 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
         t_end_session_s: t_end,
         ..Default::default()
     };
+    stream_warnings(session, (c0, c1), (t_start, t_end), &mut report.warnings);
     let dt = 1.0 / opts.fps as f64;
     let n_ticks = ((t_end - t_start) / dt + 1e-9).floor() as u64 + 1;
     report.ticks = n_ticks;
@@ -273,6 +381,14 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
         return Err(Error::invalid(
             dir,
             "no grid tick had a camera frame within tolerance; nothing to write",
+        ));
+    }
+    if report.gaze_frames_valid + report.gaze_frames_filled == 0 {
+        report.warnings.push(format!(
+            "{}: no valid gaze in any frame ({} records, {} with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml",
+            session.gaze.report.file.display(),
+            session.gaze.report.records,
+            valid_gaze.len()
         ));
     }
     fill_actions(&mut frames);

@@ -240,13 +240,16 @@ fn verify_dataset(root: &Path, report: &mut VerifyReport) {
     let entries = match dataset::load_episode_entries(root) {
         Ok(e) => e,
         Err(e) => {
-            report.fail(Check::Entries, &root.join(dataset::EPISODES_DIR), e.to_string());
+            report.fail(
+                Check::Entries,
+                &root.join(dataset::EPISODES_DIR),
+                e.to_string(),
+            );
             Vec::new()
         }
     };
     let Some(manifest) = manifest else { return };
-    let by_id: BTreeMap<&str, &EpisodeEntry> =
-        entries.iter().map(|e| (e.id.as_str(), e)).collect();
+    let by_id: BTreeMap<&str, &EpisodeEntry> = entries.iter().map(|e| (e.id.as_str(), e)).collect();
     let listed: BTreeSet<&str> = manifest.episodes.iter().map(|e| e.id.as_str()).collect();
     for e in &entries {
         if !listed.contains(e.id.as_str()) {
@@ -476,19 +479,19 @@ pub fn check_mcap_bytes(path: &Path, bytes: &[u8]) -> Result<McapCheck> {
                 reader.notify_read(k);
                 rest = &rest[k..];
             }
-            LinearReadEvent::Record { data, opcode } => match mcap::parse_record(opcode, data)
-                .map_err(bad)?
-            {
-                Record::Message { header, .. } => {
-                    out.messages += 1;
-                    *per_channel.entry(header.channel_id).or_insert(0) += 1;
+            LinearReadEvent::Record { data, opcode } => {
+                match mcap::parse_record(opcode, data).map_err(bad)? {
+                    Record::Message { header, .. } => {
+                        out.messages += 1;
+                        *per_channel.entry(header.channel_id).or_insert(0) += 1;
+                    }
+                    Record::Metadata(m) if m.name == crate::writers::mcap::METADATA_EPISODE => {
+                        out.episode_metadata.get_or_insert(m.metadata);
+                    }
+                    Record::Footer(_) => saw_footer = true,
+                    _ => {}
                 }
-                Record::Metadata(m) if m.name == crate::writers::mcap::METADATA_EPISODE => {
-                    out.episode_metadata.get_or_insert(m.metadata);
-                }
-                Record::Footer(_) => saw_footer = true,
-                _ => {}
-            },
+            }
         }
     }
     if !saw_footer {
@@ -693,7 +696,12 @@ fn read_parquet(
                 .iter()
                 .zip(&e)
                 .find(|(a, b)| a != b)
-                .map(|(a, b)| format!("column {:?} is {} (nullable {}), expected {:?} {} (nullable {})", a.0, a.1, a.2, b.0, b.1, b.2))
+                .map(|(a, b)| {
+                    format!(
+                        "column {:?} is {} (nullable {}), expected {:?} {} (nullable {})",
+                        a.0, a.1, a.2, b.0, b.1, b.2
+                    )
+                })
                 .unwrap_or_else(|| format!("{} columns, expected {}", g.len(), e.len()));
             return Err(format!("schema differs from the format's: {first}"));
         }
@@ -870,7 +878,11 @@ fn verify_shards(root: &Path, report: &mut VerifyReport) {
     for file in files_below(root).unwrap_or_default() {
         let is_data = file.extension().is_some_and(|e| e == "parquet");
         if is_data && !listed.contains(&file) {
-            report.fail(Check::Files, &file, "Parquet file not listed in manifest.json");
+            report.fail(
+                Check::Files,
+                &file,
+                "Parquet file not listed in manifest.json",
+            );
         }
     }
     let stats = root.join(shards::STATS_FILE);

@@ -98,7 +98,9 @@ fn kill_many_then_finish(
     let mut kills = 0;
     let mut at = 1;
     while at <= points {
-        if kill_at(args, at, || assert_no_partial_final_file(out, reference, at)) {
+        if kill_at(args, at, || {
+            assert_no_partial_final_file(out, reference, at)
+        }) {
             kills += 1;
             eprintln!("killed {} at write point {at}", args[0]);
             assert_no_partial_final_file(out, reference, at);
@@ -146,7 +148,10 @@ fn ingest_and_export_killed_anywhere_finish_byte_identical() {
         .unwrap();
     assert!(status.success());
     let reference_ds = files_under(&ref_ds);
-    assert!(reference_ds.keys().all(|p| !is_bookkeeping(p)), "{reference_ds:?}");
+    assert!(
+        reference_ds.keys().all(|p| !is_bookkeeping(p)),
+        "{reference_ds:?}"
+    );
     let ds_str = ref_ds.to_str().unwrap().to_string();
     let mut reference_exports = Vec::new();
     for format in ["shards", "lerobot-v3"] {
@@ -249,9 +254,15 @@ fn a_stale_lock_of_a_killed_run_is_recovered() {
     ];
     assert!(kill_at(&args, 1, || {
         let text = std::fs::read_to_string(out.join(gazeline::lock::LOCK_FILE)).unwrap();
-        assert!(text.starts_with("pid ") && text.ends_with("command ingest\n"), "{text}");
+        assert!(
+            text.starts_with("pid ") && text.ends_with("command ingest\n"),
+            "{text}"
+        );
     }));
-    assert!(out.join(gazeline::lock::LOCK_FILE).exists(), "the killed run leaves its lock file");
+    assert!(
+        out.join(gazeline::lock::LOCK_FILE).exists(),
+        "the killed run leaves its lock file"
+    );
     let run = Command::new(BIN)
         .args(args)
         .env("GAZELINE_LOG", "warn")

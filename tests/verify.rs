@@ -94,7 +94,8 @@ fn verify_passes_clean_folders_and_names_each_damage() {
     assert_eq!(f[0].0, Check::McapCrc);
     assert_eq!(f[0].1, "episodes/verify_a.mcap");
     assert!(
-        f[0].2.starts_with("not a readable MCAP file: Chunk CRC failed"),
+        f[0].2
+            .starts_with("not a readable MCAP file: Chunk CRC failed"),
         "{}",
         f[0].2
     );
@@ -119,12 +120,18 @@ fn verify_passes_clean_folders_and_names_each_damage() {
     let path = bad.join("dataset.json");
     let text = std::fs::read_to_string(&path).unwrap();
     assert!(text.contains("\"split\": \"train\""));
-    std::fs::write(&path, text.replacen("\"split\": \"train\"", "\"split\": \"val\"", 1)).unwrap();
+    std::fs::write(
+        &path,
+        text.replacen("\"split\": \"train\"", "\"split\": \"val\"", 1),
+    )
+    .unwrap();
     let f = failures(&bad);
     let checks: Vec<Check> = f.iter().map(|x| x.0).collect();
     assert_eq!(checks, [Check::Entries, Check::Split], "{f:?}");
     assert_eq!(f[0].1, "episodes/verify_a.json");
-    assert!(f[0].2.starts_with("differs from episode `verify_a` in dataset.json"));
+    assert!(f[0]
+        .2
+        .starts_with("differs from episode `verify_a` in dataset.json"));
     assert_eq!(f[1].1, "episodes/verify_a.mcap");
     assert_eq!(
         f[1].2,

@@ -111,6 +111,14 @@ impl<R: BufRead> LineReader<R> {
                 let mut bytes = strip_line_ending(&self.buf);
                 if self.line_no == 1 {
                     bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+                    // Every line would be "malformed"; say once what the whole file is.
+                    if bytes.starts_with(&[0xFF, 0xFE]) || bytes.starts_with(&[0xFE, 0xFF]) {
+                        return Err(Error::parse(
+                            &self.path,
+                            1,
+                            "the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)",
+                        ));
+                    }
                 }
                 Ok(Next::Line(RawLine {
                     no: self.line_no,

@@ -152,7 +152,9 @@ impl SessionConfig {
         } else {
             path.to_path_buf()
         };
-        let text = std::fs::read_to_string(&file).at(&file)?;
+        let bytes = std::fs::read(&file).at(&file)?;
+        let text =
+            String::from_utf8(bytes).map_err(|e| not_utf8(&file, e.as_bytes(), e.utf8_error()))?;
         Self::parse(&text, &file)
     }
 
@@ -182,6 +184,34 @@ impl SessionConfig {
                 ),
             ));
         }
+        let mut clocks = vec![
+            ("camera.clock", &cfg.camera.clock),
+            ("gaze.clock", &cfg.gaze.clock),
+            ("robot.clock", &cfg.robot.clock),
+        ];
+        if let Some(c) = &cfg.robot.gripper.clock {
+            clocks.push(("robot.gripper.clock", c));
+        }
+        for (name, c) in clocks {
+            for (field, v) in [("offset_s", c.offset_s), ("drift_ppm", c.drift_ppm)] {
+                if !v.is_finite() {
+                    return Err(Error::invalid(
+                        file,
+                        format!("{name}.{field} is {v}; expected a finite number"),
+                    ));
+                }
+            }
+        }
+        let g = &cfg.robot.gripper;
+        if !g.open_raw.is_finite() || !g.closed_raw.is_finite() {
+            return Err(Error::invalid(
+                file,
+                format!(
+                    "robot.gripper.open_raw / closed_raw are {} / {}; expected finite numbers",
+                    g.open_raw, g.closed_raw
+                ),
+            ));
+        }
         Ok(cfg)
     }
 
@@ -190,11 +220,32 @@ impl SessionConfig {
     }
 }
 
+/// A text file that is not UTF-8: say where and what to do (UTF-16 editors write a BOM).
+pub(crate) fn not_utf8(file: &Path, bytes: &[u8], e: std::str::Utf8Error) -> Error {
+    let valid = bytes.get(..e.valid_up_to()).unwrap_or_default();
+    let line = valid.iter().filter(|&&b| b == b'\n').count() as u64 + 1;
+    let utf16 = bytes.starts_with(&[0xFF, 0xFE]) || bytes.starts_with(&[0xFE, 0xFF]);
+    Error::parse(
+        file,
+        line,
+        format!(
+            "not UTF-8 text (byte {} is invalid{}); save the file as UTF-8",
+            e.valid_up_to(),
+            if utf16 {
+                ", the file starts with a UTF-16 byte-order mark"
+            } else {
+                ""
+            }
+        ),
+    )
+}
+
 /// Turn a TOML error into `file:line: message`.
 pub(crate) fn toml_error(file: &Path, text: &str, e: toml::de::Error) -> Error {
     let line = e
         .span()
         .map(|s| text[..s.start.min(text.len())].matches('\n').count() as u64 + 1)
         .unwrap_or(0);
-    Error::parse(file, line, e.message().to_string())
+    // One line: the toml crate's message may continue on a second.
+    Error::parse(file, line, e.message().trim().replace('\n', "; "))
 }

@@ -537,15 +537,15 @@ impl<'a> Plan<'a> {
                     (&f.right_path, FRAME_CAMERA_RIGHT, DisplayedImage::Right)
                 };
                 let data = std::fs::read(path).at(path)?;
-                let format = ImageEncoding::sniff(&data).ok_or_else(|| {
-                    Error::invalid(path, "not a JPEG or PNG file (by its first bytes)")
-                })?;
+                // The raw log keeps the bytes as recorded, even a frame that is not an image
+                // (the frame table drops its tick; the sync report names it).
+                let format = ImageEncoding::sniff(&data).map_or("unknown", |f| f.as_str());
                 if eye == self.gaze_eye {
                     *overlay_dims = Some((item.idx, image_dims(path, &data, e)));
                 }
                 CompressedImage {
                     header: self.header(item, frame_id),
-                    format: format.as_str().to_string(),
+                    format: format.to_string(),
                     data,
                 }
                 .encode()
