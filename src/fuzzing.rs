@@ -121,6 +121,10 @@ pub fn run(target: Target, bytes: &[u8]) -> Result<()> {
                 StringMsg::decode(bytes).map(drop),
                 ImageAnnotations::decode(bytes).map(drop),
             ];
+            // Every decoder runs on the bytes; they are a valid payload if one type fits.
+            if results.iter().any(|r| r.is_ok()) {
+                return Ok(());
+            }
             results.into_iter().collect::<Result<(), _>>().map_err(bad)
         }
         Target::SessionToml => {
@@ -157,4 +161,111 @@ fn with_file(bytes: &[u8], name: &str, f: impl FnOnce(&Path) -> Result<()>) -> R
     file.write_all(bytes).at(&path)?;
     drop(file);
     f(&path)
+}
+
+/// Seeds that are easier to make than to commit by hand: a small, valid, chunked and indexed
+/// MCAP (two channels, an attachment, an `episode` metadata record) and one CDR payload per
+/// message type. `(target, file name, bytes)`; the regression test feeds them too.
+pub fn generated_seeds() -> Vec<(Target, String, Vec<u8>)> {
+    use crate::ros2::msgs::*;
+    use crate::ros2::RosMessage;
+    let mut out = Vec::new();
+    let stamp = Time::from_ns(1_500_000_000);
+    let joints = JointState {
+        header: Header::new(stamp, "base"),
+        name: vec!["shoulder_pan_joint".into(), "gripper".into()],
+        position: vec![0.5, 0.25],
+        velocity: vec![],
+        effort: vec![],
+    };
+    let pose = PoseStamped {
+        header: Header::new(stamp, "base"),
+        pose: Pose {
+            position: Point {
+                x: 0.4,
+                y: -0.1,
+                z: 0.3,
+            },
+            orientation: Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            },
+        },
+    };
+    let text = StringMsg {
+        data: "green_pick".into(),
+    };
+    out.push((Target::Cdr, "joint_state.cdr".into(), joints.encode()));
+    out.push((Target::Cdr, "pose_stamped.cdr".into(), pose.encode()));
+    out.push((Target::Cdr, "string.cdr".into(), text.encode()));
+    out.push((Target::Cdr, "time.cdr".into(), stamp.encode()));
+
+    if let Ok(bytes) = small_mcap(&joints, &pose) {
+        out.push((Target::Mcap, "small_episode.mcap".into(), bytes.clone()));
+        out.push((Target::Detect, "small_episode.mcap".into(), bytes));
+    }
+    out
+}
+
+fn small_mcap(
+    joints: &crate::ros2::msgs::JointState,
+    pose: &crate::ros2::msgs::PoseStamped,
+) -> std::result::Result<Vec<u8>, mcap::McapError> {
+    use crate::ros2::msgs::{JointState, PoseStamped};
+    use crate::ros2::RosMessage;
+    use std::collections::BTreeMap;
+    let mut cursor = std::io::Cursor::new(Vec::new());
+    {
+        let mut w = mcap::WriteOptions::new()
+            .profile("ros2")
+            .chunk_size(Some(256))
+            .create(&mut cursor)?;
+        let s1 = w.add_schema(
+            JointState::TYPE_NAME,
+            crate::ros2::SCHEMA_ENCODING,
+            JointState::schema_text().as_bytes(),
+        )?;
+        let s2 = w.add_schema(
+            PoseStamped::TYPE_NAME,
+            crate::ros2::SCHEMA_ENCODING,
+            PoseStamped::schema_text().as_bytes(),
+        )?;
+        let c1 = w.add_channel(s1, "/robot/joint_states", "cdr", &BTreeMap::new())?;
+        let c2 = w.add_channel(s2, "/robot/tcp_pose", "cdr", &BTreeMap::new())?;
+        for i in 0..6u32 {
+            let t = 1_000_000 * u64::from(i);
+            let (channel, data) = if i % 2 == 0 {
+                (c1, joints.encode())
+            } else {
+                (c2, pose.encode())
+            };
+            w.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: channel,
+                    sequence: i,
+                    log_time: t,
+                    publish_time: t,
+                },
+                &data,
+            )?;
+        }
+        w.attach(&mcap::Attachment {
+            log_time: 0,
+            create_time: 0,
+            name: "session.toml".into(),
+            media_type: "application/toml".into(),
+            data: std::borrow::Cow::Borrowed(b"format_version = 1\n"),
+        })?;
+        let mut meta = BTreeMap::new();
+        meta.insert("split".to_string(), "train".to_string());
+        meta.insert("subtasks".to_string(), "[]".to_string());
+        w.write_metadata(&mcap::records::Metadata {
+            name: crate::writers::mcap::METADATA_EPISODE.into(),
+            metadata: meta,
+        })?;
+        w.finish()?;
+    }
+    Ok(cursor.into_inner())
 }

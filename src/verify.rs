@@ -616,6 +616,16 @@ fn check_summary(
             ));
             continue;
         }
+        // A chunk of only schemas and channels has no message indexes (the crate calls
+        // that a bad index); messages without any are reported.
+        if idx.message_index_offsets.is_empty() {
+            if n > 0 {
+                problems.push(format!(
+                    "chunk index {i}: the chunk holds {n} messages but has no message indexes"
+                ));
+            }
+            continue;
+        }
         match summary.read_message_indexes(bytes, idx) {
             Err(e) => problems.push(format!("chunk index {i}: message indexes: {e}")),
             Ok(indexes) => {
