@@ -98,7 +98,9 @@ fn stream_warnings(
 ) {
     let (c0, c1) = camera_span;
     let (t0, t1) = episode_span;
-    let streams: [(&str, &crate::session::StreamReport, Vec<(f64, u64)>); 4] = [
+    // (name, report, (session time, line) of each kept sample)
+    type Stream<'a> = (&'a str, &'a crate::session::StreamReport, Vec<(f64, u64)>);
+    let streams: [Stream<'_>; 4] = [
         (
             "camera",
             &session.camera.report,

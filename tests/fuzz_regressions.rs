@@ -72,7 +72,11 @@ fn the_generated_mcap_seed_is_valid_and_indexed() {
         .expect("an MCAP seed");
     let check = gazeline::verify::check_mcap_bytes(Path::new("seed.mcap"), mcap).unwrap();
     assert_eq!(check.messages, 6);
-    assert!(check.index_problems.is_empty(), "{:?}", check.index_problems);
+    assert!(
+        check.index_problems.is_empty(),
+        "{:?}",
+        check.index_problems
+    );
     assert_eq!(check.episode_metadata.unwrap()["split"], "train");
     for (target, _, bytes) in &seeds {
         fuzzing::run(*target, bytes).unwrap();
