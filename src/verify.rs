@@ -49,6 +49,22 @@ pub enum Check {
 }
 
 impl Check {
+    /// What to do about a failure of this kind in a folder of `kind` (`dataset`, `shards`, ...).
+    pub fn remedy(self, kind: &str) -> &'static str {
+        let dataset = kind == "dataset";
+        match self {
+            Check::Manifest | Check::Entries | Check::Split if dataset => {
+                "rebuild dataset.json from the episode entries with `gazeline split DATASET` (same --val/--seed as before)"
+            }
+            Check::Subtasks if dataset => "relabel with `gazeline segment DATASET`",
+            Check::PartialWrite => "run the interrupted command again; it takes over the folder and finishes",
+            _ if dataset => {
+                "the episode's files are damaged: ingest its session again (`gazeline ingest SESSION --out DATASET`)"
+            }
+            _ => "the export is damaged or was edited: run the same `gazeline export` again",
+        }
+    }
+
     pub fn as_str(self) -> &'static str {
         match self {
             Check::Manifest => "manifest",
@@ -124,10 +140,18 @@ impl std::fmt::Display for VerifyReport {
             )?;
         }
         if self.ok() {
-            writeln!(f, "ok       every check holds")
-        } else {
-            writeln!(f, "{} check(s) failed", self.failures.len())
+            return writeln!(f, "ok       every check holds");
         }
+        let kinds: BTreeSet<Check> = self.failures.iter().map(|x| x.check).collect();
+        for check in kinds {
+            writeln!(
+                f,
+                "fix      [{}] {}",
+                check.as_str(),
+                check.remedy(&self.kind)
+            )?;
+        }
+        writeln!(f, "{} check(s) failed", self.failures.len())
     }
 }
 
@@ -402,10 +426,40 @@ fn verify_episode(
     report.count("report");
     match std::fs::read_to_string(&report_path) {
         Err(e) => report.fail(Check::Files, &report_path, format!("cannot read: {e}")),
-        Ok(text) => {
-            if let Err(e) = serde_json::from_str::<serde_json::Value>(&text) {
-                report.fail(Check::Files, &report_path, format!("not JSON: {e}"));
+        Ok(text) => match serde_json::from_str::<serde_json::Value>(&text) {
+            Err(e) => report.fail(Check::Files, &report_path, format!("not JSON: {e}")),
+            Ok(r) => {
+                let session = r
+                    .get("session_dir")
+                    .and_then(|d| d.as_str())
+                    .map(PathBuf::from);
+                check_source_files(session.as_deref(), entry, report);
             }
+        },
+    }
+}
+
+/// The raw session files' hashes in the entry, recomputed where the session folder (as the
+/// report records it) is still there; counted as skipped where it is not.
+fn check_source_files(session: Option<&Path>, entry: &EpisodeEntry, report: &mut VerifyReport) {
+    let Some(dir) = session.filter(|d| d.is_dir()) else {
+        report.count("source files skipped (session folder not here)");
+        return;
+    };
+    for source in &entry.source_files {
+        let path = dir.join(&source.path);
+        report.count("sha256");
+        match dataset::sha256_file(&path) {
+            Err(e) => report.fail(Check::Sha256, &path, detail(&e, &path)),
+            Ok((sha, bytes)) if sha != source.sha256 || bytes != source.bytes => report.fail(
+                Check::Sha256,
+                &path,
+                format!(
+                    "source file of episode `{}` changed since ingest: sha256 {sha} ({bytes} bytes), dataset.json says {} ({} bytes); ingest it again if the change is intended",
+                    entry.id, source.sha256, source.bytes
+                ),
+            ),
+            Ok(_) => {}
         }
     }
 }

@@ -80,6 +80,22 @@ fn verify_passes_clean_folders_and_names_each_damage() {
     assert_eq!(r.checked["mcap"], 2);
     assert_eq!(r.checked["parquet"], 2);
     assert_eq!(verify(&shards).unwrap().checked["sha256"], 1);
+    // The raw session files (session.toml, timestamps, gaze, robot) of both episodes.
+    assert_eq!(r.checked["sha256"], 8);
+
+    // A source session file changed after ingest: its recorded hash no longer matches.
+    let robot = tmp.path().join("sessions/verify_b/robot/robot_data.csv");
+    let original = std::fs::read(&robot).unwrap();
+    let mut edited = original.clone();
+    edited.extend_from_slice(b"\n");
+    std::fs::write(&robot, &edited).unwrap();
+    let f = verify(&ds).unwrap().failures;
+    assert_eq!(f.len(), 1, "{f:?}");
+    assert_eq!(f[0].check, Check::Sha256);
+    assert!(f[0]
+        .message
+        .starts_with("source file of episode `verify_b` changed since ingest"));
+    std::fs::write(&robot, &original).unwrap();
 
     // A flipped byte in the middle of an MCAP (inside a compressed chunk).
     let bad = tmp.path().join("bad_mcap");
