@@ -18,12 +18,33 @@ use common::{files_under, small_session};
 
 const BIN: &str = env!("CARGO_BIN_EXE_gazeline");
 
-/// What a finished folder must hold: every file but gazeline's own bookkeeping.
+/// Every file under a final name (not gazeline's bookkeeping), read while other writer
+/// threads may still be at work: temp files are skipped by name before they are read, and a
+/// file renamed away between listing and reading is skipped.
 fn outputs(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    files_under(dir)
-        .into_iter()
-        .filter(|(p, _)| !is_bookkeeping(p))
-        .collect()
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(items) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for item in items.flatten() {
+            let p = item.path();
+            let rel = p.strip_prefix(dir).unwrap().to_path_buf();
+            if p.is_dir() {
+                stack.push(p);
+            } else if !is_bookkeeping(&rel) {
+                match std::fs::read(&p) {
+                    Ok(bytes) => {
+                        out.insert(rel, bytes);
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                    Err(e) => panic!("{}: {e}", p.display()),
+                }
+            }
+        }
+    }
+    out
 }
 
 fn is_bookkeeping(rel: &Path) -> bool {
@@ -109,7 +130,7 @@ fn kill_many_then_finish(
     }
     let status = Command::new(BIN)
         .args(args)
-        .env("GAZELINE_LOG", "warn")
+        .env("GAZELINE_LOG", "error")
         .stdout(Stdio::null())
         .status()
         .unwrap();
@@ -233,6 +254,7 @@ fn a_second_writer_on_the_same_folder_is_refused() {
         .arg(&sessions)
         .arg("--out")
         .arg(&out)
+        .stdout(Stdio::null())
         .status()
         .unwrap();
     assert!(run.success());
