@@ -240,6 +240,18 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
         ));
     }
 
+    // A grid over days of "overlap" is a wrong clock or timestamp, not a recording; without
+    // this bound a bad timestamp would make a loop of billions of ticks.
+    const MAX_EPISODE_S: f64 = 24.0 * 3600.0;
+    if t_end - t_start > MAX_EPISODE_S {
+        return Err(Error::invalid(
+            dir,
+            format!(
+                "the streams overlap for {:.0} s (camera {c0:.3}..{c1:.3} s, robot {r0:.3}..{r1:.3} s, gripper {g0:.3}..{g1:.3} s), more than 24 h: a timestamp or a clock offset in session.toml is wrong",
+                t_end - t_start
+            ),
+        ));
+    }
     let mut report = SyncReport {
         t_start_session_s: t_start,
         t_end_session_s: t_end,

@@ -233,6 +233,22 @@ fn cases() -> Vec<Case> {
             "FAILED <S>/robot/robot_data.csv:1: missing required column actual_TCP_pose_2; columns found: \"timestamp\", \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_posX_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\", \"actual_TCP_speed_0\", \"actual_TCP_speed_1\", \"actual_TCP_speed_2\", \"actual_TCP_speed_3\", \"actual_TCP_speed_4\", \"actual_TCP_speed_5\", \"output_int_register_24\", \"speed_scaling\", \"runtime_state\"" },
         Case { id: "robot_missing_gripper_column", mutate: |d| edit_line(d, ROBOT, 0, |l| l.replacen("output_int_register_24", "output_int_register_25", 1)), expect:
             "FAILED <S>/robot/robot_data.csv:1: missing gripper column \"output_int_register_24\" (robot.gripper.column in session.toml); columns found: \"timestamp\", \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_pose_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\", \"actual_TCP_speed_0\", \"actual_TCP_speed_1\", \"actual_TCP_speed_2\", \"actual_TCP_speed_3\", \"actual_TCP_speed_4\", \"actual_TCP_speed_5\", \"output_int_register_25\", \"speed_scaling\", \"runtime_state\"" },
+        Case { id: "all_clocks_jump_by_years", mutate: |d| {
+            // The last camera row and robot row far in the future: the streams "overlap" for
+            // years, which no recording does.
+            let mut ls = lines(&text(d, ROBOT));
+            let last = ls.len() - 1;
+            ls[last] = robot_time(&ls[last], |t| t + 1e9);
+            write(d, ROBOT, ls.concat().as_bytes());
+            let mut ls = lines(&text(d, STAMPS));
+            let last = ls.len() - 1;
+            let f: Vec<String> = ls[last].trim_end().split(',').map(String::from).collect();
+            let tl: f64 = f[1].parse().unwrap();
+            let tr: f64 = f[2].parse().unwrap();
+            ls[last] = format!("{},{:.6},{:.6}\n", f[0], tl + 1e9, tr + 1e9);
+            write(d, STAMPS, ls.concat().as_bytes());
+        }, expect:
+            "FAILED <S>: the streams overlap for 1000000003 s (camera 0.000..1000000003.466 s, robot -0.420..1000037203.492 s, gripper -0.420..1000037203.492 s), more than 24 h: a timestamp or a clock offset in session.toml is wrong" },
         // Gripper
         Case { id: "gripper_never_closes", mutate: |d| {
             let col = robot_column(d, "output_int_register_24");
