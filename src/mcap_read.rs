@@ -131,6 +131,7 @@ pub(crate) fn for_each_record<V: Into<Visit>>(
     mut visit: impl FnMut(Record<'_>) -> Result<V>,
 ) -> Result<()> {
     let mut file = std::fs::File::open(path).at(path)?;
+    let mut left = file.metadata().at(path)?.len();
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
             .with_validate_chunk_crcs(true)
@@ -141,7 +142,11 @@ pub(crate) fn for_each_record<V: Into<Visit>>(
     while let Some(event) = reader.next_event() {
         match event.map_err(bad)? {
             LinearReadEvent::ReadRequest(n) => {
+                // A record length read from the file can claim more than the file holds: never
+                // allocate past its end (the reader then reports the file as cut off).
+                let n = n.min(usize::try_from(left).unwrap_or(usize::MAX));
                 let got = file.read(reader.insert(n)).at(path)?;
+                left = left.saturating_sub(got as u64);
                 reader.notify_read(got);
             }
             LinearReadEvent::Record { data, opcode } => {

@@ -528,8 +528,9 @@ pub fn check_mcap_bytes(path: &Path, bytes: &[u8]) -> Result<McapCheck> {
     while let Some(event) = reader.next_event() {
         match event.map_err(bad)? {
             LinearReadEvent::ReadRequest(n) => {
+                // Never past the end: a bad record length can claim exabytes.
                 let k = n.min(rest.len());
-                reader.insert(n)[..k].copy_from_slice(&rest[..k]);
+                reader.insert(k).copy_from_slice(&rest[..k]);
                 reader.notify_read(k);
                 rest = &rest[k..];
             }
