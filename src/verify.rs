@@ -559,6 +559,31 @@ pub fn check_mcap_bytes(path: &Path, bytes: &[u8]) -> Result<McapCheck> {
     Ok(out)
 }
 
+/// `mcap::Summary::read`, but never asking the reader for more bytes than the file has left
+/// (a bad record length in the summary section would make it allocate that much).
+fn read_summary(bytes: &[u8]) -> mcap::McapResult<Option<mcap::Summary>> {
+    use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+    use std::io::{Read, Seek};
+    let mut cursor = std::io::Cursor::new(bytes);
+    let mut reader = SummaryReader::new_with_options(
+        SummaryReaderOptions::default().with_file_size(bytes.len() as u64),
+    );
+    while let Some(event) = reader.next_event() {
+        match event? {
+            SummaryReadEvent::ReadRequest(n) => {
+                let left = bytes.len().saturating_sub(cursor.position() as usize);
+                let got = cursor.read(reader.insert(n.min(left)))?;
+                reader.notify_read(got);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                let pos = cursor.seek(to)?;
+                reader.notify_seeked(pos);
+            }
+        }
+    }
+    Ok(reader.finish())
+}
+
 fn check_summary(
     bytes: &[u8],
     per_channel: &BTreeMap<u16, u64>,
@@ -566,7 +591,7 @@ fn check_summary(
     problems: &mut Vec<String>,
 ) {
     let len = bytes.len() as u64;
-    let summary = match mcap::read::Summary::read(bytes) {
+    let summary = match read_summary(bytes) {
         Ok(Some(s)) => s,
         Ok(None) => {
             problems.push("no summary section (no indexes): the file was not closed".into());
