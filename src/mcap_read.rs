@@ -124,6 +124,104 @@ impl From<()> for Visit {
     }
 }
 
+/// The largest decompressed chunk accepted: gazeline writes chunks of a few MB, and a damaged
+/// `uncompressed_size` must not make the reader allocate exabytes.
+const MAX_CHUNK_BYTES: u64 = 4 << 30;
+
+/// Linear-reader settings: every CRC checked, and no record (a record inside a chunk
+/// included) longer than any chunk of a file this size can hold, so a damaged length field is
+/// an error instead of an allocation of that many bytes.
+pub(crate) fn reader_options(file_len: u64) -> LinearReaderOptions {
+    let limit = file_len
+        .saturating_mul(4096)
+        .saturating_add(1 << 20)
+        .min(MAX_CHUNK_BYTES);
+    LinearReaderOptions::default()
+        .with_validate_chunk_crcs(true)
+        .with_validate_data_section_crc(true)
+        .with_validate_summary_section_crc(true)
+        .with_record_length_limit(usize::try_from(limit).unwrap_or(usize::MAX))
+}
+
+/// Walk the top-level records (opcode, length, body) and check each chunk's declared
+/// `uncompressed_size` before the mcap crate allocates a buffer of that size: at most
+/// [`MAX_CHUNK_BYTES`] and at most 4096 times its compressed size (plus 1 MiB), equal to it
+/// when uncompressed. A record cut off by the end of the file ends the walk (the reader then
+/// reports the truncation). Returns each chunk's (offset, record length with opcode and
+/// length field), for checking the chunk indexes against.
+pub(crate) fn check_chunk_sizes<R: Read + std::io::Seek>(
+    r: &mut R,
+    file_len: u64,
+    path: &Path,
+) -> Result<Vec<(u64, u64)>> {
+    let mut chunks = Vec::new();
+    use std::io::SeekFrom;
+    let read_exact = |r: &mut R, buf: &mut [u8]| -> Option<()> { r.read_exact(buf).ok() };
+    let mut pos = 8u64; // after the magic
+    while pos.saturating_add(9) <= file_len {
+        r.seek(SeekFrom::Start(pos)).at(path)?;
+        let mut head = [0u8; 9];
+        if read_exact(r, &mut head).is_none() {
+            break;
+        }
+        let opcode = head[0];
+        let len = u64::from_le_bytes(head[1..9].try_into().unwrap_or_default());
+        let body_start = pos + 9;
+        let Some(end) = body_start.checked_add(len).filter(|&e| e <= file_len) else {
+            break;
+        };
+        if opcode == 0x02 {
+            break; // footer
+        }
+        if opcode == 0x06 {
+            // message_start_time, message_end_time, uncompressed_size, uncompressed_crc
+            let mut fixed = [0u8; 28];
+            let mut clen = [0u8; 4];
+            if len < 36 || read_exact(r, &mut fixed).is_none() || read_exact(r, &mut clen).is_none()
+            {
+                return Err(Error::invalid(
+                    path,
+                    format!(
+                        "not a readable MCAP file: chunk at byte {pos} is too short for its header"
+                    ),
+                ));
+            }
+            let uncompressed = u64::from_le_bytes(fixed[16..24].try_into().unwrap_or_default());
+            let compression_len = u64::from(u32::from_le_bytes(clen));
+            let mut compression = vec![0u8; compression_len.min(len) as usize];
+            let records_len_at = 36u64.saturating_add(compression_len);
+            let mut rl = [0u8; 8];
+            if records_len_at.saturating_add(8) > len
+                || read_exact(r, &mut compression).is_none()
+                || read_exact(r, &mut rl).is_none()
+            {
+                return Err(Error::invalid(
+                    path,
+                    format!("not a readable MCAP file: chunk at byte {pos} has a header longer than the chunk"),
+                ));
+            }
+            let compressed = u64::from_le_bytes(rl);
+            let bound = if compression.is_empty() {
+                compressed
+            } else {
+                compressed.saturating_mul(4096).saturating_add(1 << 20)
+            };
+            if uncompressed > bound.min(MAX_CHUNK_BYTES) {
+                return Err(Error::invalid(
+                    path,
+                    format!(
+                        "not a readable MCAP file: chunk at byte {pos} claims {uncompressed} bytes uncompressed from {compressed} bytes ({}); the file is damaged",
+                        String::from_utf8_lossy(&compression)
+                    ),
+                ));
+            }
+            chunks.push((pos, end - pos));
+        }
+        pos = end;
+    }
+    Ok(chunks)
+}
+
 /// Streams every record of a file through the sans-io reader (chunks decompressed, CRCs
 /// checked), calling `visit` for each until it asks to stop.
 pub(crate) fn for_each_record<V: Into<Visit>>(
@@ -132,12 +230,12 @@ pub(crate) fn for_each_record<V: Into<Visit>>(
 ) -> Result<()> {
     let mut file = std::fs::File::open(path).at(path)?;
     let mut left = file.metadata().at(path)?.len();
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_validate_chunk_crcs(true)
-            .with_validate_data_section_crc(true)
-            .with_validate_summary_section_crc(true),
-    );
+    check_chunk_sizes(&mut file, left, path)?;
+    {
+        use std::io::Seek;
+        file.rewind().at(path)?;
+    }
+    let mut reader = LinearReader::new_with_options(reader_options(left));
     let bad = |e: mcap::McapError| Error::invalid(path, format!("not a readable MCAP file: {e}"));
     while let Some(event) = reader.next_event() {
         match event.map_err(bad)? {

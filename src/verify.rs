@@ -11,7 +11,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use mcap::records::Record;
-use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use mcap::sans_io::{LinearReadEvent, LinearReader};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde::Serialize;
 
@@ -514,14 +514,15 @@ pub struct McapCheck {
 /// statistics, chunk indexes (offset, length, time range, per-channel message indexes),
 /// attachment and metadata indexes.
 pub fn check_mcap_bytes(path: &Path, bytes: &[u8]) -> Result<McapCheck> {
+    let chunks = crate::mcap_read::check_chunk_sizes(
+        &mut std::io::Cursor::new(bytes),
+        bytes.len() as u64,
+        path,
+    )?;
     let mut out = McapCheck::default();
     let mut per_channel: BTreeMap<u16, u64> = BTreeMap::new();
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_validate_chunk_crcs(true)
-            .with_validate_data_section_crc(true)
-            .with_validate_summary_section_crc(true),
-    );
+    let mut reader =
+        LinearReader::new_with_options(crate::mcap_read::reader_options(bytes.len() as u64));
     let bad = |e: mcap::McapError| Error::invalid(path, format!("not a readable MCAP file: {e}"));
     let mut rest = bytes;
     let mut saw_footer = false;
@@ -555,7 +556,13 @@ pub fn check_mcap_bytes(path: &Path, bytes: &[u8]) -> Result<McapCheck> {
             "MCAP file ends before its footer (truncated: the writer did not finish)",
         ));
     }
-    check_summary(bytes, &per_channel, out.messages, &mut out.index_problems);
+    check_summary(
+        bytes,
+        &chunks,
+        &per_channel,
+        out.messages,
+        &mut out.index_problems,
+    );
     Ok(out)
 }
 
@@ -586,6 +593,7 @@ fn read_summary(bytes: &[u8]) -> mcap::McapResult<Option<mcap::Summary>> {
 
 fn check_summary(
     bytes: &[u8],
+    chunks: &[(u64, u64)],
     per_channel: &BTreeMap<u16, u64>,
     messages: u64,
     problems: &mut Vec<String>,
@@ -638,13 +646,9 @@ fn check_summary(
     }
     let mut indexed_messages = 0u64;
     for (i, idx) in summary.chunk_indexes.iter().enumerate() {
-        // Bounds first: the mcap crate slices the file at these offsets.
-        let in_file = idx
-            .chunk_start_offset
-            .checked_add(idx.chunk_length)
-            .is_some_and(|end| end <= len)
-            && idx.chunk_length >= 9
-            && bytes.get(idx.chunk_start_offset as usize) == Some(&0x06);
+        // Only offsets of chunks the record walk found: the mcap crate slices the file and
+        // sizes its buffers from what it finds there.
+        let in_file = chunks.contains(&(idx.chunk_start_offset, idx.chunk_length));
         if !in_file {
             problems.push(format!(
                 "chunk index {i}: offset {} length {} is not a chunk record in this {len}-byte file",
