@@ -128,6 +128,43 @@ impl From<()> for Visit {
 /// `uncompressed_size` must not make the reader allocate exabytes.
 const MAX_CHUNK_BYTES: u64 = 4 << 30;
 
+/// `mcap::parse_record`, after checking what it slices without checking: an attachment body
+/// must hold its header, its declared data and the CRC (fuzz finding: a short one panicked
+/// inside the crate).
+pub(crate) fn parse_record<'a>(path: &Path, opcode: u8, body: &'a [u8]) -> Result<Record<'a>> {
+    let bad = |what: String| Error::invalid(path, format!("not a readable MCAP file: {what}"));
+    if opcode == 0x09 {
+        let u32_at = |at: usize| -> Option<u64> {
+            let b = body.get(at..at.checked_add(4)?)?;
+            Some(u64::from(u32::from_le_bytes(b.try_into().ok()?)))
+        };
+        let u64_at = |at: usize| -> Option<u64> {
+            let b = body.get(at..at.checked_add(8)?)?;
+            Some(u64::from_le_bytes(b.try_into().ok()?))
+        };
+        // log_time, create_time, name, media_type, data_len, data, crc
+        let fits = (|| {
+            let name_len = u32_at(16)?;
+            let media_at = 20u64.checked_add(name_len)?;
+            let media_len = u32_at(usize::try_from(media_at).ok()?)?;
+            let data_len_at = media_at.checked_add(4)?.checked_add(media_len)?;
+            let data_len = u64_at(usize::try_from(data_len_at).ok()?)?;
+            let end = data_len_at
+                .checked_add(8)?
+                .checked_add(data_len)?
+                .checked_add(4)?;
+            (end <= body.len() as u64).then_some(())
+        })();
+        if fits.is_none() {
+            return Err(bad(format!(
+                "attachment record of {} bytes is shorter than its header and data say",
+                body.len()
+            )));
+        }
+    }
+    mcap::parse_record(opcode, body).map_err(|e| bad(e.to_string()))
+}
+
 /// Linear-reader settings: every CRC checked, and no record (a record inside a chunk
 /// included) longer than any chunk of a file this size can hold, so a damaged length field is
 /// an error instead of an allocation of that many bytes.
@@ -248,7 +285,7 @@ pub(crate) fn for_each_record<V: Into<Visit>>(
                 reader.notify_read(got);
             }
             LinearReadEvent::Record { data, opcode } => {
-                let record = mcap::parse_record(opcode, data).map_err(bad)?;
+                let record = parse_record(path, opcode, data)?;
                 if let Visit::Stop = visit(record)?.into() {
                     break;
                 }

@@ -163,7 +163,10 @@ pub fn verify(path: &Path) -> Result<VerifyReport> {
             "expected a dataset folder (with dataset.json) or an export folder (shards manifest.json, LeRobot meta/info.json)",
         ));
     }
-    let kind = if path.join(dataset::MANIFEST_FILE).is_file() {
+    // A dataset whose ingest was killed before dataset.json still has its episodes folder.
+    let kind = if path.join(dataset::MANIFEST_FILE).is_file()
+        || path.join(dataset::EPISODES_DIR).is_dir()
+    {
         "dataset".to_string()
     } else if let Some(format) = export::detect(path) {
         format.as_str().to_string()
@@ -536,7 +539,7 @@ pub fn check_mcap_bytes(path: &Path, bytes: &[u8]) -> Result<McapCheck> {
                 rest = &rest[k..];
             }
             LinearReadEvent::Record { data, opcode } => {
-                match mcap::parse_record(opcode, data).map_err(bad)? {
+                match crate::mcap_read::parse_record(path, opcode, data)? {
                     Record::Message { header, .. } => {
                         out.messages += 1;
                         *per_channel.entry(header.channel_id).or_insert(0) += 1;
@@ -589,6 +592,21 @@ fn read_summary(bytes: &[u8]) -> mcap::McapResult<Option<mcap::Summary>> {
         }
     }
     Ok(reader.finish())
+}
+
+/// The one record at `offset` spanning `length` bytes (opcode and length field included),
+/// parsed with the checks of [`crate::mcap_read::parse_record`].
+fn record_at(bytes: &[u8], offset: u64, length: u64) -> Option<Record<'_>> {
+    let start = usize::try_from(offset).ok()?;
+    let end = usize::try_from(offset.checked_add(length)?).ok()?;
+    let rec = bytes.get(start..end)?;
+    let (&opcode, rest) = rec.split_first()?;
+    let len = u64::from_le_bytes(rest.get(..8)?.try_into().ok()?);
+    let body = rest.get(8..)?;
+    if len != body.len() as u64 {
+        return None;
+    }
+    crate::mcap_read::parse_record(Path::new(""), opcode, body).ok()
 }
 
 fn check_summary(
@@ -739,7 +757,10 @@ fn check_summary(
     }
     for idx in &summary.attachment_indexes {
         let ok = idx.offset.checked_add(idx.length).is_some_and(|e| e <= len)
-            && mcap::read::attachment(bytes, idx).is_ok_and(|a| a.name == idx.name);
+            && matches!(
+                record_at(bytes, idx.offset, idx.length),
+                Some(Record::Attachment { header, .. }) if header.name == idx.name
+            );
         if !ok {
             problems.push(format!(
                 "attachment index `{}` at offset {} does not point at that attachment",
@@ -749,7 +770,10 @@ fn check_summary(
     }
     for idx in &summary.metadata_indexes {
         let ok = idx.offset.checked_add(idx.length).is_some_and(|e| e <= len)
-            && mcap::read::metadata(bytes, idx).is_ok_and(|m| m.name == idx.name);
+            && matches!(
+                record_at(bytes, idx.offset, idx.length),
+                Some(Record::Metadata(m)) if m.name == idx.name
+            );
         if !ok {
             problems.push(format!(
                 "metadata index `{}` at offset {} does not point at that metadata record",
