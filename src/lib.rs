@@ -15,9 +15,12 @@ pub mod error;
 pub mod eval;
 pub mod export;
 pub mod fsutil;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod geometry;
 pub mod ingest;
 pub mod inspect;
+pub mod lock;
 pub mod mcap_read;
 pub mod model;
 pub mod progress;
@@ -30,6 +33,7 @@ pub mod stats;
 pub mod sync;
 pub mod synth;
 pub mod train;
+pub mod verify;
 pub mod writers;
 
 pub use error::{Error, Result};

@@ -226,6 +226,17 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Check a dataset or export folder: hashes, MCAP CRCs and indexes, Parquet schema and
+    /// counts, split and subtask labels. Exit code 0 only when every check holds.
+    #[command(
+        after_help = "Examples:\n  gazeline verify /tmp/ds\n  gazeline verify /tmp/shards --json\n\nExit codes: 0 every check holds, 2 some check failed (each is listed), 1 not a dataset or export folder."
+    )]
+    Verify {
+        path: PathBuf,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -306,6 +317,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 progress,
                 ..IngestOptions::default()
             };
+            let _lock = lock(&out, "ingest")?;
             let summary = gazeline::ingest::run(&inputs, &out, &opts)
                 .with_context(|| format!("ingesting into {}", out.display()))?;
             print!("{}", gazeline::ingest::render_summary(&summary));
@@ -321,6 +333,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             seed,
             stratify,
         } => {
+            let _lock = lock(&dataset, "split")?;
             let sides = gazeline::split::run(&dataset, val, seed, stratify.as_deref())
                 .with_context(|| format!("splitting {}", dataset.display()))?;
             let n_val = sides
@@ -343,6 +356,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             task,
             overrides,
         } => {
+            let _lock = lock(&dataset, "segment")?;
             let summary = gazeline::segment::run_with_progress(
                 &dataset,
                 task.as_deref(),
@@ -370,6 +384,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 progress,
                 ..gazeline::export::ExportOptions::new(format)
             };
+            let _lock = lock(&out, "export")?;
             let summary = gazeline::export::run(&dataset, &out, &opts)
                 .with_context(|| format!("exporting {} as {format}", dataset.display()))?;
             print!("{}", gazeline::export::render_summary(&summary));
@@ -392,6 +407,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             heads,
             dropout,
         } => {
+            let _lock = lock(&out, "train")?;
             let mut opts = gazeline::train::TrainOptions::new(net, arch);
             let m = &mut opts.model;
             m.d_model = d_model.unwrap_or(m.d_model);
@@ -468,6 +484,20 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Command::Verify { path, json } => {
+            let report = gazeline::verify::verify(&path)
+                .with_context(|| format!("verifying {}", path.display()))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{report}");
+            }
+            Ok(if report.ok() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(2)
+            })
+        }
     }
 }
 
@@ -477,4 +507,10 @@ fn command_line() -> String {
     let mut parts = vec!["gazeline".to_string()];
     parts.extend(args.into_iter().skip(1));
     parts.join(" ")
+}
+
+/// The output folder's lock, held until the command returns (see `gazeline::lock`).
+fn lock(dir: &std::path::Path, command: &str) -> anyhow::Result<gazeline::lock::OutputLock> {
+    gazeline::lock::OutputLock::acquire(dir, command)
+        .with_context(|| format!("locking {} for {command}", dir.display()))
 }
