@@ -82,11 +82,11 @@ fn analyze_writes_a_recording_figures_and_a_report() {
         let s = ep.subtask_attention.as_ref().expect("segmented episode");
         assert_eq!(s.len(), 4);
         // Above the diagonal the segments only see zeros (a target cannot see a later source).
-        for t in 0..4 {
-            for j in t + 1..4 {
-                assert_eq!(s[t][j], Some(0.0), "{} S[{t}][{j}]", ep.id);
+        for (t, row) in s.iter().enumerate() {
+            for (j, v) in row.iter().enumerate().skip(t + 1) {
+                assert_eq!(*v, Some(0.0), "{} S[{t}][{j}]", ep.id);
             }
-            assert!(s[t][t].unwrap() > 0.0);
+            assert!(row[t].unwrap() > 0.0);
         }
     }
     let json: serde_json::Value =

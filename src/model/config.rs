@@ -208,14 +208,16 @@ impl ModelConfig {
                 self.keypoints
             ));
         }
-        if self.d_model == 0 || self.d_model % 2 != 0 {
+        if self.d_model == 0 || !self.d_model.is_multiple_of(2) {
             return Err(format!(
                 "d_model must be even and > 0, got {}",
                 self.d_model
             ));
         }
         if self.arch == Arch::Transformer
-            && (self.n_heads == 0 || self.d_model % self.n_heads != 0 || self.n_layers == 0)
+            && (self.n_heads == 0
+                || !self.d_model.is_multiple_of(self.n_heads)
+                || self.n_layers == 0)
         {
             return Err(format!(
                 "d_model ({}) must be a multiple of n_heads ({}) and n_layers > 0",

@@ -19,6 +19,9 @@ use crate::export::shards::{self, col};
 use crate::session::annotations::{Annotations, SceneFacts};
 use crate::writers;
 
+/// One frame's (global, foveated) images, left then right.
+type FrameImages = ([Vec<u8>; 2], [Vec<u8>; 2]);
+
 /// Side of the foveated crop.
 pub const FOVEA_SIDE_PX: u32 = 64;
 
@@ -157,7 +160,7 @@ pub fn load_dataset(
             let meta = &table.meta;
             let (w, h) = (meta.width_px, meta.height_px);
             let frames = &table.frames;
-            let decoded: Vec<([Vec<u8>; 2], [Vec<u8>; 2])> = frames
+            let decoded: Vec<FrameImages> = frames
                 .iter()
                 .map(|f| {
                     let mut global: [Vec<u8>; 2] = Default::default();

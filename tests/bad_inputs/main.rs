@@ -230,7 +230,7 @@ fn cases() -> Vec<Case> {
         }, expect:
             "ok frames=18; robot: dropped [truncated=1], truncated, first warning \"<S>/robot/robot_data.csv:491: the last line is cut off: 12 of 16 fields and no line end\"; gaze frames valid=18 invalid=0" },
         Case { id: "robot_missing_pose_column", mutate: |d| edit_line(d, ROBOT, 0, |l| l.replacen("actual_TCP_pose_2", "actual_TCP_posX_2", 1)), expect:
-            "FAILED <S>/robot/robot_data.csv:1: missing required column actual_TCP_pose_2; columns found: \"timestamp\", \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_posX_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\", \"actual_TCP_speed_0\", \"actual_TCP_speed_1\", \"actual_TCP_speed_2\", \"actual_TCP_speed_3\", \"actual_TCP_speed_4\", \"actual_TCP_speed_5\", \"output_int_register_24\", \"speed_scaling\", \"runtime_state\"" },
+            "FAILED <S>/robot/robot_data.csv:1: missing required column actual_TCP_pose_2 (or actual_q_0..5 for the TCP by UR5 forward kinematics); columns found: \"timestamp\", \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_posX_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\", \"actual_TCP_speed_0\", \"actual_TCP_speed_1\", \"actual_TCP_speed_2\", \"actual_TCP_speed_3\", \"actual_TCP_speed_4\", \"actual_TCP_speed_5\", \"output_int_register_24\", \"speed_scaling\", \"runtime_state\"" },
         Case { id: "robot_missing_gripper_column", mutate: |d| edit_line(d, ROBOT, 0, |l| l.replacen("output_int_register_24", "output_int_register_25", 1)), expect:
             "FAILED <S>/robot/robot_data.csv:1: missing gripper column \"output_int_register_24\" (robot.gripper.column in session.toml); columns found: \"timestamp\", \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_pose_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\", \"actual_TCP_speed_0\", \"actual_TCP_speed_1\", \"actual_TCP_speed_2\", \"actual_TCP_speed_3\", \"actual_TCP_speed_4\", \"actual_TCP_speed_5\", \"output_int_register_25\", \"speed_scaling\", \"runtime_state\"" },
         Case { id: "all_clocks_jump_by_years", mutate: |d| {
@@ -323,7 +323,7 @@ fn cases() -> Vec<Case> {
             "FAILED <S>/camera/timestamps.csv:1: the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)" },
         // session.toml, annotations, task
         Case { id: "toml_names_missing_file", mutate: |d| session_toml(d, |s| s.replace("robot/robot_data.csv", "robot/robot_data_v2.csv")), expect:
-            "FAILED <S>/robot/robot_data_v2.csv: missing file: expected the robot RTDE CSV (record.py output) here" },
+            "FAILED <S>/robot/robot_data_v2.csv: missing file: expected the robot RTDE CSV (record.py or ur_rtde output) here" },
         Case { id: "toml_names_missing_folder", mutate: |d| session_toml(d, |s| s.replace("left = \"camera/left\"", "left = \"camera/left_eye\"")), expect:
             "FAILED <S>/camera/left_eye: missing folder: expected the left camera frames (files <frame_index>.jpg or .png)" },
         Case { id: "toml_syntax_error", mutate: |d| session_toml(d, |s| s.replace("[robot.clock]", "[robot.clock")), expect:

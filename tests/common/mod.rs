@@ -66,8 +66,13 @@ pub fn small_session(parent: &Path, id: &str, seconds: f64) -> PathBuf {
             .map(|f| (f.line, f.t_session_s))
             .collect(),
     );
-    let ts = std::fs::read(src.join(&cfg.camera.timestamps)).unwrap();
-    write(&cfg.camera.timestamps, &keep_lines(&ts, cam_last));
+    let ts_rel = cfg
+        .camera
+        .timestamps
+        .clone()
+        .expect("the sample sessions' cameras have a timestamp file");
+    let ts = std::fs::read(src.join(&ts_rel)).unwrap();
+    write(&ts_rel, &keep_lines(&ts, cam_last));
     for f in session.camera.frames.iter().filter(|f| f.line <= cam_last) {
         for p in [&f.left_path, &f.right_path] {
             let rel = p.strip_prefix(&src).unwrap();
