@@ -135,4 +135,26 @@ fn main() {
         let s = median(times);
         println!("| {net:?} / {} | {:.2} | {s:.2} |", arch.as_str(), 1.0 / s);
     }
+
+    // Where a gaze training step goes: the encoder's forward + backward on the step's 1120
+    // images alone (the rest is the temporal block, the MDN loss and AdamW).
+    let params = Params::default();
+    let enc = gazeline::model::encoder::GlobalEncoder::new(
+        &gazeline::model::encoder::ConvStackConfig::global_default(),
+        seeded_var_builder(&params, 1, &dev).pp("encoder"),
+    )
+    .unwrap();
+    let x = Tensor::rand(0f32, 1f32, (1120, 3, 64, 64), &dev).unwrap();
+    let enc_s = median(
+        (0..3)
+            .map(|_| {
+                let t = Instant::now();
+                let y = enc.forward(&x).unwrap();
+                let _ = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+                t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    );
+    println!();
+    println!("encoder forward+backward on the step's 1120 images: {enc_s:.2} s");
 }
