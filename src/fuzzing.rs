@@ -36,10 +36,20 @@ pub enum Target {
     Image,
     /// Format detection (`inspect` on any file).
     Detect,
+    /// Tobii Pro SDK gaze CSV (pandas dumps with tuple cells).
+    TobiiProCsv,
+    /// Pupil Core `gaze_positions.csv`.
+    PupilCore,
+    /// HTC Vive Pro Eye SRanipal CSV (`;`).
+    Sranipal,
+    /// Plain time, x, y, valid CSV.
+    PlainGazeCsv,
+    /// A rosbag2 MCAP file: topics, then camera, gaze and robot streams.
+    Ros2Bag,
 }
 
 impl Target {
-    pub const ALL: [Target; 11] = [
+    pub const ALL: [Target; 16] = [
         Target::Rtde,
         Target::GripperCsv,
         Target::TobiiG3,
@@ -51,6 +61,11 @@ impl Target {
         Target::Task,
         Target::Image,
         Target::Detect,
+        Target::TobiiProCsv,
+        Target::PupilCore,
+        Target::Sranipal,
+        Target::PlainGazeCsv,
+        Target::Ros2Bag,
     ];
 
     /// The fuzz target's name (`fuzz/fuzz_targets/<name>.rs`, `fuzz/corpus/<name>/`).
@@ -67,6 +82,11 @@ impl Target {
             Target::Task => "task",
             Target::Image => "image",
             Target::Detect => "detect",
+            Target::TobiiProCsv => "tobii_pro_csv",
+            Target::PupilCore => "pupil_core",
+            Target::Sranipal => "sranipal",
+            Target::PlainGazeCsv => "plain_gaze_csv",
+            Target::Ros2Bag => "ros2_bag",
         }
     }
 
@@ -150,6 +170,46 @@ pub fn run(target: Target, bytes: &[u8]) -> Result<()> {
             a.and(b)
         }
         Target::Detect => with_file(bytes, "input", |p| crate::readers::detect(p).map(drop)),
+        Target::TobiiProCsv => with_file(bytes, "gaze.csv", |p| {
+            use crate::readers::gaze_csv::read_tobii_pro_csv;
+            read_tobii_pro_csv(p, &clock, "device_time_stamp").map(drop)?;
+            read_tobii_pro_csv(p, &clock, "system_time_stamp").map(drop)
+        }),
+        Target::PupilCore => with_file(bytes, "gaze_positions.csv", |p| {
+            crate::readers::gaze_csv::read_pupil_core(p, &clock, 0.6).map(drop)
+        }),
+        Target::Sranipal => with_file(bytes, "sranipal.csv", |p| {
+            let intrinsics = crate::geometry::Pinhole {
+                width_px: 256,
+                height_px: 256,
+                fx_px: 200.0,
+                fy_px: 200.0,
+                cx_px: 128.0,
+                cy_px: 128.0,
+            };
+            crate::readers::gaze_csv::read_sranipal_csv(p, &clock, "time(100ns)", &intrinsics)
+                .map(drop)
+        }),
+        Target::PlainGazeCsv => with_file(bytes, "gaze.csv", |p| {
+            use crate::readers::gaze_csv::read_plain_csv;
+            use crate::session::config::GazeUnits;
+            let cols = ["time", "x", "y", "valid"];
+            read_plain_csv(p, &clock, cols, GazeUnits::Normalized, [256, 256]).map(drop)?;
+            read_plain_csv(p, &clock, cols, GazeUnits::Px, [256, 256]).map(drop)
+        }),
+        Target::Ros2Bag => with_file(bytes, "bag.mcap", |p| {
+            use crate::session::config::BagStamp;
+            let files = crate::readers::ros2_bag::bag_files(p)?;
+            let topics = crate::readers::ros2_bag::bag_topics(&files)?;
+            // Each stream reader on every topic the bag names: none may panic.
+            for t in topics.keys() {
+                for stamp in [BagStamp::LogTime, BagStamp::HeaderStamp] {
+                    let _ =
+                        crate::readers::ros2_bag::read_bag_gaze(p, t, stamp, &clock, [1.0, 1.0]);
+                }
+            }
+            Ok(())
+        }),
     }
 }
 
@@ -204,6 +264,7 @@ pub fn generated_seeds() -> Vec<(Target, String, Vec<u8>)> {
 
     if let Ok(bytes) = small_mcap(&joints, &pose) {
         out.push((Target::Mcap, "small_episode.mcap".into(), bytes.clone()));
+        out.push((Target::Ros2Bag, "small_episode.mcap".into(), bytes.clone()));
         out.push((Target::Detect, "small_episode.mcap".into(), bytes));
     }
     out

@@ -41,7 +41,7 @@ fn every_kept_fuzz_input_gives_ok_or_a_typed_error() {
     for target in Target::ALL {
         let files = inputs(target);
         assert!(
-            !files.is_empty() || matches!(target, Target::Cdr | Target::Mcap),
+            !files.is_empty() || matches!(target, Target::Cdr | Target::Mcap | Target::Ros2Bag),
             "no corpus for fuzz target {}",
             target.name()
         );
