@@ -163,6 +163,34 @@ pub fn gaze_metrics(eps: &[&TrainEpisode], preds: &[Vec<[f32; 2]>]) -> GazeMetri
     }
 }
 
+/// Table I's rows as a Markdown table (model, successful gaze, distance), then the human-gaze
+/// sanity check; shared by `evaluate`, `analyze` and the Rerun summary.
+pub fn table_i_markdown(rows: &[(String, &GazeMetrics)]) -> String {
+    let mut s =
+        String::from("| model | successful gaze | distance px, mean (SD) |\n|---|---|---|\n");
+    for (name, m) in rows {
+        let rate = m.success_rate.map_or("-".into(), |v| {
+            format!(
+                "{:.1} % ({}/{})",
+                100.0 * v,
+                m.success_count,
+                m.success_episodes
+            )
+        });
+        s.push_str(&format!(
+            "| {name} | {rate} | {:.2} ({:.2}) |\n",
+            m.distance_mean_px, m.distance_sd_px
+        ));
+    }
+    if let Some(h) = rows.first().and_then(|(_, m)| m.human_success_rate) {
+        s.push_str(&format!(
+            "\nHuman gaze, same check: {:.1} % (sanity check)\n",
+            100.0 * h
+        ));
+    }
+    s
+}
+
 /// Which episodes of a dataset to evaluate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SplitFilter {
@@ -262,30 +290,19 @@ pub fn evaluate_models(
 
 /// Table I as text (Markdown table).
 pub fn render_table(t: &Table) -> String {
-    let mut s = format!(
-        "Table I on {} ({} split)\n\n| model | arch | successful gaze | distance px, mean (SD) | episodes | frames |\n|---|---|---|---|---|---|\n",
-        t.dataset, t.split
-    );
-    for r in &t.rows {
-        let m = &r.metrics;
-        let rate = m.success_rate.map_or("-".to_string(), |v| {
-            format!(
-                "{:.1} % ({}/{})",
-                100.0 * v,
-                m.success_count,
-                m.success_episodes
-            )
-        });
-        s.push_str(&format!(
-            "| {} | {} | {rate} | {:.2} ({:.2}) | {} | {} |\n",
-            r.model, r.arch, m.distance_mean_px, m.distance_sd_px, m.episodes, m.frames
-        ));
-    }
-    if let Some(h) = t.rows.first().and_then(|r| r.metrics.human_success_rate) {
-        s.push_str(&format!(
-            "\nHuman gaze, same check: {:.1} % (sanity check)\n",
-            100.0 * h
-        ));
-    }
-    s
+    let rows: Vec<(String, &GazeMetrics)> = t
+        .rows
+        .iter()
+        .map(|r| (format!("{} ({})", r.model, r.arch), &r.metrics))
+        .collect();
+    let (episodes, frames) = t
+        .rows
+        .first()
+        .map_or((0, 0), |r| (r.metrics.episodes, r.metrics.frames));
+    format!(
+        "Table I on {} ({} split, {episodes} episodes, {frames} frames with valid human gaze)\n\n{}",
+        t.dataset,
+        t.split,
+        table_i_markdown(&rows)
+    )
 }

@@ -422,35 +422,23 @@ fn write_figures(
     Ok(n)
 }
 
+/// (model name, metrics) per row of Table I.
+pub fn table_rows(report: &AnalysisReport) -> Vec<(String, &GazeMetrics)> {
+    report
+        .table_i
+        .iter()
+        .map(|r| (r.name.clone(), &r.metrics))
+        .collect()
+}
+
 /// Table I as text, the end of `analyze`.
 pub fn render_table(report: &AnalysisReport) -> String {
     let mut s = format!(
-        "Table I ({} split, {} episodes)\n\n| model | successful gaze | distance px, mean (SD) |\n|---|---|---|\n",
+        "Table I ({} split, {} episodes)\n\n{}",
         report.split,
-        report.episodes.len()
+        report.episodes.len(),
+        crate::eval::table_i_markdown(&table_rows(report))
     );
-    for r in &report.table_i {
-        let m = &r.metrics;
-        let rate = m.success_rate.map_or("-".into(), |v| {
-            format!(
-                "{:.1} % ({}/{})",
-                100.0 * v,
-                m.success_count,
-                m.success_episodes
-            )
-        });
-        s.push_str(&format!(
-            "| {} | {rate} | {:.2} ({:.2}) |\n",
-            r.name, m.distance_mean_px, m.distance_sd_px
-        ));
-    }
-    if let Some(h) = report
-        .table_i
-        .first()
-        .and_then(|r| r.metrics.human_success_rate)
-    {
-        s.push_str(&format!("\nhuman gaze, same check: {:.1} %\n", 100.0 * h));
-    }
     if let Some(sa) = &report.subtask_attention {
         s.push_str("\nsubtask-averaged attention S (rows: target, columns: source)\n");
         s.push_str(&format!("{:>12}", ""));

@@ -130,35 +130,13 @@ fn log_subtask_matrix(
 }
 
 fn table_markdown(report: &AnalysisReport) -> String {
-    let mut s = format!(
-        "# Table I\n\n{} split of `{}`, {} episodes\n\n| model | successful gaze | distance px, mean (SD) |\n|---|---|---|\n",
+    format!(
+        "# Table I\n\n{} split of `{}`, {} episodes\n\n{}",
         report.split,
         report.dataset,
-        report.episodes.len()
-    );
-    for r in &report.table_i {
-        let m = &r.metrics;
-        let rate = m.success_rate.map_or("-".into(), |v| {
-            format!(
-                "{:.1} % ({}/{})",
-                100.0 * v,
-                m.success_count,
-                m.success_episodes
-            )
-        });
-        s.push_str(&format!(
-            "| {} | {rate} | {:.2} ({:.2}) |\n",
-            r.name, m.distance_mean_px, m.distance_sd_px
-        ));
-    }
-    if let Some(h) = report
-        .table_i
-        .first()
-        .and_then(|r| r.metrics.human_success_rate)
-    {
-        s.push_str(&format!("\nHuman gaze, same check: {:.1} %.\n", 100.0 * h));
-    }
-    s
+        report.episodes.len(),
+        crate::eval::table_i_markdown(&super::table_rows(report))
+    )
 }
 
 fn log_episode(
