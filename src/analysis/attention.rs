@@ -20,15 +20,7 @@ pub fn sequential_map(a: &[Vec<f32>]) -> Vec<Vec<f32>> {
 /// For each target step, the source step it attends to most (first on ties).
 pub fn most_attended(m: &[Vec<f32>]) -> Vec<usize> {
     m.iter()
-        .map(|row| {
-            let mut best = (0, f32::NEG_INFINITY);
-            for (j, &v) in row.iter().enumerate() {
-                if v > best.1 {
-                    best = (j, v);
-                }
-            }
-            best.0
-        })
+        .map(|row| crate::model::mdn::argmax(row.iter().map(|&v| f64::from(v))))
         .collect()
 }
 

@@ -401,16 +401,19 @@ fn write_figures(
                     .and_then(|s| s.iter().position(|r| r.contains(&t)))
                     .unwrap_or(usize::MAX)
             };
-            let pairs_t: Vec<(usize, usize)> =
-                ts.iter().map(|&t| (t, a.report.most_attended[t])).collect();
-            let mut frames = Vec::new();
-            for &(t, s) in &pairs_t {
-                frames.push((decode(a.episode, t)?, decode(a.episode, s)?));
-            }
-            let pairs: Vec<_> = pairs_t
+            // The targets are the strip's frames, already decoded; only the sources are new.
+            let sources: Vec<(usize, image::RgbImage)> = ts
                 .iter()
-                .zip(&frames)
-                .map(|(&(t, s), (ti, si))| (ti, sub(t), si, sub(s)))
+                .map(|&t| {
+                    let s = a.report.most_attended[t];
+                    decode(a.episode, s).map(|img| (s, img))
+                })
+                .collect::<Result<_>>()?;
+            let pairs: Vec<_> = ts
+                .iter()
+                .zip(&imgs)
+                .zip(&sources)
+                .map(|((&t, ti), (s, si))| (ti, sub(t), si, sub(*s)))
                 .collect();
             write_png(
                 &dir.join(format!("{id}_attended_pairs.png")),

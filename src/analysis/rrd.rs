@@ -190,6 +190,12 @@ fn log_episode(
         .map_err(rerr("metrics"))?;
     }
 
+    // Pixel errors per model, computed once by the same code as Table I.
+    let errors: Vec<Vec<Option<f64>>> = a
+        .predictions
+        .iter()
+        .map(|p| crate::eval::distances(ep, &p.gaze_px))
+        .collect();
     for t in 0..ep.len() {
         rec.set_time_sequence("frame", t as i64);
         rec.set_duration_secs("time", t as f64 / ep.fps as f64);
@@ -229,14 +235,9 @@ fn log_episode(
                     .with_labels([n.clone()]),
             )
             .map_err(rerr("gaze"))?;
-            if let Some(hg) = ep.gaze_px[t] {
-                let e =
-                    ((p.gaze_px[t][0] - hg[0]).powi(2) + (p.gaze_px[t][1] - hg[1]).powi(2)).sqrt();
-                rec.log(
-                    format!("metrics/gaze_error/{n}"),
-                    &Scalars::single(e as f64),
-                )
-                .map_err(rerr("metrics"))?;
+            if let Some(e) = errors[i][t] {
+                rec.log(format!("metrics/gaze_error/{n}"), &Scalars::single(e))
+                    .map_err(rerr("metrics"))?;
             }
         }
         // The model's mixture: component means, radius by weight.
@@ -269,24 +270,17 @@ fn log_episode(
                 &EncodedImage::from_file_contents(ep.encoded[s][0].clone()),
             )
             .map_err(rerr("attention/source"))?;
-            let sub = |f: usize| -> String {
-                ep.subtask_index[f]
-                    .and_then(|i| ep.subtask_names.get(i as usize).cloned())
-                    .unwrap_or_else(|| "-".into())
-            };
             rec.log(
                 "attention/source_info",
                 &TextDocument::from_markdown(format!(
                     "frame **{t}** ({}) attends most to frame **{s}** ({})",
-                    sub(t),
-                    sub(s)
+                    ep.subtask_name(t).unwrap_or("-"),
+                    ep.subtask_name(s).unwrap_or("-")
                 )),
             )
             .map_err(rerr("attention/source_info"))?;
         }
-        let current = ep.subtask_index[t]
-            .and_then(|i| ep.subtask_names.get(i as usize).cloned())
-            .unwrap_or_else(|| "(unsegmented)".into());
+        let current = ep.subtask_name(t).unwrap_or("(unsegmented)");
         rec.log(
             "subtask",
             &TextDocument::new(format!("{current}  (frame {t} of {})", ep.len())),
@@ -296,7 +290,7 @@ fn log_episode(
     Ok(())
 }
 
-/// Writes the recording to `path` (one recording per episode, concatenated) or streams it to
+/// Writes the recording to `path` (one recording per episode, one stream) or streams it to
 /// the viewer at `connect`.
 pub fn write(
     path: Option<&Path>,

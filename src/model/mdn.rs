@@ -105,7 +105,7 @@ impl Mixture {
 }
 
 /// First index of the largest value (ties go to the lower index, as `torch.argmax`).
-fn argmax(values: impl Iterator<Item = f64>) -> usize {
+pub fn argmax(values: impl Iterator<Item = f64>) -> usize {
     let mut best = (0, f64::NEG_INFINITY);
     for (i, v) in values.enumerate() {
         if v > best.1 {

@@ -60,7 +60,13 @@ impl TrainEpisode {
         self.global.is_empty()
     }
 
-    /// First frame of a subtask by name (from the per-frame labels).
+    /// The subtask frame `t` is labelled with, if any.
+    pub fn subtask_name(&self, t: usize) -> Option<&str> {
+        let k = (*self.subtask_index.get(t)?)? as usize;
+        self.subtask_names.get(k).map(String::as_str)
+    }
+
+    /// The frames labelled with a subtask, by name (from the per-frame labels).
     pub fn segment(&self, name: &str) -> Option<std::ops::Range<usize>> {
         let k = self.subtask_names.iter().position(|n| n == name)? as u8;
         let first = self.subtask_index.iter().position(|s| *s == Some(k))?;
