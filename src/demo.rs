@@ -97,6 +97,7 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
         report: Some(report_path.clone()),
         layer: None,
         show_progress: progress,
+        device: crate::model::DeviceSpec::Cpu,
     };
     let report = analysis::run(&dataset, &opts)?;
     s.push('\n');

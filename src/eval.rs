@@ -241,9 +241,10 @@ pub fn evaluate_models(
     dataset: &std::path::Path,
     models: &[std::path::PathBuf],
     split: SplitFilter,
+    device: crate::model::DeviceSpec,
 ) -> crate::Result<Table> {
     use crate::error::Error;
-    let dev = Device::Cpu;
+    let dev = device.open()?;
     let all = crate::train::data::load_dataset(
         dataset,
         crate::train::data::LoadOptions {

@@ -5,6 +5,9 @@
 //! The readers take paths (they stream files of gigabytes), so the bytes go to a temp file
 //! first; the parsers that take text or bytes are called directly.
 
+#[cfg(feature = "hdf5")]
+pub mod hdf5;
+
 use std::io::Write;
 use std::path::Path;
 

@@ -122,7 +122,7 @@ enum Command {
         #[arg(long, default_value_t = 100)]
         data_file_size_mb: u64,
     },
-    /// Train a gaze or policy predictor (candle, CPU) on a dataset or training shards.
+    /// Train a gaze or policy predictor (candle; CPU, or CUDA with `--features cuda`) on a dataset or training shards.
     #[command(
         after_help = "Examples:\n  gazeline train /tmp/ds --net gaze --arch transformer --out /tmp/models/gaze_transformer\n  gazeline train /tmp/shards --net policy --arch transformer --epochs 20 --out /tmp/models/policy\n  gazeline train /tmp/ds --arch lstm --out /tmp/models/gaze_lstm --resume   # continue after a stop"
     )]
@@ -165,6 +165,9 @@ enum Command {
         /// Dropout (default 0.1).
         #[arg(long)]
         dropout: Option<f64>,
+        /// cpu, or cuda / cuda:N in a build with `--features cuda`.
+        #[arg(long, default_value = "cpu")]
+        device: gazeline::model::DeviceSpec,
     },
     /// Run gaze models over episodes: attention maps, gaze metrics, a Rerun recording, figures.
     #[command(
@@ -199,6 +202,9 @@ enum Command {
         /// Encoder layer whose attention is analyzed (default: the last).
         #[arg(long)]
         layer: Option<usize>,
+        /// cpu, or cuda / cuda:N in a build with `--features cuda`.
+        #[arg(long, default_value = "cpu")]
+        device: gazeline::model::DeviceSpec,
     },
     /// The whole flow on sample_logs/ with the shipped models: ingest, split, segment, export, analyze.
     #[command(after_help = "Example:\n  cargo run --release -- demo --out out/demo")]
@@ -225,6 +231,9 @@ enum Command {
         /// Print JSON instead of the table.
         #[arg(long)]
         json: bool,
+        /// cpu, or cuda / cuda:N in a build with `--features cuda`.
+        #[arg(long, default_value = "cpu")]
+        device: gazeline::model::DeviceSpec,
     },
     /// Check a dataset or export folder: hashes, MCAP CRCs and indexes, Parquet schema and
     /// counts, split and subtask labels. Exit code 0 only when every check holds.
@@ -239,16 +248,40 @@ enum Command {
     },
 }
 
+/// stdout writes that end the program quietly when the reader has gone (`gazeline inspect X |
+/// head`): `print!` would panic on the closed pipe.
+macro_rules! out {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        write!(std::io::stdout().lock(), $($arg)*)?
+    }};
+}
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout().lock(), $($arg)*)?
+    }};
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging(cli.verbose, cli.quiet);
     match run(cli) {
         Ok(code) => code,
+        Err(e) if is_broken_pipe(&e) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::from(1)
         }
     }
+}
+
+/// The reader of stdout closed it (`| head`): not an error of ours.
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
 }
 
 fn init_logging(verbose: u8, quiet: bool) {
@@ -279,7 +312,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let dirs = gazeline::synth::generate(&out, sessions, seed)
                 .with_context(|| format!("writing synthetic sessions to {}", out.display()))?;
             for d in &dirs {
-                println!("{}", d.display());
+                outln!("{}", d.display());
             }
             eprintln!(
                 "wrote {} synthetic Replace session(s) (seed {seed}) to {}",
@@ -292,9 +325,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let report = gazeline::inspect::inspect(&path)
                 .with_context(|| format!("inspecting {}", path.display()))?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
+                outln!("{}", serde_json::to_string_pretty(&report)?);
             } else {
-                print!("{report}");
+                out!("{report}");
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -320,7 +353,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let _lock = lock(&out, "ingest")?;
             let summary = gazeline::ingest::run(&inputs, &out, &opts)
                 .with_context(|| format!("ingesting into {}", out.display()))?;
-            print!("{}", gazeline::ingest::render_summary(&summary));
+            out!("{}", gazeline::ingest::render_summary(&summary));
             Ok(if summary.failures.is_empty() {
                 ExitCode::SUCCESS
             } else {
@@ -340,7 +373,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 .values()
                 .filter(|s| **s == gazeline::split::Side::Val)
                 .count();
-            println!(
+            outln!(
                 "split {}: {} train, {} val (seed {seed}{})",
                 dataset.display(),
                 sides.len() - n_val,
@@ -364,7 +397,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 progress,
             )
             .with_context(|| format!("segmenting {}", dataset.display()))?;
-            print!("{}", gazeline::segment::render_summary(&summary));
+            out!("{}", gazeline::segment::render_summary(&summary));
             Ok(if summary.failures.is_empty() {
                 ExitCode::SUCCESS
             } else {
@@ -387,7 +420,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let _lock = lock(&out, "export")?;
             let summary = gazeline::export::run(&dataset, &out, &opts)
                 .with_context(|| format!("exporting {} as {format}", dataset.display()))?;
-            print!("{}", gazeline::export::render_summary(&summary));
+            out!("{}", gazeline::export::render_summary(&summary));
             Ok(ExitCode::SUCCESS)
         }
         Command::Train {
@@ -406,6 +439,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             layers,
             heads,
             dropout,
+            device,
         } => {
             let _lock = lock(&out, "train")?;
             let mut opts = gazeline::train::TrainOptions::new(net, arch);
@@ -422,10 +456,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             opts.max_steps = max_steps;
             opts.resume = resume;
             opts.show_progress = progress;
+            opts.device = device;
             opts.command = command_line();
             let summary = gazeline::train::train(&input, &out, &opts)
                 .with_context(|| format!("training on {}", input.display()))?;
-            print!("{}", gazeline::train::render_summary(&summary));
+            out!("{}", gazeline::train::render_summary(&summary));
             Ok(ExitCode::SUCCESS)
         }
         Command::Analyze {
@@ -439,6 +474,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             figures,
             report,
             layer,
+            device,
         } => {
             if rrd.is_none() && connect.is_none() && figures.is_none() && report.is_none() {
                 tracing::info!(
@@ -456,16 +492,17 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 report,
                 layer,
                 show_progress: progress,
+                device,
             };
             let report = gazeline::analysis::run(&dataset, &opts)
                 .with_context(|| format!("analyzing {}", dataset.display()))?;
-            print!("{}", gazeline::analysis::render_table(&report));
+            out!("{}", gazeline::analysis::render_table(&report));
             Ok(ExitCode::SUCCESS)
         }
         Command::Demo { out, sample_logs } => {
             let summary = gazeline::demo::run(&sample_logs, &out, progress)
                 .with_context(|| format!("running the demo into {}", out.display()))?;
-            print!("{summary}");
+            out!("{summary}");
             Ok(ExitCode::SUCCESS)
         }
         Command::Evaluate {
@@ -473,14 +510,15 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             model,
             split,
             json,
+            device,
         } => {
             let split = gazeline::eval::SplitFilter::parse(&split)?;
-            let table = gazeline::eval::evaluate_models(&dataset, &model, split)
+            let table = gazeline::eval::evaluate_models(&dataset, &model, split, device)
                 .with_context(|| format!("evaluating on {}", dataset.display()))?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&table)?);
+                outln!("{}", serde_json::to_string_pretty(&table)?);
             } else {
-                print!("{}", gazeline::eval::render_table(&table));
+                out!("{}", gazeline::eval::render_table(&table));
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -488,9 +526,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let report = gazeline::verify::verify(&path)
                 .with_context(|| format!("verifying {}", path.display()))?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
+                outln!("{}", serde_json::to_string_pretty(&report)?);
             } else {
-                print!("{report}");
+                out!("{report}");
             }
             Ok(if report.ok() {
                 ExitCode::SUCCESS

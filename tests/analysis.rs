@@ -61,6 +61,7 @@ fn analyze_writes_a_recording_figures_and_a_report() {
         report: Some(report_path.clone()),
         layer: None,
         show_progress: false,
+        device: Default::default(),
     };
     let report = analysis::run(&ds, &opts).unwrap();
     assert_eq!(report.episodes.len(), 3);

@@ -198,3 +198,39 @@ fn ingest_with_one_broken_session_writes_the_other_and_exits_non_zero() {
     }
     assert!(ds.join("dataset.json").is_file());
 }
+
+/// `gazeline inspect X | head`: a reader that has gone is not a crash (no panic, exit 0),
+/// and `--device cuda` in a CPU build says how to get CUDA instead of failing later.
+#[test]
+fn a_closed_stdout_ends_quietly_and_cuda_without_the_feature_is_explained() {
+    use std::process::Stdio;
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_logs/replace_s7_0000");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_gazeline"))
+        .args(["inspect", p(&sample)])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take()); // the reader closes before a line is written
+    let o = child.wait_with_output().unwrap();
+    let err = stderr(&o);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(o.status.code(), Some(0), "{err}");
+
+    if !cfg!(feature = "cuda") {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("m");
+        let o = gazeline(&["train", p(&sample), "--out", p(&out), "--device", "cuda:1"]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert!(
+            err.contains("--device cuda:1: this gazeline was built without CUDA")
+                && err.contains("--features cuda"),
+            "{err}"
+        );
+        let o = gazeline(&["evaluate", p(&sample), "--model", "m", "--device", "gpu"]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "{err}"); // clap's usage error
+        assert!(err.contains("expected cpu, cuda or cuda:N"), "{err}");
+    }
+}

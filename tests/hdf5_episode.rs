@@ -332,3 +332,63 @@ fn malformed_episodes_name_the_file_the_dataset_and_the_row() {
         "{err}"
     );
 }
+
+/// The HDF5 fuzz target (`gazeline::fuzzing::hdf5`): its description round-trips, its seed
+/// of the real layout reads without error, and every kept input gives `Ok` or a typed error.
+#[test]
+fn the_hdf5_fuzz_target_reads_its_seeds_and_kept_inputs() {
+    use gazeline::fuzzing::hdf5 as target;
+    let seeds = target::seeds();
+    for (name, bytes) in &seeds {
+        let specs = target::describe(bytes);
+        assert_eq!(target::encode(&specs), *bytes, "{name} does not round-trip");
+    }
+    let layout = &seeds.iter().find(|(n, _)| n == "layout.bin").unwrap().1;
+    assert_eq!(target::describe(layout).len(), 8);
+    target::run(layout).expect("the layout seed is a readable episode");
+    // Described as absent, every dataset is missing: an error, not a panic.
+    let err = target::run(&[]).unwrap_err().to_string();
+    assert!(err.contains("missing dataset"), "{err}");
+
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz");
+    if std::env::var_os("GAZELINE_WRITE_FUZZ_SEEDS").is_some() {
+        let dir = root.join("corpus/hdf5_episode");
+        std::fs::create_dir_all(&dir).unwrap();
+        for (name, bytes) in &seeds {
+            std::fs::write(dir.join(name), bytes).unwrap();
+        }
+        let files = root.join("corpus/hdf5_file");
+        std::fs::create_dir_all(&files).unwrap();
+        target::write_described(&files.join("layout.h5"), layout).unwrap();
+    }
+    let mut fed = 0;
+    for (dir, run) in [
+        (
+            "hdf5_episode",
+            target::run as fn(&[u8]) -> gazeline::Result<()>,
+        ),
+        ("hdf5_file", target::run_file),
+    ] {
+        for kind in ["corpus", "regressions"] {
+            let Ok(items) = std::fs::read_dir(root.join(kind).join(dir)) else {
+                continue;
+            };
+            for item in items {
+                let p = item.unwrap().path();
+                let bytes = std::fs::read(&p).unwrap();
+                let r = std::panic::catch_unwind(|| run(&bytes));
+                assert!(r.is_ok(), "{} panicked", p.display());
+                fed += 1;
+            }
+        }
+    }
+    assert!(
+        fed >= seeds.len(),
+        "only {fed} kept inputs under fuzz/*/hdf5_episode"
+    );
+    // The same target: `left_state` stored with a damaged 4294967291-byte element type made
+    // the library convert through buffers of that size (10 s and gigabytes for 21 values).
+    let wide = std::fs::read(root.join("regressions/hdf5_file/element_type_4gb.h5")).unwrap();
+    let err = target::run_file(&wide).unwrap_err().to_string();
+    assert!(err.contains("of 4294967291-byte elements"), "{err}");
+}

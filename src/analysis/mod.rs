@@ -7,6 +7,7 @@
 
 pub mod attention;
 pub mod figures;
+#[cfg(feature = "rerun")]
 pub mod rrd;
 
 use std::path::{Path, PathBuf};
@@ -37,6 +38,8 @@ pub struct AnalyzeOptions {
     /// The encoder layer whose attention is analyzed; `None` = the last.
     pub layer: Option<usize>,
     pub show_progress: bool,
+    /// Where the models run (`--device`).
+    pub device: crate::model::DeviceSpec,
 }
 
 /// A gaze model as the analysis names it.
@@ -132,7 +135,15 @@ fn task_segments(ep: &TrainEpisode) -> Option<(Vec<usize>, Vec<std::ops::Range<u
 
 /// Runs the analysis; writes what `opts` asks for and returns the report.
 pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
-    let dev = Device::Cpu;
+    // Refuse before the models run, not after.
+    if cfg!(not(feature = "rerun")) && (opts.rrd.is_some() || opts.connect.is_some()) {
+        return Err(Error::Usage(
+            "--rrd/--connect need the `rerun` feature; this gazeline was built without it \
+             (rebuild with default features)"
+                .into(),
+        ));
+    }
+    let dev = opts.device.open()?;
     let mut models = vec![load_gaze(&opts.model, &dev)?];
     for b in &opts.baselines {
         models.push(load_gaze(b, &dev)?);
@@ -286,14 +297,15 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
         episodes: analyses.iter().map(|a| a.report.clone()).collect(),
         outputs: Vec::new(),
     };
-    let names: Vec<String> = models.iter().map(|m| m.name.clone()).collect();
     if let Some(dir) = &opts.figures {
         let n = write_figures(dir, &analyses, &report)?;
         report
             .outputs
             .push(format!("{} ({n} PNG files)", dir.display()));
     }
+    #[cfg(feature = "rerun")]
     if opts.rrd.is_some() || opts.connect.is_some() {
+        let names: Vec<String> = models.iter().map(|m| m.name.clone()).collect();
         rrd::write(
             opts.rrd.as_deref(),
             opts.connect.as_deref(),

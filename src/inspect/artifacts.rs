@@ -168,7 +168,18 @@ pub struct RrdInspect {
     pub has_log_time: bool,
 }
 
+/// Without the `rerun` feature an `.rrd` cannot be decoded; say so instead of guessing.
+#[cfg(not(feature = "rerun"))]
+pub fn inspect_rrd(path: &Path) -> Result<RrdInspect> {
+    Err(Error::invalid(
+        path,
+        "reading .rrd files needs the `rerun` feature; this gazeline was built without it \
+         (rebuild with default features)",
+    ))
+}
+
 /// Reads every message of an `.rrd` with rerun's decoder.
+#[cfg(feature = "rerun")]
 pub fn inspect_rrd(path: &Path) -> Result<RrdInspect> {
     use rerun::external::re_log_encoding::DecoderApp;
     use rerun::external::re_log_types::{LogMsg, StoreKind};

@@ -28,8 +28,7 @@
 //! `weight` [c_out, c_in, 3, 3] and `bias` [c_out]).
 
 use candle_core::{
-    bail, CpuStorage, CustomOp2, CustomOp3, DType, Device, Layout, Module, Result, Shape, Storage,
-    Tensor,
+    bail, CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Storage, Tensor,
 };
 use rayon::prelude::*;
 
@@ -694,7 +693,7 @@ fn conv_impl(
     stride: usize,
     relu: bool,
 ) -> Result<Tensor> {
-    let fast = matches!(x.device(), Device::Cpu)
+    let fast = super::device::cpu_kernels(x.device())
         && x.dtype() == DType::F32
         && w.dtype() == DType::F32
         && b.is_none_or(|b| b.dtype() == DType::F32);
@@ -827,6 +826,7 @@ impl Module for Conv2dK3 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use candle_core::Device;
     use candle_core::{Var, D};
 
     const TOL: f32 = 1e-4;

@@ -2,6 +2,7 @@
 //! and modules built from a `VarBuilder` by the PyTorch name of their tensors, so a `torch.nn`
 //! state_dict saved as safetensors loads as it is (`docs/model.md`).
 //!
+//! - `device`: `--device cpu|cuda[:N]`, and which ops run where.
 //! - `conv`: the 3x3 convolution (forward and backward) the encoders train and run on; candle's
 //!   own CPU `conv2d` is 4x (forward) to 11x (backward) slower than PyTorch's.
 //! - `softmax`: a differentiable fast softmax over the last dimension (candle-nn's fast kernel
@@ -14,6 +15,7 @@
 
 pub mod config;
 pub mod conv;
+pub mod device;
 pub mod encoder;
 pub mod gaze;
 pub mod io;
@@ -24,5 +26,6 @@ pub mod softmax;
 pub mod temporal;
 
 pub use config::{Arch, ModelConfig, Net};
+pub use device::DeviceSpec;
 pub use gaze::GazePredictor;
 pub use policy::PolicyPredictor;

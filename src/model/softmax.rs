@@ -8,9 +8,7 @@
 //! `dx = y * (g - sum(g * y))` per row, also parallel. f32, CPU; anything else falls back to
 //! `candle_nn::ops::softmax`.
 
-use candle_core::{
-    bail, CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Storage, Tensor, D,
-};
+use candle_core::{bail, CpuStorage, CustomOp1, DType, Layout, Result, Shape, Storage, Tensor, D};
 use rayon::prelude::*;
 
 struct SoftmaxLastDim;
@@ -86,7 +84,7 @@ impl CustomOp1 for SoftmaxLastDim {
 /// Softmax over the last dimension, differentiable (unlike `candle_nn::ops::softmax_last_dim`)
 /// and parallel on the CPU.
 pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
-    if !matches!(x.device(), Device::Cpu) || x.dtype() != DType::F32 {
+    if !super::device::cpu_kernels(x.device()) || x.dtype() != DType::F32 {
         return candle_nn::ops::softmax(x, D::Minus1);
     }
     x.contiguous()?
@@ -96,6 +94,7 @@ pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use candle_core::Device;
     use candle_core::Var;
 
     #[test]

@@ -135,8 +135,57 @@ mod imp {
     }
 
     fn read<T: hdf5::H5Type>(ds: &hdf5::Dataset, path: &Path, name: &str) -> Result<Vec<T>> {
+        check_size(ds, path, name, std::mem::size_of::<T>())?;
         ds.read_raw::<T>()
             .map_err(|e| Error::invalid(path, format!("dataset {name} does not read: {e}")))
+    }
+
+    /// The element count of the dataset's shape; `None` past 2^64.
+    fn declared_elements(ds: &hdf5::Dataset) -> Option<u64> {
+        ds.shape()
+            .iter()
+            .try_fold(1u64, |acc, d| acc.checked_mul(*d as u64))
+    }
+
+    /// A damaged header can declare a dataset of exabytes, and the library allocates the whole
+    /// buffer before reading: refuse sizes no file of this size can hold (even compressed
+    /// 4096:1), instead of aborting on the allocation.
+    fn check_size(ds: &hdf5::Dataset, path: &Path, name: &str, elem: usize) -> Result<()> {
+        let file_len = std::fs::metadata(path).at(path)?.len();
+        let limit = file_len.saturating_mul(4096).saturating_add(1 << 20);
+        let shape = ds.shape();
+        // The stored element can be larger than the one read (a damaged type of 4 GB was seen);
+        // the library converts through buffers of the stored size.
+        let stored = ds.dtype().map_err(|e| {
+            Error::invalid(path, format!("dataset {name} has an unreadable type: {e}"))
+        })?;
+        let elem = elem.max(stored.size());
+        let bytes = declared_elements(ds).and_then(|n| n.checked_mul(elem as u64));
+        // Contiguous data must lie inside the file and hold every element: libhdf5 1.10 reads
+        // a damaged layout's out-of-file range with a plain memcpy (a crash, seen by fuzzing).
+        if let (Some(offset), Some(b)) = (ds.offset(), bytes) {
+            let stored_bytes = ds.storage_size();
+            if stored_bytes < b || offset.saturating_add(stored_bytes) > file_len {
+                return Err(Error::invalid(
+                    path,
+                    format!(
+                        "dataset {name}: {b} bytes of data declared, {stored_bytes} stored at \
+                         byte {offset} of a {file_len}-byte file: the file is damaged or truncated"
+                    ),
+                ));
+            }
+        }
+        match bytes {
+            Some(b) if b <= limit => Ok(()),
+            _ => Err(Error::invalid(
+                path,
+                format!(
+                    "dataset {name} declares shape {shape:?} of {elem}-byte elements ({} bytes), \
+                     more than a {file_len}-byte file can hold: the file is damaged or truncated",
+                    bytes.map_or("over 2^64".to_string(), |b| b.to_string())
+                ),
+            )),
+        }
     }
 
     pub fn summary(path: &Path) -> Result<EpisodeSummary> {
@@ -163,6 +212,10 @@ mod imp {
     /// `desc` as text (a fixed-length byte string up to 256 bytes).
     fn instruction(file: &hdf5::File) -> Option<String> {
         let ds = file.dataset("desc").ok()?;
+        // Only a short string is read; a damaged shape must not allocate its declared size.
+        if declared_elements(&ds).is_none_or(|n| n > 16) {
+            return None;
+        }
         let v = ds.read_raw::<hdf5::types::FixedAscii<256>>().ok()?;
         v.first()
             .map(|s| s.as_str().trim_end_matches('\0').to_string())
@@ -203,6 +256,12 @@ mod imp {
             ));
         }
         let (rows, h, w) = (ls[0], ls[1], ls[2]);
+        if h == 0 || w == 0 {
+            return Err(Error::invalid(
+                path,
+                format!("{ln} has shape {ls:?}: images of zero pixels"),
+            ));
+        }
         let frame_bytes = h * w * 3;
         let mut frames = Vec::with_capacity(rows);
         for k in 0..rows {

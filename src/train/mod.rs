@@ -25,6 +25,7 @@ use crate::model::config::{
 };
 use crate::model::io::{build, Model};
 use crate::model::layers::Dropout;
+use crate::model::DeviceSpec;
 use crate::model::{Arch, Net};
 use crate::synth::rng::{mix64, Rng};
 use batch::Batch;
@@ -52,6 +53,9 @@ pub struct TrainOptions {
     /// Continue from `MODEL_DIR/checkpoint` when it is there.
     pub resume: bool,
     pub show_progress: bool,
+    /// Where to train (`--device`). Bytes are reproducible on the CPU; CUDA kernels sum in
+    /// their own orders, so a GPU run is reproducible only to rounding.
+    pub device: DeviceSpec,
     /// The command line, recorded in `config.json`.
     pub command: String,
 }
@@ -69,6 +73,7 @@ impl TrainOptions {
             max_steps: None,
             resume: false,
             show_progress: false,
+            device: DeviceSpec::Cpu,
             command: String::new(),
         }
     }
@@ -196,7 +201,8 @@ fn cerr(path: &Path) -> impl Fn(candle_core::Error) -> Error + '_ {
 
 /// Trains on `input` (a dataset folder or training shards) and writes the model to `out`.
 pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSummary> {
-    let dev = Device::Cpu;
+    let dev = opts.device.open()?;
+    tracing::info!("training on {}", opts.device);
     let source = Source::detect(input)?;
     let net = opts.model.net;
     let episodes = data::load(
@@ -519,6 +525,74 @@ mod tests {
         m
     }
 
+    /// A minibatch of `b` episodes of `l` steps with seeded random images, gaze and states.
+    fn random_batch(b: usize, l: usize, seed: u64, dev: &Device) -> candle_core::Result<Batch> {
+        let mut rng = Rng::new(seed);
+        let mut rand = |n: usize, lo: f64, hi: f64| -> Vec<f32> {
+            (0..n).map(|_| rng.uniform(lo, hi) as f32).collect()
+        };
+        Ok(Batch {
+            images: Tensor::from_vec(
+                rand(b * l * 2 * 3 * 64 * 64, 0.0, 1.0),
+                (b, l, 2, 3, 64, 64),
+                dev,
+            )?,
+            gaze_target: Tensor::from_vec(rand(b * l * 2, -0.9, 0.9), (b, l, 2), dev)?,
+            gaze_mask: Tensor::ones((b, l), candle_core::DType::F32, dev)?,
+            gaze_input: Tensor::from_vec(rand(b * l * 2, -0.9, 0.9), (b, l, 2), dev)?,
+            state: Tensor::from_vec(rand(b * l * 10, -1.0, 1.0), (b, l, 10), dev)?,
+            action: Tensor::from_vec(rand(b * l * 10, -1.0, 1.0), (b, l, 10), dev)?,
+            action_mask: Tensor::ones((b, l), candle_core::DType::F32, dev)?,
+            step_mask: Tensor::ones((b, l - 1), candle_core::DType::F32, dev)?,
+        })
+    }
+
+    /// What a GPU runs (candle's generic conv2d and softmax instead of gazeline's CPU kernels)
+    /// gives the same loss and gradients: a `cuda` build changes where the maths runs, not what.
+    #[test]
+    fn generic_ops_give_the_cpu_kernels_loss_and_gradients() -> candle_core::Result<()> {
+        use crate::model::device::with_generic_ops;
+        let dev = Device::Cpu;
+        for (net, arch) in [
+            (Net::Gaze, Arch::Transformer),
+            (Net::Gaze, Arch::Lstm),
+            (Net::Policy, Arch::Transformer),
+        ] {
+            let cfg = tiny(net, arch);
+            let params = Params::default();
+            let model = build(&cfg, seeded_var_builder(&params, 5, &dev))?;
+            let batch = random_batch(2, 4, 21, &dev)?;
+            let run = || -> candle_core::Result<(f32, candle_core::backprop::GradStore)> {
+                let mut drng = Rng::new(2);
+                let mut dropout = Some(Dropout {
+                    p: 0.1,
+                    rng: &mut drng,
+                });
+                let (loss, _) = batch_loss(&model, &batch, 5000.0, &mut dropout)?;
+                Ok((loss.to_scalar::<f32>()?, loss.backward()?))
+            };
+            let (loss_cpu, grads_cpu) = run()?;
+            let (loss_generic, grads_generic) = with_generic_ops(run)?;
+            let what = format!("{net:?}/{}", arch.as_str());
+            assert!(
+                (loss_cpu - loss_generic).abs() <= 1e-5 * loss_cpu.abs().max(1.0),
+                "{what}: loss {loss_cpu} vs {loss_generic}"
+            );
+            for (name, var) in &params.sorted() {
+                let a = grads_cpu.get(var.as_tensor()).expect("gradient");
+                let b = grads_generic.get(var.as_tensor()).expect("gradient");
+                let scale = a.abs()?.max_all()?.to_scalar::<f32>()?;
+                let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+                // + 1e-6: a conv bias before the spatial softmax has a zero gradient.
+                assert!(
+                    diff <= 1e-4 * scale + 1e-6,
+                    "{what}: {name} gradient differs by {diff} (max {scale})"
+                );
+            }
+        }
+        Ok(())
+    }
+
     /// candle's fast kernels have no backward and stop gradients silently: every parameter of
     /// every network must get a non-zero gradient from its training loss.
     #[test]
@@ -534,25 +608,7 @@ mod tests {
             let cfg = tiny(net, arch);
             let params = Params::default();
             let model = build(&cfg, seeded_var_builder(&params, 3, &dev))?;
-            let (b, l) = (2, 5);
-            let mut rng = Rng::new(9);
-            let mut rand = |n: usize, lo: f64, hi: f64| -> Vec<f32> {
-                (0..n).map(|_| rng.uniform(lo, hi) as f32).collect()
-            };
-            let batch = Batch {
-                images: Tensor::from_vec(
-                    rand(b * l * 2 * 3 * 64 * 64, 0.0, 1.0),
-                    (b, l, 2, 3, 64, 64),
-                    &dev,
-                )?,
-                gaze_target: Tensor::from_vec(rand(b * l * 2, -0.9, 0.9), (b, l, 2), &dev)?,
-                gaze_mask: Tensor::ones((b, l), candle_core::DType::F32, &dev)?,
-                gaze_input: Tensor::from_vec(rand(b * l * 2, -0.9, 0.9), (b, l, 2), &dev)?,
-                state: Tensor::from_vec(rand(b * l * 10, -1.0, 1.0), (b, l, 10), &dev)?,
-                action: Tensor::from_vec(rand(b * l * 10, -1.0, 1.0), (b, l, 10), &dev)?,
-                action_mask: Tensor::ones((b, l), candle_core::DType::F32, &dev)?,
-                step_mask: Tensor::ones((b, l - 1), candle_core::DType::F32, &dev)?,
-            };
+            let batch = random_batch(2, 5, 9, &dev)?;
             let mut drng = Rng::new(1);
             let mut dropout = Some(Dropout {
                 p: 0.1,
