@@ -525,6 +525,18 @@ mod tests {
         m
     }
 
+    /// A tiny network of `net`/`arch` with seeded weights, and its parameters by name.
+    fn tiny_model(
+        net: Net,
+        arch: Arch,
+        seed: u64,
+        dev: &Device,
+    ) -> candle_core::Result<(Params, Model)> {
+        let params = Params::default();
+        let model = build(&tiny(net, arch), seeded_var_builder(&params, seed, dev))?;
+        Ok((params, model))
+    }
+
     /// A minibatch of `b` episodes of `l` steps with seeded random images, gaze and states.
     fn random_batch(b: usize, l: usize, seed: u64, dev: &Device) -> candle_core::Result<Batch> {
         let mut rng = Rng::new(seed);
@@ -558,9 +570,7 @@ mod tests {
             (Net::Gaze, Arch::Lstm),
             (Net::Policy, Arch::Transformer),
         ] {
-            let cfg = tiny(net, arch);
-            let params = Params::default();
-            let model = build(&cfg, seeded_var_builder(&params, 5, &dev))?;
+            let (params, model) = tiny_model(net, arch, 5, &dev)?;
             let batch = random_batch(2, 4, 21, &dev)?;
             let run = || -> candle_core::Result<(f32, candle_core::backprop::GradStore)> {
                 let mut drng = Rng::new(2);
@@ -605,9 +615,7 @@ mod tests {
             (Net::Policy, Arch::Transformer),
             (Net::Policy, Arch::Lstm),
         ] {
-            let cfg = tiny(net, arch);
-            let params = Params::default();
-            let model = build(&cfg, seeded_var_builder(&params, 3, &dev))?;
+            let (params, model) = tiny_model(net, arch, 3, &dev)?;
             let batch = random_batch(2, 5, 9, &dev)?;
             let mut drng = Rng::new(1);
             let mut dropout = Some(Dropout {
