@@ -346,6 +346,13 @@ fn the_hdf5_fuzz_target_reads_its_seeds_and_kept_inputs() {
     let layout = &seeds.iter().find(|(n, _)| n == "layout.bin").unwrap().1;
     assert_eq!(target::describe(layout).len(), 8);
     target::run(layout).expect("the layout seed is a readable episode");
+    // The same layout with gaze stored as f64 and the states as u8: converted, not refused.
+    let other = &seeds
+        .iter()
+        .find(|(n, _)| n == "other_types.bin")
+        .unwrap()
+        .1;
+    target::run(other).expect("other stored types read as f32");
     // Described as absent, every dataset is missing: an error, not a panic.
     let err = target::run(&[]).unwrap_err().to_string();
     assert!(err.contains("missing dataset"), "{err}");

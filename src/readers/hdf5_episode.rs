@@ -159,33 +159,35 @@ mod imp {
         let stored = ds.dtype().map_err(|e| {
             Error::invalid(path, format!("dataset {name} has an unreadable type: {e}"))
         })?;
+        let n = declared_elements(ds);
         let elem = elem.max(stored.size());
-        let bytes = declared_elements(ds).and_then(|n| n.checked_mul(elem as u64));
-        // Contiguous data must lie inside the file and hold every element: libhdf5 1.10 reads
-        // a damaged layout's out-of-file range with a plain memcpy (a crash, seen by fuzzing).
-        if let (Some(offset), Some(b)) = (ds.offset(), bytes) {
-            let stored_bytes = ds.storage_size();
-            if stored_bytes < b || offset.saturating_add(stored_bytes) > file_len {
-                return Err(Error::invalid(
-                    path,
-                    format!(
-                        "dataset {name}: {b} bytes of data declared, {stored_bytes} stored at \
-                         byte {offset} of a {file_len}-byte file: the file is damaged or truncated"
-                    ),
-                ));
-            }
-        }
-        match bytes {
-            Some(b) if b <= limit => Ok(()),
-            _ => Err(Error::invalid(
+        let bytes = n.and_then(|n| n.checked_mul(elem as u64));
+        if bytes.is_none_or(|b| b > limit) {
+            return Err(Error::invalid(
                 path,
                 format!(
                     "dataset {name} declares shape {shape:?} of {elem}-byte elements ({} bytes), \
                      more than a {file_len}-byte file can hold: the file is damaged or truncated",
                     bytes.map_or("over 2^64".to_string(), |b| b.to_string())
                 ),
-            )),
+            ));
         }
+        // Contiguous data must lie inside the file and hold every stored element: libhdf5 1.10
+        // reads a damaged layout's out-of-file range with a plain memcpy (seen by fuzzing).
+        let stored_need = n.and_then(|n| n.checked_mul(stored.size() as u64));
+        if let (Some(offset), Some(need)) = (ds.offset(), stored_need) {
+            let have = ds.storage_size();
+            if have < need || offset.saturating_add(have) > file_len {
+                return Err(Error::invalid(
+                    path,
+                    format!(
+                        "dataset {name}: {need} bytes of data declared, {have} stored at byte \
+                         {offset} of a {file_len}-byte file: the file is damaged or truncated"
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     pub fn summary(path: &Path) -> Result<EpisodeSummary> {
