@@ -78,22 +78,30 @@ fn dist(a: [f32; 2], b: [f64; 2]) -> f64 {
     ((a[0] as f64 - b[0]).powi(2) + (a[1] as f64 - b[1]).powi(2)).sqrt()
 }
 
+/// Which red_place frame the successful-gaze check judges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CheckFrame {
+    /// t*: the frame where the human gaze is nearest the green apple's plate (`reference/model.md`).
+    Nearest,
+    /// The first frame where the human gaze is nearer that plate than any other source plate:
+    /// the first look there, before the arm has carried the red apple far. A stricter test of
+    /// memory where the carry itself shows the destination (`docs/model.md`).
+    FirstLook,
+}
+
 /// The successful-gaze check for one episode, when it has the scene annotation and a
 /// red_place segment with valid human gaze.
 pub fn success_check(ep: &TrainEpisode, model_gaze_px: &[[f32; 2]]) -> Option<SuccessCheck> {
+    success_check_at(ep, model_gaze_px, CheckFrame::Nearest)
+}
+
+pub fn success_check_at(
+    ep: &TrainEpisode,
+    model_gaze_px: &[[f32; 2]],
+    at: CheckFrame,
+) -> Option<SuccessCheck> {
     let scene = ep.scene.as_ref()?;
     let green = *scene.plate_centers_left_px.get(&scene.green_plate)?;
-    let seg = ep.segment(RED_PLACE)?;
-    let frame = seg
-        .filter_map(|t| {
-            ep.gaze_px
-                .get(t)
-                .copied()
-                .flatten()
-                .map(|g| (t, dist(g, green)))
-        })
-        .min_by(|a, b| a.1.total_cmp(&b.1))?
-        .0;
     let nearest = |p: [f32; 2]| -> Option<String> {
         scene
             .source_plates
@@ -102,6 +110,18 @@ pub fn success_check(ep: &TrainEpisode, model_gaze_px: &[[f32; 2]]) -> Option<Su
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(n, _)| n.clone())
     };
+    let mut human = ep
+        .segment(RED_PLACE)?
+        .filter_map(|t| ep.gaze_px.get(t).copied().flatten().map(|g| (t, g)));
+    let frame = match at {
+        CheckFrame::Nearest => {
+            human.min_by(|a, b| dist(a.1, green).total_cmp(&dist(b.1, green)))?
+        }
+        CheckFrame::FirstLook => {
+            human.find(|(_, g)| nearest(*g).as_deref() == Some(scene.green_plate.as_str()))?
+        }
+    }
+    .0;
     Some(SuccessCheck {
         frame,
         green_plate: scene.green_plate.clone(),
@@ -125,6 +145,10 @@ pub struct GazeMetrics {
     pub success_rate: Option<f64>,
     /// The same check made with the human gaze (a sanity check: should be 1).
     pub human_success_rate: Option<f64>,
+    /// The check at the human's first look at the green plate ([`CheckFrame::FirstLook`]).
+    pub first_look_episodes: usize,
+    pub first_look_count: usize,
+    pub first_look_rate: Option<f64>,
 }
 
 /// Per-frame pixel errors over valid human gaze.
@@ -139,12 +163,17 @@ pub fn distances(ep: &TrainEpisode, pred: &[[f32; 2]]) -> Vec<Option<f64>> {
 pub fn gaze_metrics(eps: &[&TrainEpisode], preds: &[Vec<[f32; 2]>]) -> GazeMetrics {
     let mut all = Vec::new();
     let (mut n_succ_eps, mut n_succ, mut n_human) = (0, 0, 0);
+    let (mut n_first_eps, mut n_first) = (0, 0);
     for (ep, pred) in eps.iter().zip(preds) {
         all.extend(distances(ep, pred).into_iter().flatten());
         if let Some(c) = success_check(ep, pred) {
             n_succ_eps += 1;
             n_succ += usize::from(c.model_plate == c.green_plate);
             n_human += usize::from(c.human_plate == c.green_plate);
+        }
+        if let Some(c) = success_check_at(ep, pred, CheckFrame::FirstLook) {
+            n_first_eps += 1;
+            n_first += usize::from(c.model_plate == c.green_plate);
         }
     }
     let n = all.len().max(1) as f64;
@@ -160,31 +189,36 @@ pub fn gaze_metrics(eps: &[&TrainEpisode], preds: &[Vec<[f32; 2]>]) -> GazeMetri
         success_count: n_succ,
         success_rate: rate(n_succ),
         human_success_rate: rate(n_human),
+        first_look_episodes: n_first_eps,
+        first_look_count: n_first,
+        first_look_rate: (n_first_eps > 0).then(|| n_first as f64 / n_first_eps as f64),
     }
 }
 
-/// Table I's rows as a Markdown table (model, successful gaze, distance), then the human-gaze
-/// sanity check; shared by `evaluate`, `analyze` and the Rerun summary.
+/// Table I's rows as a Markdown table (model, successful gaze, distance, and the check at the
+/// human's first look), then the human-gaze sanity check; shared by `evaluate`, `analyze` and
+/// the Rerun summary.
 pub fn table_i_markdown(rows: &[(String, &GazeMetrics)]) -> String {
-    let mut s =
-        String::from("| model | successful gaze | distance px, mean (SD) |\n|---|---|---|\n");
+    let mut s = String::from(
+        "| model | successful gaze | distance px, mean (SD) | successful gaze at first look |\n\
+         |---|---|---|---|\n",
+    );
+    let pct = |rate: Option<f64>, k: usize, n: usize| {
+        rate.map_or("-".into(), |v| format!("{:.1} % ({k}/{n})", 100.0 * v))
+    };
     for (name, m) in rows {
-        let rate = m.success_rate.map_or("-".into(), |v| {
-            format!(
-                "{:.1} % ({}/{})",
-                100.0 * v,
-                m.success_count,
-                m.success_episodes
-            )
-        });
         s.push_str(&format!(
-            "| {name} | {rate} | {:.2} ({:.2}) |\n",
-            m.distance_mean_px, m.distance_sd_px
+            "| {name} | {} | {:.2} ({:.2}) | {} |\n",
+            pct(m.success_rate, m.success_count, m.success_episodes),
+            m.distance_mean_px,
+            m.distance_sd_px,
+            pct(m.first_look_rate, m.first_look_count, m.first_look_episodes),
         ));
     }
     if let Some(h) = rows.first().and_then(|(_, m)| m.human_success_rate) {
         s.push_str(&format!(
-            "\nHuman gaze, same check: {:.1} % (sanity check)\n",
+            "\nHuman gaze, same check: {:.1} % (sanity check). First look: the same check at the \
+             first red_place frame where the human looks at the green apple's plate.\n",
             100.0 * h
         ));
     }

@@ -72,7 +72,20 @@ fn analyze_writes_a_recording_figures_and_a_report() {
     // The sanity check on the human gaze holds on the sample sessions.
     assert_eq!(report.table_i[0].metrics.human_success_rate, Some(1.0));
     assert_eq!(report.table_i[0].metrics.success_episodes, 3);
+    assert_eq!(report.table_i[0].metrics.first_look_episodes, 3);
     for ep in &report.episodes {
+        // The first-look check: the first red_place frame where the human looks at the green
+        // apple's plate, so inside red_place, on that plate, and not after t*.
+        let red_place = ep.subtask_starts.as_ref().unwrap()[3];
+        for m in &ep.models {
+            let (first, nearest) = (m.first_look.as_ref().unwrap(), m.success.as_ref().unwrap());
+            assert!(
+                red_place <= first.frame && first.frame <= nearest.frame,
+                "{}",
+                ep.id
+            );
+            assert_eq!(first.human_plate, first.green_plate, "{}", ep.id);
+        }
         // Causal attention: no step attends to a later one.
         assert_eq!(ep.most_attended.len(), ep.frames);
         assert!(

@@ -55,6 +55,8 @@ pub struct ModelEpisode {
     pub model: String,
     pub distance_mean_px: f64,
     pub success: Option<SuccessCheck>,
+    /// The same check at the human's first look at the green plate (`eval::CheckFrame`).
+    pub first_look: Option<SuccessCheck>,
 }
 
 /// One episode's results (`report.json`).
@@ -243,6 +245,11 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
                         model: m.name.clone(),
                         distance_mean_px: d.iter().sum::<f64>() / d.len().max(1) as f64,
                         success: eval::success_check(ep, &p.gaze_px),
+                        first_look: eval::success_check_at(
+                            ep,
+                            &p.gaze_px,
+                            eval::CheckFrame::FirstLook,
+                        ),
                     }
                 })
                 .collect(),

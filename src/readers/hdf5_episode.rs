@@ -206,18 +206,22 @@ mod imp {
             .unwrap_or(0) as u64;
         Ok(EpisodeSummary {
             rows,
-            instruction: instruction(&file),
+            instruction: instruction(&file, path),
             datasets,
         })
     }
 
     /// `desc` as text (a fixed-length byte string up to 256 bytes).
-    fn instruction(file: &hdf5::File) -> Option<String> {
+    fn instruction(file: &hdf5::File, path: &Path) -> Option<String> {
         let ds = file.dataset("desc").ok()?;
-        // Only a short string is read; a damaged shape must not allocate its declared size.
-        if declared_elements(&ds).is_none_or(|n| n > 16) {
+        // One short string: a damaged shape or a huge stored type must not size the buffers.
+        let is_string = ds
+            .dtype()
+            .is_ok_and(|t| matches!(t.to_descriptor(), Ok(hdf5::types::TypeDescriptor::FixedAscii(n) | hdf5::types::TypeDescriptor::FixedUnicode(n)) if n <= 256));
+        if !is_string || declared_elements(&ds).is_none_or(|n| n > 16) {
             return None;
         }
+        check_size(&ds, path, "desc", 256).ok()?;
         let v = ds.read_raw::<hdf5::types::FixedAscii<256>>().ok()?;
         v.first()
             .map(|s| s.as_str().trim_end_matches('\0').to_string())
@@ -225,7 +229,7 @@ mod imp {
 
     /// The instruction of an episode file, if it has one.
     pub fn read_instruction(path: &Path) -> Option<String> {
-        hdf5::File::open(path).ok().as_ref().and_then(instruction)
+        instruction(&hdf5::File::open(path).ok()?, path)
     }
 
     pub fn camera(
