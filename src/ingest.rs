@@ -63,6 +63,9 @@ pub struct IngestOptions {
     pub split_seed: u64,
     /// Show progress bars (off in tests).
     pub progress: bool,
+    /// A gazeline executable to read HDF5 episodes in first, in a child process
+    /// (`hdf5_episode::probe_in_child`); `None` reads them in this process only.
+    pub hdf5_probe_exe: Option<PathBuf>,
 }
 
 impl Default for IngestOptions {
@@ -74,6 +77,7 @@ impl Default for IngestOptions {
             val_fraction: 0.1,
             split_seed: 0,
             progress: false,
+            hdf5_probe_exe: None,
         }
     }
 }
@@ -299,6 +303,11 @@ fn ingest_session(
     opts: &IngestOptions,
     split: Option<Side>,
 ) -> Result<EpisodeSummary> {
+    if let Some(exe) = &opts.hdf5_probe_exe {
+        for file in crate::session::SessionConfig::load(dir)?.hdf5_files(dir) {
+            crate::readers::hdf5_episode::probe_in_child(exe, &file)?;
+        }
+    }
     let session = Session::load(dir)?;
     let (mut episode, sync_report) = sync::synchronize(&session, &opts.sync)?;
     let task = match TaskDef::builtin(&session.config.task) {

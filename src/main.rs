@@ -235,6 +235,9 @@ enum Command {
         #[arg(long, default_value = "cpu")]
         device: gazeline::model::DeviceSpec,
     },
+    /// Internal: read an HDF5 episode the way ingest will, in a child process of ingest.
+    #[command(name = "__probe-hdf5", hide = true)]
+    ProbeHdf5 { file: PathBuf },
     /// Check a dataset or export folder: hashes, MCAP CRCs and indexes, Parquet schema and
     /// counts, split and subtask labels. Exit code 0 only when every check holds.
     #[command(
@@ -348,6 +351,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 jobs,
                 shard,
                 progress,
+                // Damaged .h5 files can crash libhdf5 itself: read each in a child first.
+                hdf5_probe_exe: cfg!(feature = "hdf5")
+                    .then(std::env::current_exe)
+                    .and_then(|r| r.ok()),
                 ..IngestOptions::default()
             };
             let _lock = lock(&out, "ingest")?;
@@ -520,6 +527,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             } else {
                 out!("{}", gazeline::eval::render_table(&table));
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::ProbeHdf5 { file } => {
+            gazeline::readers::hdf5_episode::probe(&file)?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Verify { path, json } => {

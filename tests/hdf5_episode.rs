@@ -399,3 +399,47 @@ fn the_hdf5_fuzz_target_reads_its_seeds_and_kept_inputs() {
     let err = target::run_file(&wide).unwrap_err().to_string();
     assert!(err.contains("of 4294967291-byte elements"), "{err}");
 }
+
+/// A file that crashes libhdf5 1.10 itself (kept in `fuzz/known-libhdf5-1.10/`) fails its own
+/// session, read first in a child process by `ingest`, and the other session is written. With
+/// a libhdf5 that refuses the file instead, the session fails with that error: the same outcome.
+#[test]
+fn an_h5_that_crashes_libhdf5_fails_alone_in_ingest() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sessions = tmp.path().join("sessions");
+    session(&sessions.join("good"), &GOOD);
+    let bad = session(&sessions.join("bad"), &GOOD);
+    let crash = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fuzz/known-libhdf5-1.10/segfault_in_H5D__contig_read.h5");
+    std::fs::copy(crash, bad.join("Pick_0.h5")).unwrap();
+    std::fs::write(
+        bad.join("session.toml"),
+        std::fs::read_to_string(bad.join("session.toml"))
+            .unwrap()
+            .replace("session_id = \"pick_0\"", "session_id = \"pick_1\""),
+    )
+    .unwrap();
+    let out = tmp.path().join("ds");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_gazeline"))
+        .args([
+            "ingest",
+            sessions.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+        ])
+        .output()
+        .unwrap();
+    let err = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("bad/Pick_0.h5") && err.contains("1 written, 1 failed"),
+        "{err}"
+    );
+    assert!(out.join("episodes/pick_0.mcap").is_file(), "{err}");
+    assert!(!out.join("episodes/pick_1.mcap").exists());
+}

@@ -486,3 +486,59 @@ pub fn read_instruction(path: &Path) -> Option<String> {
         None
     }
 }
+
+/// Every read the readers can make of `path` (both image kinds, the gaze, both arms, the
+/// instruction), errors ignored: what `__probe-hdf5` runs in a child process.
+pub fn probe(path: &Path) -> Result<()> {
+    let clock = ClockMap::IDENTITY;
+    let scratch = tempfile::tempdir().map_err(|e| Error::invalid(path, e.to_string()))?;
+    let _ = summary(path);
+    let _ = read_instruction(path);
+    for (i, (images, order)) in [
+        (Hdf5Images::Global, ChannelOrder::Rgb),
+        (Hdf5Images::Foveated, ChannelOrder::Bgr),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let dir = scratch.path().join(format!("frames{i}"));
+        let _ = read_camera(path, images, order, DEFAULT_RATE_HZ, &clock, &dir);
+    }
+    for eye in [DisplayedImage::Left, DisplayedImage::Right] {
+        let _ = read_gaze(path, eye, GAZE_IMAGE_SIZE_PX, DEFAULT_RATE_HZ, &clock);
+    }
+    for arm in [Arm::Left, Arm::Right] {
+        let _ = read_robot(path, arm, DEFAULT_RATE_HZ, &clock);
+    }
+    Ok(())
+}
+
+/// Runs [`probe`] on `path` in a child process (`exe __probe-hdf5 PATH`), so that a file
+/// which crashes libhdf5 itself (1.10 segfaults on some damaged headers, found by fuzzing)
+/// fails its one session with an error instead of taking the whole run down.
+pub fn probe_in_child(exe: &Path, path: &Path) -> Result<()> {
+    let status = std::process::Command::new(exe)
+        .arg("__probe-hdf5")
+        .arg(path)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .map_err(|e| Error::invalid(path, format!("could not start {}: {e}", exe.display())))?;
+    if status.success() {
+        return Ok(());
+    }
+    #[cfg(unix)]
+    let how = std::os::unix::process::ExitStatusExt::signal(&status)
+        .map_or_else(|| status.to_string(), |s| format!("signal {s}"));
+    #[cfg(not(unix))]
+    let how = status.to_string();
+    Err(Error::invalid(
+        path,
+        format!(
+            "the HDF5 library crashed reading this file ({how}, in a separate process): the \
+             file is damaged. libhdf5 1.10 cannot read such files safely; 1.14 or later refuses \
+             them with an error"
+        ),
+    ))
+}

@@ -340,6 +340,23 @@ impl GripperConfig {
 }
 
 impl SessionConfig {
+    /// The HDF5 episode files the session reads (each once), as paths under `dir`.
+    pub fn hdf5_files(&self, dir: &Path) -> Vec<PathBuf> {
+        let mut files = Vec::new();
+        if self.camera.format == CameraFormat::Hdf5Episode {
+            files.extend(self.camera.file.clone());
+        }
+        if self.gaze.format == GazeFormat::Hdf5Episode {
+            files.push(self.gaze.file.clone());
+        }
+        if self.robot.format == RobotFormat::Hdf5Episode {
+            files.push(self.robot.file.clone());
+        }
+        files.sort();
+        files.dedup();
+        files.into_iter().map(|f| dir.join(f)).collect()
+    }
+
     /// Read and check `session.toml` in `dir` (or the file itself).
     pub fn load(path: &Path) -> Result<SessionConfig> {
         let file = if path.is_dir() {
