@@ -86,18 +86,14 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
     let figures = out.join("figures");
     let report_path = out.join("report.json");
     let opts = AnalyzeOptions {
-        model: models.join(MODEL),
         baselines: BASELINES.iter().map(|b| models.join(b)).collect(),
         // The models were trained on other synthetic sessions: every sample episode is unseen.
         split: SplitFilter::All,
-        episodes: None,
         rrd: Some(rrd.clone()),
-        connect: None,
         figures: Some(figures.clone()),
         report: Some(report_path.clone()),
-        layer: None,
         show_progress: progress,
-        device: crate::model::DeviceSpec::Cpu,
+        ..AnalyzeOptions::new(models.join(MODEL))
     };
     let report = analysis::run(&dataset, &opts)?;
     s.push('\n');

@@ -530,7 +530,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::ProbeHdf5 { file } => {
-            gazeline::readers::hdf5_episode::probe(&file)?;
+            // Only a crash matters here: ingest's own read reports the file's errors.
+            let clock = gazeline::clock::ClockMap::IDENTITY;
+            let _ = gazeline::readers::hdf5_episode::probe(&file, &clock);
             Ok(ExitCode::SUCCESS)
         }
         Command::Verify { path, json } => {

@@ -51,17 +51,12 @@ fn analyze_writes_a_recording_figures_and_a_report() {
     let figures = tmp.path().join("out/figures");
     let report_path = tmp.path().join("out/report.json");
     let opts = AnalyzeOptions {
-        model: model.clone(),
         baselines: vec![baseline.clone()],
         split: SplitFilter::All,
-        episodes: None,
         rrd: Some(rrd.clone()),
-        connect: None,
         figures: Some(figures.clone()),
         report: Some(report_path.clone()),
-        layer: None,
-        show_progress: false,
-        device: Default::default(),
+        ..AnalyzeOptions::new(model.clone())
     };
     let report = analysis::run(&ds, &opts).unwrap();
     assert_eq!(report.episodes.len(), 3);

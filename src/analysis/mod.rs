@@ -42,6 +42,25 @@ pub struct AnalyzeOptions {
     pub device: crate::model::DeviceSpec,
 }
 
+impl AnalyzeOptions {
+    /// `model` on the val split, on the CPU, with no outputs: set the ones wanted.
+    pub fn new(model: PathBuf) -> AnalyzeOptions {
+        AnalyzeOptions {
+            model,
+            baselines: Vec::new(),
+            split: SplitFilter::Val,
+            episodes: None,
+            rrd: None,
+            connect: None,
+            figures: None,
+            report: None,
+            layer: None,
+            show_progress: false,
+            device: crate::model::DeviceSpec::Cpu,
+        }
+    }
+}
+
 /// A gaze model as the analysis names it.
 pub struct NamedModel {
     pub name: String,

@@ -14,7 +14,6 @@ use std::path::Path;
 use crate::clock::ClockMap;
 use crate::error::{Error, IoContext, Result};
 use crate::readers::hdf5_episode as h5;
-use crate::session::config::{Arm, ChannelOrder, DisplayedImage, Hdf5Images};
 
 /// The datasets of the group's layout, plus one it does not know.
 pub const NAMES: [&str; 9] = [
@@ -190,7 +189,7 @@ pub fn run(bytes: &[u8]) -> Result<()> {
     let dir = tempfile::tempdir().at(std::env::temp_dir())?;
     let path = dir.path().join("episode.h5");
     write_file(&path, &specs)?;
-    read_all(dir.path(), &path)
+    read_all(&path)
 }
 
 /// The bytes as the file itself: HDF5's own parser on damaged files (`hdf5_file` target).
@@ -198,44 +197,18 @@ pub fn run_file(bytes: &[u8]) -> Result<()> {
     let dir = tempfile::tempdir().at(std::env::temp_dir())?;
     let path = dir.path().join("episode.h5");
     std::fs::write(&path, bytes).at(&path)?;
-    read_all(dir.path(), &path)
+    read_all(&path)
 }
 
-fn read_all(dir: &Path, path: &Path) -> Result<()> {
-    let path = path.to_path_buf();
+fn read_all(path: &Path) -> Result<()> {
     let clock = ClockMap {
         offset_s: -1.0,
         drift_ppm: 3.0,
     };
-    // Every reader on its own: one's error must not hide another's panic.
-    let mut first_err = None;
-    let mut note = |r: Result<()>| {
-        if let Err(e) = r {
-            first_err.get_or_insert(e);
-        }
-    };
-    note(h5::summary(&path).map(drop));
-    let _ = h5::read_instruction(&path);
-    note(crate::readers::detect(&path).map(drop));
-    for (i, (images, order)) in [
-        (Hdf5Images::Global, ChannelOrder::Rgb),
-        (Hdf5Images::Foveated, ChannelOrder::Bgr),
-    ]
-    .into_iter()
-    .enumerate()
-    {
-        let scratch = dir.join(format!("frames{i}"));
-        note(
-            h5::read_camera(&path, images, order, h5::DEFAULT_RATE_HZ, &clock, &scratch).map(drop),
-        );
-    }
-    for eye in [DisplayedImage::Left, DisplayedImage::Right] {
-        note(h5::read_gaze(&path, eye, h5::GAZE_IMAGE_SIZE_PX, 5.0, &clock).map(drop));
-    }
-    for arm in [Arm::Left, Arm::Right] {
-        note(h5::read_robot(&path, arm, 5.0, &clock).map(drop));
-    }
-    first_err.map_or(Ok(()), Err)
+    // Both run: an error of the first must not hide a panic in the second.
+    let read = h5::probe(path, &clock);
+    let detected = crate::readers::detect(path).map(drop);
+    read.and(detected)
 }
 
 /// Seeds: the group's layout at small sizes (3 rows of 4x5 images), with f32 values that

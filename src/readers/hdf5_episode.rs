@@ -215,9 +215,11 @@ mod imp {
     fn instruction(file: &hdf5::File, path: &Path) -> Option<String> {
         let ds = file.dataset("desc").ok()?;
         // One short string: a damaged shape or a huge stored type must not size the buffers.
-        let is_string = ds
-            .dtype()
-            .is_ok_and(|t| matches!(t.to_descriptor(), Ok(hdf5::types::TypeDescriptor::FixedAscii(n) | hdf5::types::TypeDescriptor::FixedUnicode(n)) if n <= 256));
+        use hdf5::types::TypeDescriptor::{FixedAscii, FixedUnicode};
+        let is_string = match ds.dtype().and_then(|t| t.to_descriptor()) {
+            Ok(FixedAscii(n) | FixedUnicode(n)) => n <= 256,
+            _ => false,
+        };
         if !is_string || declared_elements(&ds).is_none_or(|n| n > 16) {
             return None;
         }
@@ -487,12 +489,12 @@ pub fn read_instruction(path: &Path) -> Option<String> {
     }
 }
 
-/// Every read the readers can make of `path` (both image kinds, the gaze, both arms, the
-/// instruction), errors ignored: what `__probe-hdf5` runs in a child process.
-pub fn probe(path: &Path) -> Result<()> {
-    let clock = ClockMap::IDENTITY;
+/// Every read the readers can make of `path` (both image kinds, the gaze of both eyes, both
+/// arms, the instruction), each on its own so one's error cannot hide another's crash; the
+/// first error, if any. `__probe-hdf5` runs it in a child process, the fuzz target in-process.
+pub fn probe(path: &Path, clock: &ClockMap) -> Result<()> {
     let scratch = tempfile::tempdir().map_err(|e| Error::invalid(path, e.to_string()))?;
-    let _ = summary(path);
+    let mut results = vec![summary(path).map(drop)];
     let _ = read_instruction(path);
     for (i, (images, order)) in [
         (Hdf5Images::Global, ChannelOrder::Rgb),
@@ -502,15 +504,15 @@ pub fn probe(path: &Path) -> Result<()> {
     .enumerate()
     {
         let dir = scratch.path().join(format!("frames{i}"));
-        let _ = read_camera(path, images, order, DEFAULT_RATE_HZ, &clock, &dir);
+        results.push(read_camera(path, images, order, DEFAULT_RATE_HZ, clock, &dir).map(drop));
     }
     for eye in [DisplayedImage::Left, DisplayedImage::Right] {
-        let _ = read_gaze(path, eye, GAZE_IMAGE_SIZE_PX, DEFAULT_RATE_HZ, &clock);
+        results.push(read_gaze(path, eye, GAZE_IMAGE_SIZE_PX, DEFAULT_RATE_HZ, clock).map(drop));
     }
     for arm in [Arm::Left, Arm::Right] {
-        let _ = read_robot(path, arm, DEFAULT_RATE_HZ, &clock);
+        results.push(read_robot(path, arm, DEFAULT_RATE_HZ, clock).map(drop));
     }
-    Ok(())
+    results.into_iter().collect()
 }
 
 /// Runs [`probe`] on `path` in a child process (`exe __probe-hdf5 PATH`), so that a file
