@@ -6,11 +6,11 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use crate::analysis::{self, AnalyzeOptions};
-use crate::error::{Error, Result};
-use crate::eval::SplitFilter;
-use crate::export::{self, ExportFormat, ExportOptions};
-use crate::ingest::{self, IngestOptions};
+use gazeline_learn::analysis::{self, AnalyzeOptions};
+use gazeline_base::error::{Error, Result};
+use gazeline_learn::eval::SplitFilter;
+use gazeline_formats::export::{self, ExportFormat, ExportOptions};
+use gazeline_pipeline::ingest::{self, IngestOptions};
 
 /// The shipped models, under `sample_logs/models/`.
 pub const MODEL: &str = "gaze_transformer";
@@ -26,7 +26,7 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
     for m in std::iter::once(MODEL).chain(BASELINES) {
         if !models
             .join(m)
-            .join(crate::model::config::CONFIG_FILE)
+            .join(gazeline_nn::config::CONFIG_FILE)
             .is_file()
         {
             return Err(Error::invalid(
@@ -50,23 +50,23 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
         ));
     }
     s.push_str(&ingest::render_summary(&summary));
-    let sides = crate::split::run(
+    let sides = gazeline_pipeline::split::run(
         &dataset,
         DEMO_VAL_FRACTION,
         0,
-        Some(crate::split::STRATUM_GREEN_PLATE),
+        Some(gazeline_pipeline::split::STRATUM_GREEN_PLATE),
     )?;
     let n_val = sides
         .values()
-        .filter(|v| **v == crate::split::Side::Val)
+        .filter(|v| **v == gazeline_pipeline::split::Side::Val)
         .count();
     let _ = writeln!(
         s,
         "split    {} train, {n_val} val (1/3 for the demo; `gazeline split` keeps sides once given)",
         sides.len() - n_val
     );
-    let seg = crate::segment::run_with_progress(&dataset, None, None, progress)?;
-    s.push_str(&crate::segment::render_summary(&seg));
+    let seg = gazeline_pipeline::segment::run_with_progress(&dataset, None, None, progress)?;
+    s.push_str(&gazeline_pipeline::segment::render_summary(&seg));
 
     let shards = out.join("shards");
     let lerobot = out.join("lerobot_v3");

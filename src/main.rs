@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
-use gazeline::ingest::{IngestOptions, Shard};
-use gazeline::sync::SyncOptions;
+use gazeline_pipeline::ingest::{IngestOptions, Shard};
+use gazeline_pipeline::sync::SyncOptions;
 
 #[derive(Parser)]
 #[command(
@@ -112,7 +112,7 @@ enum Command {
         dataset: PathBuf,
         /// shards | lerobot-v3 | lerobot-v2.1
         #[arg(long)]
-        format: gazeline::export::ExportFormat,
+        format: gazeline_formats::export::ExportFormat,
         #[arg(long)]
         out: PathBuf,
         /// Shards: target size of one shard, in MB (whole episodes; one may exceed it).
@@ -129,10 +129,10 @@ enum Command {
     Train {
         /// A dataset folder (`gazeline ingest`) or training shards (`gazeline export --format shards`).
         input: PathBuf,
-        #[arg(long, value_enum, default_value = "gaze")]
-        net: gazeline::model::Net,
-        #[arg(long, value_enum, default_value = "transformer")]
-        arch: gazeline::model::Arch,
+        #[arg(long, default_value = "gaze", value_parser = ["gaze", "policy"])]
+        net: String,
+        #[arg(long, default_value = "transformer", value_parser = ["transformer", "lstm", "nonseq"])]
+        arch: String,
         /// Model folder to write (model.safetensors, config.json, metrics.json, checkpoint/).
         #[arg(long)]
         out: PathBuf,
@@ -167,7 +167,7 @@ enum Command {
         dropout: Option<f64>,
         /// cpu, or cuda / cuda:N in a build with `--features cuda`.
         #[arg(long, default_value = "cpu")]
-        device: gazeline::model::DeviceSpec,
+        device: gazeline_nn::DeviceSpec,
     },
     /// Run gaze models over episodes: attention maps, gaze metrics, a Rerun recording, figures.
     #[command(
@@ -204,7 +204,7 @@ enum Command {
         layer: Option<usize>,
         /// cpu, or cuda / cuda:N in a build with `--features cuda`.
         #[arg(long, default_value = "cpu")]
-        device: gazeline::model::DeviceSpec,
+        device: gazeline_nn::DeviceSpec,
     },
     /// The whole flow on sample_logs/ with the shipped models: ingest, split, segment, export, analyze.
     #[command(after_help = "Example:\n  cargo run --release -- demo --out out/demo")]
@@ -233,7 +233,7 @@ enum Command {
         json: bool,
         /// cpu, or cuda / cuda:N in a build with `--features cuda`.
         #[arg(long, default_value = "cpu")]
-        device: gazeline::model::DeviceSpec,
+        device: gazeline_nn::DeviceSpec,
     },
     /// Internal: read an HDF5 episode the way ingest will, in a child process of ingest.
     #[command(name = "__probe-hdf5", hide = true)]
@@ -312,7 +312,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             sessions,
             seed,
         } => {
-            let dirs = gazeline::synth::generate(&out, sessions, seed)
+            let dirs = gazeline_synth::generate(&out, sessions, seed)
                 .with_context(|| format!("writing synthetic sessions to {}", out.display()))?;
             for d in &dirs {
                 outln!("{}", d.display());
@@ -358,9 +358,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 ..IngestOptions::default()
             };
             let _lock = lock(&out, "ingest")?;
-            let summary = gazeline::ingest::run(&inputs, &out, &opts)
+            let summary = gazeline_pipeline::ingest::run(&inputs, &out, &opts)
                 .with_context(|| format!("ingesting into {}", out.display()))?;
-            out!("{}", gazeline::ingest::render_summary(&summary));
+            out!("{}", gazeline_pipeline::ingest::render_summary(&summary));
             Ok(if summary.failures.is_empty() {
                 ExitCode::SUCCESS
             } else {
@@ -374,11 +374,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             stratify,
         } => {
             let _lock = lock(&dataset, "split")?;
-            let sides = gazeline::split::run(&dataset, val, seed, stratify.as_deref())
+            let sides = gazeline_pipeline::split::run(&dataset, val, seed, stratify.as_deref())
                 .with_context(|| format!("splitting {}", dataset.display()))?;
             let n_val = sides
                 .values()
-                .filter(|s| **s == gazeline::split::Side::Val)
+                .filter(|s| **s == gazeline_pipeline::split::Side::Val)
                 .count();
             outln!(
                 "split {}: {} train, {} val (seed {seed}{})",
@@ -397,14 +397,14 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             overrides,
         } => {
             let _lock = lock(&dataset, "segment")?;
-            let summary = gazeline::segment::run_with_progress(
+            let summary = gazeline_pipeline::segment::run_with_progress(
                 &dataset,
                 task.as_deref(),
                 overrides.as_deref(),
                 progress,
             )
             .with_context(|| format!("segmenting {}", dataset.display()))?;
-            out!("{}", gazeline::segment::render_summary(&summary));
+            out!("{}", gazeline_pipeline::segment::render_summary(&summary));
             Ok(if summary.failures.is_empty() {
                 ExitCode::SUCCESS
             } else {
@@ -418,16 +418,16 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             shard_size_mb,
             data_file_size_mb,
         } => {
-            let opts = gazeline::export::ExportOptions {
+            let opts = gazeline_formats::export::ExportOptions {
                 shard_target_bytes: shard_size_mb * 1024 * 1024,
                 data_file_size_mb,
                 progress,
-                ..gazeline::export::ExportOptions::new(format)
+                ..gazeline_formats::export::ExportOptions::new(format)
             };
             let _lock = lock(&out, "export")?;
-            let summary = gazeline::export::run(&dataset, &out, &opts)
+            let summary = gazeline_formats::export::run(&dataset, &out, &opts)
                 .with_context(|| format!("exporting {} as {format}", dataset.display()))?;
-            out!("{}", gazeline::export::render_summary(&summary));
+            out!("{}", gazeline_formats::export::render_summary(&summary));
             Ok(ExitCode::SUCCESS)
         }
         Command::Train {
@@ -449,7 +449,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             device,
         } => {
             let _lock = lock(&out, "train")?;
-            let mut opts = gazeline::train::TrainOptions::new(net, arch);
+            let mut opts = gazeline_learn::train::TrainOptions::new(net.parse().map_err(anyhow::Error::msg)?, arch.parse().map_err(anyhow::Error::msg)?);
             let m = &mut opts.model;
             m.d_model = d_model.unwrap_or(m.d_model);
             m.n_layers = layers.unwrap_or(m.n_layers);
@@ -465,9 +465,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             opts.show_progress = progress;
             opts.device = device;
             opts.command = command_line();
-            let summary = gazeline::train::train(&input, &out, &opts)
+            let summary = gazeline_learn::train::train(&input, &out, &opts)
                 .with_context(|| format!("training on {}", input.display()))?;
-            out!("{}", gazeline::train::render_summary(&summary));
+            out!("{}", gazeline_learn::train::render_summary(&summary));
             Ok(ExitCode::SUCCESS)
         }
         Command::Analyze {
@@ -488,10 +488,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     "no --rrd, --connect, --figures or --report: printing the table only"
                 );
             }
-            let opts = gazeline::analysis::AnalyzeOptions {
+            let opts = gazeline_learn::analysis::AnalyzeOptions {
                 model,
                 baselines: baseline,
-                split: gazeline::eval::SplitFilter::parse(&split)?,
+                split: gazeline_learn::eval::SplitFilter::parse(&split)?,
                 episodes,
                 rrd,
                 connect,
@@ -501,9 +501,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 show_progress: progress,
                 device,
             };
-            let report = gazeline::analysis::run(&dataset, &opts)
+            let report = gazeline_learn::analysis::run(&dataset, &opts)
                 .with_context(|| format!("analyzing {}", dataset.display()))?;
-            out!("{}", gazeline::analysis::render_table(&report));
+            out!("{}", gazeline_learn::analysis::render_table(&report));
             Ok(ExitCode::SUCCESS)
         }
         Command::Demo { out, sample_logs } => {
@@ -519,24 +519,24 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             json,
             device,
         } => {
-            let split = gazeline::eval::SplitFilter::parse(&split)?;
-            let table = gazeline::eval::evaluate_models(&dataset, &model, split, device)
+            let split = gazeline_learn::eval::SplitFilter::parse(&split)?;
+            let table = gazeline_learn::eval::evaluate_models(&dataset, &model, split, device)
                 .with_context(|| format!("evaluating on {}", dataset.display()))?;
             if json {
                 outln!("{}", serde_json::to_string_pretty(&table)?);
             } else {
-                out!("{}", gazeline::eval::render_table(&table));
+                out!("{}", gazeline_learn::eval::render_table(&table));
             }
             Ok(ExitCode::SUCCESS)
         }
         Command::ProbeHdf5 { file } => {
             // Only a crash matters here: ingest's own read reports the file's errors.
-            let clock = gazeline::clock::ClockMap::IDENTITY;
-            let _ = gazeline::readers::hdf5_episode::probe(&file, &clock);
+            let clock = gazeline_base::clock::ClockMap::IDENTITY;
+            let _ = gazeline_readers::hdf5_episode::probe(&file, &clock);
             Ok(ExitCode::SUCCESS)
         }
         Command::Verify { path, json } => {
-            let report = gazeline::verify::verify(&path)
+            let report = gazeline_pipeline::verify::verify(&path)
                 .with_context(|| format!("verifying {}", path.display()))?;
             if json {
                 outln!("{}", serde_json::to_string_pretty(&report)?);
@@ -560,8 +560,8 @@ fn command_line() -> String {
     parts.join(" ")
 }
 
-/// The output folder's lock, held until the command returns (see `gazeline::lock`).
-fn lock(dir: &std::path::Path, command: &str) -> anyhow::Result<gazeline::lock::OutputLock> {
-    gazeline::lock::OutputLock::acquire(dir, command)
+/// The output folder's lock, held until the command returns (see `gazeline_base::lock`).
+fn lock(dir: &std::path::Path, command: &str) -> anyhow::Result<gazeline_base::lock::OutputLock> {
+    gazeline_base::lock::OutputLock::acquire(dir, command)
         .with_context(|| format!("locking {} for {command}", dir.display()))
 }

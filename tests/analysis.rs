@@ -5,12 +5,12 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use gazeline::analysis::{self, AnalyzeOptions};
-use gazeline::eval::SplitFilter;
-use gazeline::ingest::{self, IngestOptions};
+use gazeline_learn::analysis::{self, AnalyzeOptions};
+use gazeline_learn::eval::SplitFilter;
+use gazeline_pipeline::ingest::{self, IngestOptions};
 use gazeline::inspect::artifacts::inspect_rrd;
-use gazeline::model::{Arch, Net};
-use gazeline::train::{train, TrainOptions};
+use gazeline_nn::{Arch, Net};
+use gazeline_learn::train::{train, TrainOptions};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()
@@ -111,7 +111,7 @@ fn analyze_writes_a_recording_figures_and_a_report() {
     );
     assert_eq!(info.recordings.len(), 3);
     assert!(info.blueprints >= 1);
-    let eps = gazeline::dataset::load_episode_entries(&ds).unwrap();
+    let eps = gazeline_formats::dataset::load_episode_entries(&ds).unwrap();
     for (rec, ep) in info.recordings.iter().zip(&report.episodes) {
         assert_eq!(rec.application_id, "gazeline_analysis");
         assert_eq!(rec.recording_id, ep.id);

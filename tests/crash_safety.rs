@@ -7,14 +7,13 @@
 //! reaches the N-th write point (mid-write, before the rename, after it; see `fsutil`) report
 //! it on stderr and stop; the test then sends SIGKILL. No sleeps, no timing.
 
-mod common;
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-use common::{files_under, small_session};
+use crate::common::{files_under, small_session};
 
 const BIN: &str = env!("CARGO_BIN_EXE_gazeline");
 
@@ -50,8 +49,8 @@ fn outputs(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 fn is_bookkeeping(rel: &Path) -> bool {
     let name = rel.file_name().and_then(|n| n.to_str()).unwrap_or("");
     name.starts_with(".gazeline-tmp-")
-        || name == gazeline::lock::LOCK_FILE
-        || name == gazeline::export::EXPORT_IN_PROGRESS_FILE
+        || name == gazeline_base::lock::LOCK_FILE
+        || name == gazeline_formats::export::EXPORT_IN_PROGRESS_FILE
 }
 
 /// Run `args` until its `at`-th write point and SIGKILL it there. False when the command
@@ -229,7 +228,7 @@ fn a_second_writer_on_the_same_folder_is_refused() {
     small_session(&sessions, "lock_a", 1.5);
     let out = tmp.path().join("ds");
     // This process holds the folder, as a running ingest would.
-    let lock = gazeline::lock::OutputLock::acquire(&out, "ingest").unwrap();
+    let lock = gazeline_base::lock::OutputLock::acquire(&out, "ingest").unwrap();
     let run = Command::new(BIN)
         .args(["ingest"])
         .arg(&sessions)
@@ -258,7 +257,7 @@ fn a_second_writer_on_the_same_folder_is_refused() {
         .status()
         .unwrap();
     assert!(run.success());
-    assert!(!out.join(gazeline::lock::LOCK_FILE).exists());
+    assert!(!out.join(gazeline_base::lock::LOCK_FILE).exists());
 }
 
 #[test]
@@ -275,14 +274,14 @@ fn a_stale_lock_of_a_killed_run_is_recovered() {
         out.to_str().unwrap(),
     ];
     assert!(kill_at(&args, 1, || {
-        let text = std::fs::read_to_string(out.join(gazeline::lock::LOCK_FILE)).unwrap();
+        let text = std::fs::read_to_string(out.join(gazeline_base::lock::LOCK_FILE)).unwrap();
         assert!(
             text.starts_with("pid ") && text.ends_with("command ingest\n"),
             "{text}"
         );
     }));
     assert!(
-        out.join(gazeline::lock::LOCK_FILE).exists(),
+        out.join(gazeline_base::lock::LOCK_FILE).exists(),
         "the killed run leaves its lock file"
     );
     let run = Command::new(BIN)
@@ -296,5 +295,5 @@ fn a_stale_lock_of_a_killed_run_is_recovered() {
         stderr.contains("taking over the lock of a writer that ended without releasing it (pid "),
         "{stderr}"
     );
-    assert!(!out.join(gazeline::lock::LOCK_FILE).exists());
+    assert!(!out.join(gazeline_base::lock::LOCK_FILE).exists());
 }

@@ -5,13 +5,13 @@
 
 use std::path::{Path, PathBuf};
 
-use gazeline::clock::ClockMap;
-use gazeline::geometry::{Pinhole, Quat};
+use gazeline_base::clock::ClockMap;
+use gazeline_base::geometry::{Pinhole, Quat};
 use gazeline::inspect::{inspect, InspectReport, StreamInspect};
-use gazeline::readers::{detect, gaze_csv, load_session, rtde, DetectedFormat};
-use gazeline::session::config::{GazeUnits, TcpSource};
-use gazeline::session::{DropReason, GazeStream, RobotTime, StreamReport, TcpFrom};
-use gazeline::Error;
+use gazeline_readers::{detect, gaze_csv, load_session, rtde, DetectedFormat};
+use gazeline_session::config::{GazeUnits, TcpSource};
+use gazeline_session::{DropReason, GazeStream, RobotTime, StreamReport, TcpFrom};
+use gazeline_base::Error;
 
 const ID: ClockMap = ClockMap::IDENTITY;
 
@@ -743,11 +743,11 @@ fn session_of_new_formats_inspects_and_syncs_to_the_fixture_values() {
     );
     assert!((report.streams[2].rate.unwrap().rate_hz - 125.0).abs() < 1e-6);
 
-    let opts = gazeline::sync::SyncOptions {
+    let opts = gazeline_pipeline::sync::SyncOptions {
         fps: 16,
         ..Default::default()
     };
-    let (episode, _) = gazeline::sync::synchronize(&s, &opts).unwrap();
+    let (episode, _) = gazeline_pipeline::sync::synchronize(&s, &opts).unwrap();
     assert_eq!(episode.frames.len(), 3);
     let f0 = &episode.frames[0];
     // The UR5 zero pose, by forward kinematics.
@@ -768,12 +768,12 @@ fn session_of_new_formats_inspects_and_syncs_to_the_fixture_values() {
 
 mod bag {
     use super::*;
-    use gazeline::cdr::CdrWriter;
-    use gazeline::ros2::msgs::{
+    use gazeline_formats::cdr::CdrWriter;
+    use gazeline_formats::ros2::msgs::{
         CompressedImage, Header, JointState, Point, PointStamped, Pose, PoseStamped, Quaternion,
         Time,
     };
-    use gazeline::ros2::RosMessage;
+    use gazeline_formats::ros2::RosMessage;
     use std::collections::BTreeMap;
 
     /// Log times start here (a Unix time in ns); header stamps are 5 ms earlier (capture).
@@ -929,7 +929,7 @@ mod bag {
                     std::fs::File::create(&file).unwrap(),
                 ))
                 .unwrap();
-            let text = |t: &str| gazeline::ros2::schema_text(t).unwrap();
+            let text = |t: &str| gazeline_formats::ros2::schema_text(t).unwrap();
             let s_img = w
                 .add_schema("sensor_msgs/msg/CompressedImage", "ros2msg", b"")
                 .unwrap();
@@ -1060,7 +1060,7 @@ fn ros2_bag_one_file_without_summary_reads_every_stream() {
         bag::session_toml("bag/run_0.mcap", "log_time", false),
     )
     .unwrap();
-    let summary = gazeline::mcap_read::summarize(&files[0]).unwrap();
+    let summary = gazeline_formats::mcap::records::summarize(&files[0]).unwrap();
     assert!(!summary.has_summary_section);
 
     let s = load_session(&dir).unwrap();
@@ -1084,10 +1084,10 @@ fn ros2_bag_one_file_without_summary_reads_every_stream() {
     assert_eq!((right.width(), right.height()), (8, 8));
     assert_eq!(right.get_pixel(3, 5).0, [35, 23, 10]);
     assert_eq!(
-        gazeline::readers::load_image(&f1.left_path)
+        gazeline_readers::load_image(&f1.left_path)
             .unwrap()
             .encoding,
-        gazeline::session::ImageEncoding::Jpeg
+        gazeline_session::ImageEncoding::Jpeg
     );
 
     // Joints matched by name (driver order), TCP by FK: the upright UR5.
@@ -1127,11 +1127,11 @@ fn ros2_bag_one_file_without_summary_reads_every_stream() {
     assert!((report.streams[1].gaze.unwrap().valid_fraction - 30.0 / 31.0).abs() < 1e-12);
 
     // The whole chain: 20 fps grid, upright pose, gripper closure = finger / 0.8.
-    let opts = gazeline::sync::SyncOptions {
+    let opts = gazeline_pipeline::sync::SyncOptions {
         fps: 20,
         ..Default::default()
     };
-    let (episode, _) = gazeline::sync::synchronize(&s, &opts).unwrap();
+    let (episode, _) = gazeline_pipeline::sync::synchronize(&s, &opts).unwrap();
     assert_eq!(episode.frames.len(), 7);
     let xyz: Vec<f64> = episode.frames[0].state[..3]
         .iter()

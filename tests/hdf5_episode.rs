@@ -6,9 +6,9 @@
 use std::path::{Path, PathBuf};
 
 use gazeline::inspect::{inspect, InspectReport};
-use gazeline::readers::{detect, hdf5_episode, load_session, DetectedFormat};
-use gazeline::session::config::{Arm, ChannelOrder, DisplayedImage, Hdf5Images};
-use gazeline::session::{DropReason, TcpFrom};
+use gazeline_readers::{detect, hdf5_episode, load_session, DetectedFormat};
+use gazeline_session::config::{Arm, ChannelOrder, DisplayedImage, Hdf5Images};
+use gazeline_session::{DropReason, TcpFrom};
 
 const T: usize = 11;
 /// The right arm's state of the sample (README): six UR5 joints (rad) + gripper.
@@ -181,17 +181,17 @@ fn pick_episode_reads_into_a_session_and_an_episode() {
     assert_eq!(s.robot.tcp, TcpFrom::ForwardKinematics);
     let q = s.robot.samples[0].joints_rad.unwrap();
     assert_eq!(q[0], 1.089f32 as f64);
-    let (tcp, _) = gazeline::geometry::ur5_forward_kinematics(q);
+    let (tcp, _) = gazeline_base::geometry::ur5_forward_kinematics(q);
     assert_eq!(s.robot.samples[0].tcp_in_base_m, tcp);
     let grip: Vec<f64> = s.gripper.samples.iter().map(|g| g.raw).collect();
     assert_eq!(grip[0], -11.82f32 as f64);
     assert_eq!(grip[10], (-11.82f32 + 10.0) as f64);
 
-    let opts = gazeline::sync::SyncOptions {
+    let opts = gazeline_pipeline::sync::SyncOptions {
         fps: 5,
         ..Default::default()
     };
-    let (episode, _) = gazeline::sync::synchronize(&s, &opts).unwrap();
+    let (episode, _) = gazeline_pipeline::sync::synchronize(&s, &opts).unwrap();
     assert_eq!(episode.frames.len(), T);
     assert_eq!(episode.instruction.as_deref(), Some(INSTRUCTION));
     let xyz: Vec<f64> = episode.frames[0].state[..3]
@@ -239,7 +239,7 @@ fn foveated_images_bgr_and_the_left_arm() {
         Hdf5Images::Foveated,
         ChannelOrder::Bgr,
         5.0,
-        &gazeline::clock::ClockMap::IDENTITY,
+        &gazeline_base::clock::ClockMap::IDENTITY,
         &scratch,
     )
     .unwrap();
@@ -248,7 +248,7 @@ fn foveated_images_bgr_and_the_left_arm() {
     let [b, g, r] = px(2, 0, 300, 310);
     assert_eq!(img.get_pixel(300, 310).0, [r, g, b]);
     let (left, _) =
-        hdf5_episode::read_robot(&h5, Arm::Left, 5.0, &gazeline::clock::ClockMap::IDENTITY)
+        hdf5_episode::read_robot(&h5, Arm::Left, 5.0, &gazeline_base::clock::ClockMap::IDENTITY)
             .unwrap();
     // All joints 0: the UR5 zero pose.
     let p = left.samples[0].tcp_in_base_m;
@@ -261,7 +261,7 @@ fn foveated_images_bgr_and_the_left_arm() {
         DisplayedImage::Right,
         [1280, 720],
         5.0,
-        &gazeline::clock::ClockMap::IDENTITY,
+        &gazeline_base::clock::ClockMap::IDENTITY,
     )
     .unwrap();
     assert_eq!(
@@ -333,11 +333,11 @@ fn malformed_episodes_name_the_file_the_dataset_and_the_row() {
     );
 }
 
-/// The HDF5 fuzz target (`gazeline::fuzzing::hdf5`): its description round-trips, its seed
+/// The HDF5 fuzz target (`gazeline_pipeline::fuzzing::hdf5`): its description round-trips, its seed
 /// of the real layout reads without error, and every kept input gives `Ok` or a typed error.
 #[test]
 fn the_hdf5_fuzz_target_reads_its_seeds_and_kept_inputs() {
-    use gazeline::fuzzing::hdf5 as target;
+    use gazeline_pipeline::fuzzing::hdf5 as target;
     let seeds = target::seeds();
     for (name, bytes) in &seeds {
         let specs = target::describe(bytes);
@@ -372,7 +372,7 @@ fn the_hdf5_fuzz_target_reads_its_seeds_and_kept_inputs() {
     for (dir, run) in [
         (
             "hdf5_episode",
-            target::run as fn(&[u8]) -> gazeline::Result<()>,
+            target::run as fn(&[u8]) -> gazeline_base::Result<()>,
         ),
         ("hdf5_file", target::run_file),
     ] {

@@ -5,8 +5,8 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use gazeline::inspect::{inspect, InspectReport, SessionInspect, StreamInspect, StreamKind};
-use gazeline::readers::DetectedFormat;
-use gazeline::session::DropReason;
+use gazeline_readers::DetectedFormat;
+use gazeline_session::DropReason;
 
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))

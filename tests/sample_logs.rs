@@ -39,7 +39,7 @@ fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 #[test]
 fn sample_logs_regenerate_byte_identical() {
     let tmp = tempfile::tempdir().unwrap();
-    gazeline::synth::generate(tmp.path(), SESSIONS, SEED).unwrap();
+    gazeline_synth::generate(tmp.path(), SESSIONS, SEED).unwrap();
     let want = files_under(&sample_logs());
     let got = files_under(tmp.path());
     assert_eq!(
@@ -61,7 +61,7 @@ fn sample_logs_regenerate_byte_identical() {
 #[test]
 fn inspect_reports_the_generator_rates_and_clocks() {
     for index in 0..SESSIONS {
-        let plan = gazeline::synth::plan_session(SEED, index);
+        let plan = gazeline_synth::plan_session(SEED, index);
         let dir = sample_logs().join(plan.session_id());
         let InspectReport::Session(s) = inspect(&dir).unwrap() else {
             panic!("expected a session report")

@@ -1,21 +1,20 @@
 //! `gazeline segment`, `writers::mcap::relabel` and the split's relabelling, on real bytes: two
 //! synthetic sessions ingested once, then each test works on its own copy of the dataset.
 
-mod common;
-use common::files_under;
+use crate::common::files_under;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use gazeline::dataset::{self, Split};
-use gazeline::episode::{BoundarySource, Episode, SubtaskBoundary};
-use gazeline::ingest::{self, IngestOptions};
-use gazeline::mcap_read::{read_attachment, read_messages, summarize};
-use gazeline::ros2::msgs::StringMsg;
-use gazeline::segment::{self, StartsFrom, TaskDef};
-use gazeline::session::Session;
-use gazeline::writers::mcap::{self as mcap_writer, EpisodeMeta, TOPIC_SUBTASK};
-use gazeline::writers::parquet;
+use gazeline_formats::dataset::{self, Split};
+use gazeline_session::episode::{BoundarySource, Episode, SubtaskBoundary};
+use gazeline_pipeline::ingest::{self, IngestOptions};
+use gazeline_formats::mcap::records::{read_attachment, read_messages, summarize};
+use gazeline_formats::ros2::msgs::StringMsg;
+use gazeline_pipeline::segment::{self, StartsFrom, TaskDef};
+use gazeline_session::Session;
+use gazeline_formats::mcap::{self as mcap_writer, EpisodeMeta, TOPIC_SUBTASK};
+use gazeline_formats::frame_table;
 
 /// The sessions and the dataset ingested from them, made once for all tests of this file.
 struct Fixture {
@@ -29,7 +28,7 @@ fn fixture() -> &'static Fixture {
     F.get_or_init(|| {
         let tmp = tempfile::tempdir().unwrap();
         let sessions = tmp.path().join("sessions");
-        gazeline::synth::generate(&sessions, 2, 5).unwrap();
+        gazeline_synth::generate(&sessions, 2, 5).unwrap();
         let dataset = tmp.path().join("dataset");
         let s = ingest::run(
             std::slice::from_ref(&sessions),
@@ -79,9 +78,9 @@ fn ids(dataset: &Path) -> Vec<String> {
 }
 
 fn labels(dataset: &Path, id: &str) -> Episode {
-    parquet::read_episode_with(
+    frame_table::read_episode_with(
         &dataset.join(format!("episodes/{id}.parquet")),
-        parquet::Images::Skip,
+        frame_table::Images::Skip,
     )
     .unwrap()
     .into_episode()
@@ -205,10 +204,10 @@ fn an_override_moves_one_boundary_of_one_episode_only() {
         );
     }
     // Everything but the labels is as it was, images included.
-    let full_old = parquet::read_episode(&fixture().dataset.join(format!("episodes/{a}.parquet")))
+    let full_old = frame_table::read_episode(&fixture().dataset.join(format!("episodes/{a}.parquet")))
         .unwrap()
         .into_episode();
-    let full_new = parquet::read_episode(&ds.join(format!("episodes/{a}.parquet")))
+    let full_new = frame_table::read_episode(&ds.join(format!("episodes/{a}.parquet")))
         .unwrap()
         .into_episode();
     for (o, n) in full_old.frames.iter().zip(&full_new.frames) {
@@ -365,9 +364,9 @@ fn a_task_whose_events_cannot_fit_gives_the_warning_and_no_boundaries() {
 
 /// The session and the synchronized episode exactly as ingest made them.
 fn session_and_episode(id: &str) -> (Session, Episode) {
-    let session = Session::load(&fixture().sessions.join(id)).unwrap();
+    let session = gazeline_readers::load_session(&fixture().sessions.join(id)).unwrap();
     let (mut episode, _) =
-        gazeline::sync::synchronize(&session, &IngestOptions::default().sync).unwrap();
+        gazeline_pipeline::sync::synchronize(&session, &IngestOptions::default().sync).unwrap();
     let closure: Vec<(f64, f64)> = session
         .gripper
         .samples
@@ -509,7 +508,7 @@ fn split_with_another_seed_relabels_the_mcap_metadata() {
             e.split = None;
             dataset::write_episode_entry(&ds, &e).unwrap();
         }
-        let sides = gazeline::split::run(&ds, 0.5, seed, None).unwrap();
+        let sides = gazeline_pipeline::split::run(&ds, 0.5, seed, None).unwrap();
         assert_eq!(sides.values().filter(|s| **s == Split::Val).count(), 1);
         for (id, side) in &sides {
             let mcap = ds.join(format!("episodes/{id}.mcap"));
@@ -529,7 +528,7 @@ fn split_with_another_seed_relabels_the_mcap_metadata() {
     }
     // A split that changes nothing rewrites no MCAP.
     let before = files_under(&ds.join("episodes"));
-    gazeline::split::run(&ds, 0.5, last_seed, None).unwrap();
+    gazeline_pipeline::split::run(&ds, 0.5, last_seed, None).unwrap();
     assert!(files_under(&ds.join("episodes")) == before);
 }
 

@@ -1,13 +1,12 @@
 //! `gazeline verify`: a clean dataset and its exports pass; a flipped byte in an MCAP, a
 //! truncated Parquet, an edited manifest and a flipped byte in a shard are each caught and named.
 
-mod common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::small_session;
-use gazeline::verify::{verify, Check};
+use crate::common::small_session;
+use gazeline_pipeline::verify::{verify, Check};
 
 const BIN: &str = env!("CARGO_BIN_EXE_gazeline");
 
@@ -17,20 +16,20 @@ fn fixture(tmp: &Path) -> (PathBuf, PathBuf, PathBuf) {
     small_session(&sessions, "verify_a", 3.5);
     small_session(&sessions, "verify_b", 2.5);
     let ds = tmp.join("ds");
-    let s = gazeline::ingest::run(
+    let s = gazeline_pipeline::ingest::run(
         &[sessions],
         &ds,
-        &gazeline::ingest::IngestOptions::default(),
+        &gazeline_pipeline::ingest::IngestOptions::default(),
     )
     .unwrap();
     assert!(s.failures.is_empty(), "{:?}", s.failures);
     let mut outs = Vec::new();
     for format in [
-        gazeline::export::ExportFormat::Shards,
-        gazeline::export::ExportFormat::LerobotV3,
+        gazeline_formats::export::ExportFormat::Shards,
+        gazeline_formats::export::ExportFormat::LerobotV3,
     ] {
         let out = tmp.join(format.as_str());
-        gazeline::export::run(&ds, &out, &gazeline::export::ExportOptions::new(format)).unwrap();
+        gazeline_formats::export::run(&ds, &out, &gazeline_formats::export::ExportOptions::new(format)).unwrap();
         outs.push(out);
     }
     let lerobot = outs.pop().unwrap();
@@ -58,7 +57,7 @@ fn exit_code(path: &Path) -> Option<i32> {
 }
 
 fn copy_tree(from: &Path, to: &Path) {
-    for (rel, bytes) in common::files_under(from) {
+    for (rel, bytes) in crate::common::files_under(from) {
         let p = to.join(rel);
         std::fs::create_dir_all(p.parent().unwrap()).unwrap();
         std::fs::write(p, bytes).unwrap();

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use crate::error::{Error, IoContext, Result};
-use crate::model::config::{ModelConfig, TrainingInfo, CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE};
+use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_nn::config::{ModelConfig, TrainingInfo, CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE};
 
 #[derive(Debug, Clone, Serialize)]
 pub struct ModelInspect {
@@ -34,7 +34,7 @@ pub fn is_model_dir(path: &Path) -> bool {
     let cfg = path.join(CONFIG_FILE);
     cfg.is_file()
         && std::fs::read_to_string(&cfg)
-            .map(|t| t.contains(crate::model::config::MODEL_FORMAT))
+            .map(|t| t.contains(gazeline_nn::config::MODEL_FORMAT))
             .unwrap_or(false)
 }
 
@@ -42,9 +42,9 @@ pub fn inspect_model(dir: &Path) -> Result<ModelInspect> {
     let cfg = ModelConfig::load(&dir.join(CONFIG_FILE))?;
     let weights = dir.join(WEIGHTS_FILE);
     // Loading checks every name and shape against the config.
-    crate::model::io::load_weights(&cfg, &weights, &candle_core::Device::Cpu)?;
+    gazeline_nn::io::load_weights(&cfg, &weights, &candle_core::Device::Cpu)?;
     let shapes =
-        crate::model::io::parameter_shapes(&cfg).map_err(|e| Error::invalid(dir, e.to_string()))?;
+        gazeline_nn::io::parameter_shapes(&cfg).map_err(|e| Error::invalid(dir, e.to_string()))?;
     let mut by_module = BTreeMap::new();
     let mut total = 0;
     for (name, shape) in &shapes {
@@ -57,7 +57,7 @@ pub fn inspect_model(dir: &Path) -> Result<ModelInspect> {
     let metrics_path = dir.join(METRICS_FILE);
     let (epochs_recorded, last_val_loss) = match std::fs::read_to_string(&metrics_path) {
         Ok(text) => {
-            let m: crate::train::TrainMetrics = serde_json::from_str(&text)
+            let m: gazeline_learn::train::TrainMetrics = serde_json::from_str(&text)
                 .map_err(|e| Error::invalid(&metrics_path, e.to_string()))?;
             (m.epochs.len(), m.epochs.last().and_then(|e| e.val_loss))
         }

@@ -16,8 +16,8 @@ use parquet::arrow::ProjectionMask;
 use serde::Serialize;
 use serde_json::Value;
 
-use crate::error::{Error, IoContext, Result};
-use crate::export::{self, ExportFormat};
+use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_formats::export::{self, ExportFormat};
 
 /// What an export folder holds.
 #[derive(Debug, Clone, Serialize)]
@@ -75,7 +75,7 @@ fn inspect_shards(dir: &Path) -> Result<ExportInspect> {
             problems.push(format!("shard {rel} is missing"));
             continue;
         }
-        let (sha, size) = crate::dataset::sha256_file(&path)?;
+        let (sha, size) = gazeline_formats::dataset::sha256_file(&path)?;
         if Some(size) != s["bytes"].as_u64() {
             problems.push(format!(
                 "shard {rel}: {size} bytes, the manifest says {}",

@@ -2,7 +2,7 @@
 //!
 //! Every stream gets the same summary: how many samples, at which rate and jitter, over which
 //! time span (device clock and, in a session, session time), the gaps, and what was dropped and
-//! why. The format is found from the content ([`crate::readers::detect`]).
+//! why. The format is found from the content ([`gazeline_readers::detect`]).
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -14,10 +14,10 @@ pub mod artifacts;
 pub mod export;
 pub mod outputs;
 
-use crate::clock::ClockMap;
-use crate::error::Result;
-use crate::readers::{self, camera, gaze_csv, gripper_csv, rtde, tobii_g3, DetectedFormat};
-use crate::session::{
+use gazeline_base::clock::ClockMap;
+use gazeline_base::error::Result;
+use gazeline_readers::{camera, gaze_csv, gripper_csv, rtde, tobii_g3, DetectedFormat};
+use gazeline_session::{
     CameraStream, DropReason, FkCheck, GazeStream, GripperStream, ImageEncoding, RobotStream,
     RobotTime, Session, StreamReport, TcpFrom,
 };
@@ -31,7 +31,7 @@ pub const LOW_VALIDITY: f64 = 0.8;
 
 /// SRanipal directions need intrinsics to become points; a lone file is inspected with a
 /// 90-degree square view (validity and rate do not depend on it).
-const LONE_FILE_INTRINSICS: crate::geometry::Pinhole = crate::geometry::Pinhole {
+const LONE_FILE_INTRINSICS: gazeline_base::geometry::Pinhole = gazeline_base::geometry::Pinhole {
     width_px: 1000,
     height_px: 1000,
     fx_px: 500.0,
@@ -73,7 +73,7 @@ pub enum InspectReport {
 #[derive(Debug, Clone, Serialize)]
 pub struct Hdf5Inspect {
     pub path: PathBuf,
-    pub summary: readers::hdf5_episode::EpisodeSummary,
+    pub summary: gazeline_readers::hdf5_episode::EpisodeSummary,
     /// The row rate assumed (the file has no timestamps).
     pub rate_hz: f64,
     /// Gaze (left eye), then the left and the right arm where present.
@@ -250,11 +250,11 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
     if path.is_file() && path.extension().is_some_and(|e| e == "rrd") {
         return Ok(InspectReport::Rrd(artifacts::inspect_rrd(path)?));
     }
-    let format = readers::detect(path)?;
+    let format = gazeline_readers::detect(path)?;
     let id = ClockMap::IDENTITY;
     match &format {
         DetectedFormat::SessionDir | DetectedFormat::SessionFile => {
-            let session = readers::load_session(path)?;
+            let session = gazeline_readers::load_session(path)?;
             Ok(InspectReport::Session(inspect_session(&session)))
         }
         DetectedFormat::CameraTimestamps => {
@@ -334,7 +334,7 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
             )))
         }
         DetectedFormat::Image { .. } => {
-            let img = readers::load_image(path)?;
+            let img = gazeline_readers::load_image(path)?;
             Ok(InspectReport::Image(ImageInspect {
                 path: path.to_path_buf(),
                 encoding: img.encoding,
@@ -345,14 +345,14 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
         }
         DetectedFormat::Mcap => Ok(InspectReport::Mcap(outputs::inspect_mcap(path)?)),
         DetectedFormat::Hdf5 => {
-            let summary = readers::hdf5_episode::summary(path)?;
+            let summary = gazeline_readers::hdf5_episode::summary(path)?;
             let id = ClockMap::IDENTITY;
-            let rate = readers::hdf5_episode::DEFAULT_RATE_HZ;
+            let rate = gazeline_readers::hdf5_episode::DEFAULT_RATE_HZ;
             let mut streams = vec![gaze_inspect(
-                &readers::hdf5_episode::read_gaze(
+                &gazeline_readers::hdf5_episode::read_gaze(
                     path,
-                    crate::session::config::DisplayedImage::Left,
-                    readers::hdf5_episode::GAZE_IMAGE_SIZE_PX,
+                    gazeline_session::config::DisplayedImage::Left,
+                    gazeline_readers::hdf5_episode::GAZE_IMAGE_SIZE_PX,
                     rate,
                     &id,
                 )?,
@@ -360,10 +360,10 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
                 false,
             )];
             for arm in [
-                crate::session::config::Arm::Left,
-                crate::session::config::Arm::Right,
+                gazeline_session::config::Arm::Left,
+                gazeline_session::config::Arm::Right,
             ] {
-                if let Ok((robot, _)) = readers::hdf5_episode::read_robot(path, arm, rate, &id) {
+                if let Ok((robot, _)) = gazeline_readers::hdf5_episode::read_robot(path, arm, rate, &id) {
                     streams.push(robot_inspect(&robot, format.clone(), false));
                 }
             }
@@ -375,8 +375,8 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
             }))
         }
         DetectedFormat::Ros2Bag { .. } => {
-            let files = readers::ros2_bag::bag_files(path)?;
-            let topics = readers::ros2_bag::bag_topics(&files)?
+            let files = gazeline_readers::ros2_bag::bag_files(path)?;
+            let topics = gazeline_readers::ros2_bag::bag_topics(&files)?
                 .into_iter()
                 .map(|(t, (ty, n))| (t, ty, n))
                 .collect();
@@ -396,21 +396,21 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
 /// Summarize a loaded session.
 pub fn inspect_session(session: &Session) -> SessionInspect {
     let camera_format = match session.config.camera.format {
-        crate::session::config::CameraFormat::ImageFolder => DetectedFormat::CameraTimestamps,
-        crate::session::config::CameraFormat::Ros2Bag => {
-            readers::detect(&session.camera.report.file).unwrap_or(DetectedFormat::Mcap)
+        gazeline_session::config::CameraFormat::ImageFolder => DetectedFormat::CameraTimestamps,
+        gazeline_session::config::CameraFormat::Ros2Bag => {
+            gazeline_readers::detect(&session.camera.report.file).unwrap_or(DetectedFormat::Mcap)
         }
-        crate::session::config::CameraFormat::Hdf5Episode => DetectedFormat::Hdf5,
+        gazeline_session::config::CameraFormat::Hdf5Episode => DetectedFormat::Hdf5,
     };
     let cam = camera_inspect(&session.camera, camera_format, true, true);
     // The formats as found in the files (session.toml chose the readers).
     let gaze_format =
-        readers::detect(&session.gaze.report.file).unwrap_or(DetectedFormat::TobiiG3 {
+        gazeline_readers::detect(&session.gaze.report.file).unwrap_or(DetectedFormat::TobiiG3 {
             gzip: is_gzip(&session.gaze.report.file),
         });
     let gaze = gaze_inspect(&session.gaze, gaze_format, true);
     let robot_format =
-        readers::detect(&session.robot.report.file).unwrap_or(DetectedFormat::RtdeCsv {
+        gazeline_readers::detect(&session.robot.report.file).unwrap_or(DetectedFormat::RtdeCsv {
             timestamp: session.robot.time == RobotTime::TimestampColumn,
         });
     let robot = robot_inspect(&session.robot, robot_format.clone(), true);
@@ -475,7 +475,7 @@ pub fn inspect_session(session: &Session) -> SessionInspect {
                 .config
                 .annotations
                 .clone()
-                .unwrap_or_else(|| crate::session::ANNOTATIONS_FILE.into()),
+                .unwrap_or_else(|| gazeline_session::ANNOTATIONS_FILE.into()),
         )
     });
     SessionInspect {
@@ -489,7 +489,7 @@ pub fn inspect_session(session: &Session) -> SessionInspect {
 }
 
 fn is_gzip(path: &Path) -> bool {
-    readers::lines::head_bytes(path, 2).is_ok_and(|h| h == tobii_g3::GZIP_MAGIC)
+    gazeline_readers::lines::head_bytes(path, 2).is_ok_and(|h| h == tobii_g3::GZIP_MAGIC)
 }
 
 /// Times (device, session) and lines of the kept samples, the common input of the summaries.
@@ -674,7 +674,7 @@ fn gaze_inspect(stream: &GazeStream, format: DetectedFormat, in_session: bool) -
     let mut s = base_inspect(StreamKind::Gaze, format, &stream.report, &t, in_session);
     let n = stream.samples.len();
     if n > 0 {
-        let count = |f: &dyn Fn(&crate::session::GazeSample) -> bool| {
+        let count = |f: &dyn Fn(&gazeline_session::GazeSample) -> bool| {
             stream.samples.iter().filter(|g| f(g)).count()
         };
         let valid = count(&|g| g.point.is_some());

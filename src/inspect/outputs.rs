@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use crate::dataset::{self, Split};
-use crate::error::Result;
-use crate::mcap_read::{self, McapSummary};
-use crate::writers::mcap as mcap_writer;
+use gazeline_formats::dataset::{self, Split};
+use gazeline_base::error::Result;
+use gazeline_formats::mcap::records::{self, McapSummary};
+use gazeline_formats::mcap as mcap_writer;
 
 /// An MCAP file: channels with their counts and rates, metadata, attachments, problems.
 #[derive(Debug, Clone, Serialize)]
@@ -22,7 +22,7 @@ pub struct McapInspect {
 }
 
 pub fn inspect_mcap(path: &Path) -> Result<McapInspect> {
-    let summary = mcap_read::summarize(path)?;
+    let summary = records::summarize(path)?;
     let duration_s = summary
         .log_time_range_ns
         .map(|(a, b)| (b - a) as f64 * 1e-9)

@@ -3,6 +3,16 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// The workspace root (where `sample_logs/` is), from the manifest folder of whichever crate's
+/// tests include this file.
+pub fn repo_root() -> PathBuf {
+    let mut dir = Path::new(env!("CARGO_MANIFEST_DIR"));
+    while !dir.join("sample_logs").is_dir() {
+        dir = dir.parent().expect("the tests run inside the gazeline repository");
+    }
+    dir.to_path_buf()
+}
+
 /// Every file below `dir` (relative path -> bytes), for byte-identity checks.
 pub fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     let mut out = BTreeMap::new();
@@ -29,8 +39,8 @@ pub fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 #[allow(dead_code)]
 pub fn small_session(parent: &Path, id: &str, seconds: f64) -> PathBuf {
     use std::io::{Read, Write};
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_logs/replace_s7_0000");
-    let session = gazeline::readers::load_session(&src).unwrap();
+    let src = repo_root().join("sample_logs/replace_s7_0000");
+    let session = gazeline_readers::load_session(&src).unwrap();
     let dst = parent.join(id);
     let cfg = &session.config;
     // Keep the file's lines up to the last record before the cut (header included).

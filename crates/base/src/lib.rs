@@ -1,0 +1,14 @@
+//! The floor every other gazeline crate stands on: typed errors that name the file and line,
+//! clock maps, geometry, exact statistics, the seeded RNG, atomic writes, the output lock and
+//! progress bars. Nothing here knows a file format, a session or a command.
+
+pub mod clock;
+pub mod error;
+pub mod fsutil;
+pub mod geometry;
+pub mod lock;
+pub mod progress;
+pub mod rng;
+pub mod stats;
+
+pub use error::{Error, IoContext, Result};

@@ -1,0 +1,519 @@
+//! `gazeline export`: a dataset folder to the files other tools read.
+//!
+//! - [`shards`]: the training shards of gazeline's own gaze and policy models (Parquet per split,
+//!   whole episodes, 64x64 global images made once, `manifest.json` with hashes, `stats.json`
+//!   of the training split).
+//! - [`lerobot`]: LeRobot datasets, v3.0 (lerobot >= 0.4) and v2.1 (lerobot 0.3.x, openpi,
+//!   GR00T), with camera frames as `image` features, exact statistics, the split and the
+//!   subtasks (rules: `reference/lerobot-and-datasets.md`).
+//!
+//! Every export streams: one episode is in memory at a time (plus, for the exact quantiles, the
+//! numeric values of the features, 8 bytes each). Episodes go train first, then val, each by
+//! id, so `episode_index` K.. are the validation episodes. The same dataset gives the same
+//! bytes: nothing depends on the clock, the output path or the thread count.
+
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use arrow::datatypes::SchemaRef;
+use arrow::record_batch::RecordBatch;
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::KeyValue;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::schema::types::ColumnPath;
+use rayon::prelude::*;
+use serde::{Serialize, Serializer};
+
+use crate::dataset::{self, DatasetManifest, EpisodeEntry, Split};
+use gazeline_base::error::{Error, Result};
+use gazeline_base::fsutil::write_atomic;
+use crate::frame_table::{self as frame_table, EpisodeTable};
+
+pub mod images;
+pub mod lerobot;
+pub mod shards;
+pub mod stats;
+
+use images::FrameImage;
+
+/// What `export` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum ExportFormat {
+    #[serde(rename = "shards")]
+    Shards,
+    #[serde(rename = "lerobot-v3")]
+    LerobotV3,
+    #[serde(rename = "lerobot-v2.1")]
+    LerobotV21,
+}
+
+impl ExportFormat {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ExportFormat::Shards => "shards",
+            ExportFormat::LerobotV3 => "lerobot-v3",
+            ExportFormat::LerobotV21 => "lerobot-v2.1",
+        }
+    }
+}
+
+impl std::fmt::Display for ExportFormat {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for ExportFormat {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "shards" => Ok(ExportFormat::Shards),
+            "lerobot-v3" | "lerobot-v3.0" => Ok(ExportFormat::LerobotV3),
+            "lerobot-v2.1" | "lerobot-v21" => Ok(ExportFormat::LerobotV21),
+            other => Err(format!(
+                "unknown export format `{other}`, expected shards, lerobot-v3 or lerobot-v2.1"
+            )),
+        }
+    }
+}
+
+/// Settings of one export.
+#[derive(Debug, Clone)]
+pub struct ExportOptions {
+    pub format: ExportFormat,
+    /// Shards: start a new shard before an episode would take it past this size.
+    pub shard_target_bytes: u64,
+    /// LeRobot v3: `data_files_size_in_mb` (written to `info.json`).
+    pub data_file_size_mb: u64,
+    /// Show a progress bar over the episodes.
+    pub progress: bool,
+}
+
+impl ExportOptions {
+    /// The command-line defaults: 256 MB shards, 100 MB v3 data files (LeRobot's default).
+    pub fn new(format: ExportFormat) -> ExportOptions {
+        ExportOptions {
+            format,
+            shard_target_bytes: 256 * 1024 * 1024,
+            data_file_size_mb: 100,
+            progress: false,
+        }
+    }
+}
+
+/// What an export wrote, for the one-screen summary.
+#[derive(Debug, Clone, Serialize)]
+pub struct ExportSummary {
+    pub format: ExportFormat,
+    pub out: PathBuf,
+    pub episodes: usize,
+    pub train_episodes: usize,
+    pub val_episodes: usize,
+    pub frames: u64,
+    /// Every file written, relative to `out`, with its size.
+    pub files: Vec<(String, u64)>,
+    /// Things the user should know (unassigned episodes exported as train, ...).
+    pub notes: Vec<String>,
+}
+
+/// One episode in export order.
+#[derive(Debug, Clone)]
+pub struct PlannedEpisode {
+    /// Position in the export (LeRobot `episode_index`): train first, then val.
+    pub index: usize,
+    pub entry: EpisodeEntry,
+    pub split: Split,
+}
+
+/// Written into the export folder before its first file and removed after its last: an
+/// export that was killed leaves it, and the next export of the same format takes the
+/// folder over (instead of refusing it as "not a gazeline export").
+pub const EXPORT_IN_PROGRESS_FILE: &str = ".gazeline-export-in-progress";
+
+/// Export `dataset_dir` to `out` in `opts.format`.
+pub fn run(dataset_dir: &Path, out: &Path, opts: &ExportOptions) -> Result<ExportSummary> {
+    let manifest = dataset::load_manifest(dataset_dir)?;
+    let (plan, mut notes) = plan(&manifest);
+    if plan.is_empty() {
+        return Err(Error::invalid(
+            dataset_dir.join(dataset::MANIFEST_FILE),
+            "the dataset has no episodes; nothing to export",
+        ));
+    }
+    prepare_out(out, opts.format)?;
+    let marker = out.join(EXPORT_IN_PROGRESS_FILE);
+    gazeline_base::fsutil::write_bytes_atomic(&marker, format!("{}\n", opts.format).as_bytes())?;
+    let files = match opts.format {
+        ExportFormat::Shards => shards::write(dataset_dir, &manifest, &plan, out, opts)?,
+        ExportFormat::LerobotV21 | ExportFormat::LerobotV3 => {
+            lerobot::write(dataset_dir, &manifest, &plan, out, opts)?
+        }
+    };
+    {
+        use gazeline_base::error::IoContext;
+        std::fs::remove_file(&marker).at(&marker)?;
+    }
+    let val_episodes = plan.iter().filter(|p| p.split == Split::Val).count();
+    if val_episodes == 0 {
+        notes.push("no validation episodes: run `gazeline split` to hold some out".into());
+    }
+    Ok(ExportSummary {
+        format: opts.format,
+        out: out.to_path_buf(),
+        episodes: plan.len(),
+        train_episodes: plan.len() - val_episodes,
+        val_episodes,
+        frames: plan.iter().map(|p| u64::from(p.entry.frames)).sum(),
+        files,
+        notes,
+    })
+}
+
+/// Train episodes (and unassigned ones, with a note), then val, each sorted by id.
+pub fn plan(manifest: &DatasetManifest) -> (Vec<PlannedEpisode>, Vec<String>) {
+    let mut sorted: Vec<&EpisodeEntry> = manifest.episodes.iter().collect();
+    sorted.sort_by(|a, b| a.id.cmp(&b.id));
+    let unassigned = sorted.iter().filter(|e| e.split.is_none()).count();
+    let mut notes = Vec::new();
+    if unassigned > 0 {
+        notes.push(format!(
+            "{unassigned} episode(s) without a split side exported as train"
+        ));
+    }
+    let side = |e: &EpisodeEntry| e.split.unwrap_or(Split::Train);
+    let plan = [Split::Train, Split::Val]
+        .into_iter()
+        .flat_map(|s| sorted.iter().filter(move |e| side(e) == s))
+        .enumerate()
+        .map(|(index, e)| PlannedEpisode {
+            index,
+            entry: (*e).clone(),
+            split: side(e),
+        })
+        .collect();
+    (plan, notes)
+}
+
+/// The output folder must be new, empty, or an earlier export of the same format, finished or
+/// interrupted (whose files are then replaced). Anything else is refused rather than
+/// overwritten. The lock file and temp files of gazeline's own writers do not count.
+fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
+    use gazeline_base::error::IoContext;
+    if !out.exists() {
+        return std::fs::create_dir_all(out).at(out);
+    }
+    if !out.is_dir() {
+        return Err(Error::invalid(out, "exists and is not a folder"));
+    }
+    let mut others = false;
+    for item in std::fs::read_dir(out).at(out)? {
+        let name = item.at(out)?.file_name();
+        let name = name.to_string_lossy();
+        if name != gazeline_base::lock::LOCK_FILE && !name.starts_with(gazeline_base::fsutil::TEMP_PREFIX) {
+            others = true;
+        }
+    }
+    if !others {
+        return Ok(());
+    }
+    let interrupted = std::fs::read_to_string(out.join(EXPORT_IN_PROGRESS_FILE))
+        .ok()
+        .map(|s| s.trim().to_string());
+    let found = match interrupted {
+        Some(name) => ExportFormat::from_str(&name).ok(),
+        None => detect(out),
+    };
+    match found {
+        Some(found) if found == format => {
+            for name in owned_paths(format) {
+                let p = out.join(name);
+                if p.is_dir() {
+                    std::fs::remove_dir_all(&p).at(&p)?;
+                } else if p.is_file() {
+                    std::fs::remove_file(&p).at(&p)?;
+                }
+            }
+            Ok(())
+        }
+        Some(found) => Err(Error::invalid(
+            out,
+            format!("holds a {found} export; choose another --out for {format}"),
+        )),
+        None => Err(Error::invalid(
+            out,
+            "exists, is not empty and is not a gazeline export; choose another --out",
+        )),
+    }
+}
+
+/// What an export of `format` owns in its folder (removed before it is written again).
+fn owned_paths(format: ExportFormat) -> &'static [&'static str] {
+    match format {
+        ExportFormat::Shards => &[shards::MANIFEST_FILE, shards::STATS_FILE, "train", "val"],
+        ExportFormat::LerobotV3 | ExportFormat::LerobotV21 => &["data", "meta", "images"],
+    }
+}
+
+/// Which export `dir` holds, from its content: a shards `manifest.json`, or a LeRobot
+/// `meta/info.json` (any LeRobot dataset, not only gazeline's).
+pub fn detect(dir: &Path) -> Option<ExportFormat> {
+    let read_json = |p: PathBuf| -> Option<serde_json::Value> {
+        let text = std::fs::read_to_string(p).ok()?;
+        serde_json::from_str(&text).ok()
+    };
+    if let Some(m) = read_json(dir.join(shards::MANIFEST_FILE)) {
+        if m.get("format").and_then(|f| f.as_str()) == Some(shards::SHARDS_FORMAT) {
+            return Some(ExportFormat::Shards);
+        }
+    }
+    let info = read_json(dir.join("meta").join("info.json"))?;
+    match info.get("codebase_version")?.as_str()? {
+        v if v.starts_with("v3.") => Some(ExportFormat::LerobotV3),
+        v if v.starts_with("v2.") => Some(ExportFormat::LerobotV21),
+        _ => None,
+    }
+}
+
+/// A source episode with its frames decoded: per frame, left and right.
+pub(crate) struct LoadedEpisode {
+    pub table: EpisodeTable,
+    pub images: Vec<[FrameImage; 2]>,
+    pub parquet_path: PathBuf,
+}
+
+/// Read one episode's frame table (images included), check it against the manifest, and
+/// decode its frames in parallel (statistics, and the global images when `with_global`).
+pub(crate) fn load_episode(
+    dataset_dir: &Path,
+    manifest: &DatasetManifest,
+    planned: &PlannedEpisode,
+    with_global: bool,
+) -> Result<LoadedEpisode> {
+    let parquet_path = dataset_dir.join(&planned.entry.parquet);
+    let table = frame_table::read_episode(&parquet_path)?;
+    let m = &table.meta;
+    let header_mismatch = |what: &str, found: String, expected: String| {
+        Error::invalid(
+            &parquet_path,
+            format!("{what} is {found}, but dataset.json says {expected}"),
+        )
+    };
+    if m.fps != manifest.fps {
+        return Err(header_mismatch(
+            "fps",
+            m.fps.to_string(),
+            manifest.fps.to_string(),
+        ));
+    }
+    if (m.width_px, m.height_px) != (manifest.width_px, manifest.height_px) {
+        return Err(header_mismatch(
+            "the frame size",
+            format!("{}x{}", m.width_px, m.height_px),
+            format!("{}x{}", manifest.width_px, manifest.height_px),
+        ));
+    }
+    if m.subtask_names != manifest.subtask_names {
+        return Err(header_mismatch(
+            "subtask_names",
+            format!("{:?}", m.subtask_names),
+            format!("{:?}", manifest.subtask_names),
+        ));
+    }
+    if table.frames.len() != planned.entry.frames as usize {
+        return Err(header_mismatch(
+            "the frame count",
+            table.frames.len().to_string(),
+            planned.entry.frames.to_string(),
+        ));
+    }
+    let (w, h) = (m.width_px, m.height_px);
+    let images = table
+        .frames
+        .par_iter()
+        .map(|f| {
+            let eye = |bytes: &[u8], column: &str| {
+                images::analyze(bytes, w, h, with_global).map_err(|e| {
+                    Error::invalid(
+                        &parquet_path,
+                        format!("column `{column}`, row {}: {e}", f.frame_index),
+                    )
+                })
+            };
+            Ok([
+                eye(&f.image_left, frame_table::col::IMAGE_LEFT)?,
+                eye(&f.image_right, frame_table::col::IMAGE_RIGHT)?,
+            ])
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(LoadedEpisode {
+        table,
+        images,
+        parquet_path,
+    })
+}
+
+/// One Parquet file written by [`write_rolling`].
+#[derive(Debug, Clone)]
+pub(crate) struct WrittenFile {
+    /// Relative to the export folder, `/`-separated.
+    pub rel_path: String,
+    /// Positions (in the slice given) of the episodes it holds.
+    pub items: Vec<usize>,
+    pub rows: u64,
+    pub bytes: u64,
+    pub sha256: String,
+}
+
+/// Write `items` (episodes) into Parquet files named `rel_path(file_number)`, one row group per
+/// item, whole items only: a new file starts when the current one holds at least one item and
+/// its size plus `estimate(item)` would pass `target_bytes` (0: one item per file).
+/// `batches` makes an item's rows (and may update the caller's statistics).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn write_rolling<E>(
+    out: &Path,
+    rel_path: impl Fn(usize) -> String,
+    items: &[E],
+    target_bytes: u64,
+    estimate: impl Fn(&E) -> u64,
+    schema: &SchemaRef,
+    props: &WriterProperties,
+    mut batches: impl FnMut(&E) -> Result<Vec<RecordBatch>>,
+) -> Result<Vec<WrittenFile>> {
+    let mut files = Vec::new();
+    let mut next = 0usize;
+    while next < items.len() {
+        let rel = rel_path(files.len());
+        let path = out.join(&rel);
+        let mut written = WrittenFile {
+            rel_path: rel,
+            items: Vec::new(),
+            rows: 0,
+            bytes: 0,
+            sha256: String::new(),
+        };
+        write_atomic(&path, |w: &mut BufWriter<&mut std::fs::File>| {
+            let parquet_err = |e: parquet::errors::ParquetError| {
+                Error::invalid(&path, format!("writing Parquet: {e}"))
+            };
+            let mut writer = ArrowWriter::try_new(w, schema.clone(), Some(props.clone()))
+                .map_err(parquet_err)?;
+            while let Some(item) = items.get(next) {
+                let size = writer.bytes_written() as u64;
+                if !written.items.is_empty() && size + estimate(item) > target_bytes {
+                    break;
+                }
+                for batch in batches(item)? {
+                    written.rows += batch.num_rows() as u64;
+                    writer.write(&batch).map_err(parquet_err)?;
+                }
+                // Ends the row group: one per episode.
+                writer.flush().map_err(parquet_err)?;
+                written.items.push(next);
+                next += 1;
+            }
+            writer.close().map_err(parquet_err)?;
+            Ok(())
+        })?;
+        let (sha256, bytes) = dataset::sha256_file(&path)?;
+        written.sha256 = sha256;
+        written.bytes = bytes;
+        files.push(written);
+    }
+    Ok(files)
+}
+
+/// Writer settings of every export's Parquet: zstd, no row-group size limit (row groups end at
+/// each episode), no dictionaries or statistics on the encoded image columns, and the given
+/// key-value metadata.
+pub(crate) fn parquet_props(
+    binary_columns: &[&str],
+    key_value: Vec<(String, String)>,
+) -> WriterProperties {
+    // Level 3 is valid for zstd; `try_new` only fails outside 1..=22.
+    let zstd = ZstdLevel::try_new(3).unwrap_or_default();
+    let mut props = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(zstd))
+        .set_max_row_group_row_count(None)
+        .set_max_row_group_bytes(None);
+    if !key_value.is_empty() {
+        props = props.set_key_value_metadata(Some(
+            key_value
+                .into_iter()
+                .map(|(k, v)| KeyValue::new(k, v))
+                .collect(),
+        ));
+    }
+    for c in binary_columns {
+        let path = ColumnPath::from(c.split('.').map(String::from).collect::<Vec<_>>());
+        props = props
+            .set_column_dictionary_enabled(path.clone(), false)
+            .set_column_statistics_enabled(path, EnabledStatistics::None);
+    }
+    props.build()
+}
+
+/// A JSON object whose keys keep the order they were pushed in (serde_json's own map sorts).
+#[derive(Debug, Clone)]
+pub struct Ordered<T>(pub Vec<(String, T)>);
+
+impl<T> Default for Ordered<T> {
+    fn default() -> Self {
+        Ordered(Vec::new())
+    }
+}
+
+impl<T> Ordered<T> {
+    pub fn push(&mut self, key: impl Into<String>, value: T) {
+        self.0.push((key.into(), value));
+    }
+}
+
+impl<T: Serialize> Serialize for Ordered<T> {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut map = s.serialize_map(Some(self.0.len()))?;
+        for (k, v) in &self.0 {
+            map.serialize_entry(k, v)?;
+        }
+        map.end()
+    }
+}
+
+/// Pretty JSON with a final newline, written atomically; returns (relative path, bytes).
+pub(crate) fn write_json<T: Serialize>(out: &Path, rel: &str, value: &T) -> Result<(String, u64)> {
+    let path = out.join(rel);
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| Error::invalid(&path, format!("does not serialize: {e}")))?
+        + "\n";
+    gazeline_base::fsutil::write_bytes_atomic(&path, text.as_bytes())?;
+    Ok((rel.to_string(), text.len() as u64))
+}
+
+/// One screen about what was written.
+pub fn render_summary(s: &ExportSummary) -> String {
+    let total: u64 = s.files.iter().map(|(_, b)| b).sum();
+    let mut text = format!(
+        "exported {} episodes ({} train, {} val), {} frames as {} to {}\n  {} files, {:.1} MB\n",
+        s.episodes,
+        s.train_episodes,
+        s.val_episodes,
+        s.frames,
+        s.format,
+        s.out.display(),
+        s.files.len(),
+        total as f64 / 1e6
+    );
+    const SHOWN: usize = 12;
+    for (path, bytes) in s.files.iter().take(SHOWN) {
+        text += &format!("  {path:<56} {:>10.1} kB\n", *bytes as f64 / 1e3);
+    }
+    if s.files.len() > SHOWN {
+        text += &format!("  ... and {} more files\n", s.files.len() - SHOWN);
+    }
+    for n in &s.notes {
+        text += &format!("note: {n}\n");
+    }
+    text
+}

@@ -1,0 +1,577 @@
+//! Training shards for gazeline's gaze and policy models: `DIR/train/shard-00000.parquet`,
+//! `DIR/val/...`, whole episodes (the models are sequence models), one row group per episode,
+//! a target size per shard; `DIR/manifest.json` lists every shard with its episodes, rows,
+//! bytes and SHA-256, `DIR/stats.json` holds the training split's statistics.
+//!
+//! Per frame: indices, timestamp, subtask, state, action, gaze (pixels, validity), both eyes'
+//! stored frames as encoded and their 64x64 global images as raw RGB8 (HWC), so training
+//! neither decodes nor resizes the global view.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow::array::{
+    ArrayRef, BinaryArray, BooleanArray, FixedSizeBinaryArray, FixedSizeListArray, Float32Array,
+    Float64Array, Int16Array, Int64Array, StringArray,
+};
+use arrow::buffer::{Buffer, NullBuffer};
+use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use arrow::record_batch::RecordBatch;
+use serde::Serialize;
+
+use super::images::{GLOBAL_BYTES, GLOBAL_SIDE_PX};
+use super::stats::{ExactStats, PixelStats};
+use super::{load_episode, write_json, write_rolling, ExportOptions, Ordered, PlannedEpisode};
+use crate::dataset::{DatasetManifest, Split};
+use gazeline_session::episode::{Frame, STATE_NAMES};
+use gazeline_base::error::{Error, Result};
+use gazeline_base::stats::FeatureStats;
+use crate::frame_table::{GAZE_NAMES, STATE_DIM};
+
+/// The `format` of `manifest.json` (and of the shards' `gazeline` schema metadata).
+pub const SHARDS_FORMAT: &str = "gazeline-shards/1";
+pub const MANIFEST_FILE: &str = "manifest.json";
+pub const STATS_FILE: &str = "stats.json";
+/// Schema metadata key of each shard's header JSON.
+pub const METADATA_KEY: &str = "gazeline";
+/// Rows per Arrow batch (one episode is still one row group).
+const BATCH_ROWS: usize = 256;
+
+/// Column names of a shard, in schema order.
+pub mod col {
+    pub const EPISODE_ID: &str = "episode_id";
+    pub const EPISODE_INDEX: &str = "episode_index";
+    pub const FRAME_INDEX: &str = "frame_index";
+    pub const INDEX: &str = "index";
+    pub const TIMESTAMP: &str = "timestamp";
+    pub const SUBTASK_INDEX: &str = "subtask_index";
+    pub const STATE: &str = "state";
+    pub const ACTION: &str = "action";
+    pub const ACTION_IS_PAD: &str = "action_is_pad";
+    pub const GAZE_LEFT_PX: &str = "gaze_left_px";
+    pub const GAZE_RIGHT_PX: &str = "gaze_right_px";
+    pub const GAZE_VALID: &str = "gaze_valid";
+    pub const GAZE_RIGHT_VALID: &str = "gaze_right_valid";
+    pub const IMAGE_LEFT: &str = "image_left";
+    pub const IMAGE_RIGHT: &str = "image_right";
+    pub const GLOBAL_LEFT: &str = "global_left";
+    pub const GLOBAL_RIGHT: &str = "global_right";
+}
+
+fn vector(n: i32) -> DataType {
+    DataType::FixedSizeList(Arc::new(Field::new_list_field(DataType::Float32, false)), n)
+}
+
+/// The Arrow schema of a shard (without the per-file metadata).
+pub fn shard_schema() -> Schema {
+    let f = |name: &str, t: DataType, nullable: bool, description: &str| {
+        Field::new(name, t, nullable).with_metadata(HashMap::from([(
+            "description".to_string(),
+            description.to_string(),
+        )]))
+    };
+    Schema::new(vec![
+        f(
+            col::EPISODE_ID,
+            DataType::Utf8,
+            false,
+            "Episode id in the source dataset.",
+        ),
+        f(
+            col::EPISODE_INDEX,
+            DataType::Int64,
+            false,
+            "Position of the episode in the export: train episodes by id, then val episodes by id.",
+        ),
+        f(
+            col::FRAME_INDEX,
+            DataType::Int64,
+            false,
+            "Frame within the episode, from 0.",
+        ),
+        f(
+            col::INDEX,
+            DataType::Int64,
+            false,
+            "Row within the split, contiguous across the split's shards in manifest order.",
+        ),
+        f(
+            col::TIMESTAMP,
+            DataType::Float64,
+            false,
+            "Seconds since the episode start: frame_index / fps.",
+        ),
+        f(
+            col::SUBTASK_INDEX,
+            DataType::Int16,
+            true,
+            "Index into the manifest's subtask_names; null where the episode is unsegmented.",
+        ),
+        f(
+            col::STATE,
+            vector(STATE_DIM as i32),
+            false,
+            "Robot state (names in the manifest).",
+        ),
+        f(
+            col::ACTION,
+            vector(STATE_DIM as i32),
+            false,
+            "state[t+1] - state[t]; zero on the last frame.",
+        ),
+        f(
+            col::ACTION_IS_PAD,
+            DataType::Boolean,
+            false,
+            "The last frame: its action is padding.",
+        ),
+        f(
+            col::GAZE_LEFT_PX,
+            vector(2),
+            true,
+            "Gaze in pixels of the stored left frame, origin top-left; null when invalid.",
+        ),
+        f(
+            col::GAZE_RIGHT_PX,
+            vector(2),
+            true,
+            "Right-eye gaze in pixels of the stored right frame; null when invalid or absent.",
+        ),
+        f(
+            col::GAZE_VALID,
+            DataType::Boolean,
+            false,
+            "gaze_left_px is not null.",
+        ),
+        f(
+            col::GAZE_RIGHT_VALID,
+            DataType::Boolean,
+            false,
+            "gaze_right_px is not null.",
+        ),
+        f(
+            col::IMAGE_LEFT,
+            DataType::Binary,
+            false,
+            "Left stored frame, encoded as in the dataset (JPEG or PNG).",
+        ),
+        f(
+            col::IMAGE_RIGHT,
+            DataType::Binary,
+            false,
+            "Right stored frame, encoded.",
+        ),
+        f(
+            col::GLOBAL_LEFT,
+            DataType::FixedSizeBinary(GLOBAL_BYTES as i32),
+            false,
+            "Left frame resized to 64x64: raw RGB8, row-major HWC (64*64*3 bytes).",
+        ),
+        f(
+            col::GLOBAL_RIGHT,
+            DataType::FixedSizeBinary(GLOBAL_BYTES as i32),
+            false,
+            "Right frame resized to 64x64: raw RGB8, row-major HWC.",
+        ),
+    ])
+}
+
+/// `manifest.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct ShardsManifest {
+    pub format: String,
+    pub gazeline_version: String,
+    /// SHA-256 of the source `dataset.json`.
+    pub source_dataset_sha256: String,
+    pub task: String,
+    pub fps: u32,
+    pub subtask_names: Vec<String>,
+    pub state_names: Vec<String>,
+    pub gaze_names: Vec<String>,
+    pub image: ImageInfo,
+    pub global_image: GlobalImageInfo,
+    pub target_shard_bytes: u64,
+    /// train, val: the episodes (in order) and frame counts.
+    pub splits: Ordered<SplitInfo>,
+    pub shards: Vec<ShardInfo>,
+    pub stats_file: String,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ImageInfo {
+    pub width_px: u32,
+    pub height_px: u32,
+    pub encoding: String,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct GlobalImageInfo {
+    pub width_px: u32,
+    pub height_px: u32,
+    pub layout: String,
+    pub resize: String,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SplitInfo {
+    pub episodes: Vec<String>,
+    pub frames: u64,
+    pub shards: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ShardInfo {
+    pub path: String,
+    pub split: String,
+    /// Episode ids, in row order.
+    pub episodes: Vec<String>,
+    pub rows: u64,
+    pub bytes: u64,
+    pub sha256: String,
+}
+
+/// `stats.json`: the normalization the models use, over the training split only.
+#[derive(Debug, Clone, Serialize)]
+pub struct ShardsStats {
+    pub format: String,
+    pub split: String,
+    pub episodes: usize,
+    pub frames: u64,
+    /// state (all frames), action (not padding), gaze_*_px (valid frames), image_* and
+    /// global_* (per channel of pixel / 255).
+    pub features: Ordered<FeatureStats>,
+}
+
+/// The training split's accumulators.
+struct TrainStats {
+    state: ExactStats,
+    action: ExactStats,
+    gaze_left: ExactStats,
+    gaze_right: ExactStats,
+    images: [PixelStats; 4],
+    episodes: usize,
+    frames: u64,
+}
+
+pub(crate) fn write(
+    dataset_dir: &Path,
+    manifest: &DatasetManifest,
+    plan: &[PlannedEpisode],
+    out: &Path,
+    opts: &ExportOptions,
+) -> Result<Vec<(String, u64)>> {
+    let bar = gazeline_base::progress::bar(plan.len() as u64, "export", opts.progress);
+    let mut train = TrainStats {
+        state: ExactStats::new(STATE_DIM),
+        action: ExactStats::new(STATE_DIM),
+        gaze_left: ExactStats::new(2),
+        gaze_right: ExactStats::new(2),
+        images: Default::default(),
+        episodes: 0,
+        frames: 0,
+    };
+    let mut shard_infos = Vec::new();
+    let mut splits = Ordered::default();
+    for split in [Split::Train, Split::Val] {
+        let episodes: Vec<&PlannedEpisode> = plan.iter().filter(|p| p.split == split).collect();
+        let header = serde_json::json!({
+            "format": SHARDS_FORMAT,
+            "split": split.as_str(),
+            "fps": manifest.fps,
+            "task": manifest.task,
+            "subtask_names": manifest.subtask_names,
+            "state_names": STATE_NAMES,
+            "gaze_names": GAZE_NAMES,
+            "width_px": manifest.width_px,
+            "height_px": manifest.height_px,
+            "image_encoding": manifest.image_encoding.as_str(),
+        })
+        .to_string();
+        let schema: SchemaRef = Arc::new(
+            shard_schema().with_metadata(HashMap::from([(METADATA_KEY.into(), header.clone())])),
+        );
+        let props = super::parquet_props(
+            &[
+                col::IMAGE_LEFT,
+                col::IMAGE_RIGHT,
+                col::GLOBAL_LEFT,
+                col::GLOBAL_RIGHT,
+            ],
+            vec![(METADATA_KEY.into(), header)],
+        );
+        let mut index = 0i64;
+        let estimate = |p: &&PlannedEpisode| {
+            let source = std::fs::metadata(dataset_dir.join(&p.entry.parquet))
+                .map(|m| m.len())
+                .unwrap_or(0);
+            source + u64::from(p.entry.frames) * 2 * GLOBAL_BYTES as u64
+        };
+        let files = write_rolling(
+            out,
+            |n| format!("{}/shard-{n:05}.parquet", split.as_str()),
+            &episodes,
+            opts.shard_target_bytes,
+            estimate,
+            &schema,
+            &props,
+            |p| {
+                let loaded = load_episode(dataset_dir, manifest, p, true)?;
+                let frames = &loaded.table.frames;
+                if split == Split::Train {
+                    add_train_stats(&mut train, &loaded, &loaded.parquet_path)?;
+                }
+                let mut batches = Vec::new();
+                for (chunk_no, chunk) in frames.chunks(BATCH_ROWS).enumerate() {
+                    let start = chunk_no * BATCH_ROWS;
+                    let imgs = &loaded.images[start..start + chunk.len()];
+                    let globals = |eye: usize| -> Vec<&[u8]> {
+                        imgs.iter()
+                            .map(|i| i[eye].global.as_deref().unwrap_or(&[]))
+                            .collect()
+                    };
+                    batches.push(batch(
+                        &schema,
+                        &p.entry.id,
+                        p.index as i64,
+                        index + start as i64,
+                        manifest.fps,
+                        chunk,
+                        [globals(0), globals(1)],
+                    )?);
+                }
+                index += frames.len() as i64;
+                bar.inc(1);
+                Ok(batches)
+            },
+        )?;
+        for f in &files {
+            shard_infos.push(ShardInfo {
+                path: f.rel_path.clone(),
+                split: split.as_str().to_string(),
+                episodes: f
+                    .items
+                    .iter()
+                    .map(|&i| episodes[i].entry.id.clone())
+                    .collect(),
+                rows: f.rows,
+                bytes: f.bytes,
+                sha256: f.sha256.clone(),
+            });
+        }
+        splits.push(
+            split.as_str(),
+            SplitInfo {
+                episodes: episodes.iter().map(|p| p.entry.id.clone()).collect(),
+                frames: episodes.iter().map(|p| u64::from(p.entry.frames)).sum(),
+                shards: files.len(),
+            },
+        );
+    }
+    bar.finish_and_clear();
+
+    let mut features = Ordered::default();
+    let TrainStats {
+        state,
+        action,
+        gaze_left,
+        gaze_right,
+        images,
+        episodes,
+        frames,
+    } = train;
+    for (name, s) in [
+        (col::STATE, state.finish()),
+        (col::ACTION, action.finish()),
+        (col::GAZE_LEFT_PX, gaze_left.finish()),
+        (col::GAZE_RIGHT_PX, gaze_right.finish()),
+    ] {
+        if let Some(s) = s {
+            features.push(name, s);
+        }
+    }
+    let image_names = [
+        col::IMAGE_LEFT,
+        col::IMAGE_RIGHT,
+        col::GLOBAL_LEFT,
+        col::GLOBAL_RIGHT,
+    ];
+    for (name, p) in image_names.iter().zip(&images) {
+        if let Some(s) = p.finish() {
+            features.push(*name, s);
+        }
+    }
+    let stats = ShardsStats {
+        format: SHARDS_FORMAT.into(),
+        split: "train".into(),
+        episodes,
+        frames,
+        features,
+    };
+    let (dataset_sha, _) =
+        crate::dataset::sha256_file(&dataset_dir.join(crate::dataset::MANIFEST_FILE))?;
+    let shards_manifest = ShardsManifest {
+        format: SHARDS_FORMAT.into(),
+        gazeline_version: env!("CARGO_PKG_VERSION").into(),
+        source_dataset_sha256: dataset_sha,
+        task: manifest.task.clone(),
+        fps: manifest.fps,
+        subtask_names: manifest.subtask_names.clone(),
+        state_names: STATE_NAMES.iter().map(|s| s.to_string()).collect(),
+        gaze_names: GAZE_NAMES.iter().map(|s| s.to_string()).collect(),
+        image: ImageInfo {
+            width_px: manifest.width_px,
+            height_px: manifest.height_px,
+            encoding: manifest.image_encoding.as_str().into(),
+        },
+        global_image: GlobalImageInfo {
+            width_px: GLOBAL_SIDE_PX,
+            height_px: GLOBAL_SIDE_PX,
+            layout: "rgb8, row-major HWC".into(),
+            resize: "mean of each block when the size is a multiple of 64, else bilinear".into(),
+        },
+        target_shard_bytes: opts.shard_target_bytes,
+        splits,
+        shards: shard_infos.clone(),
+        stats_file: STATS_FILE.into(),
+    };
+    let mut written: Vec<(String, u64)> = shard_infos
+        .iter()
+        .map(|s| (s.path.clone(), s.bytes))
+        .collect();
+    written.push(write_json(out, STATS_FILE, &stats)?);
+    written.push(write_json(out, MANIFEST_FILE, &shards_manifest)?);
+    Ok(written)
+}
+
+fn add_train_stats(
+    train: &mut TrainStats,
+    loaded: &super::LoadedEpisode,
+    path: &Path,
+) -> Result<()> {
+    let bad = |column: &str, row: usize, d: usize| {
+        Error::invalid(
+            path,
+            format!("column `{column}`, row {row}, dimension {d}: expected a finite number"),
+        )
+    };
+    let f64s = |v: &[f32]| v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>();
+    for (row, f) in loaded.table.frames.iter().enumerate() {
+        train
+            .state
+            .push(&f64s(&f.state))
+            .map_err(|d| bad(col::STATE, row, d))?;
+        if !f.action_is_pad {
+            train
+                .action
+                .push(&f64s(&f.action))
+                .map_err(|d| bad(col::ACTION, row, d))?;
+        }
+        if let Some(g) = &f.gaze_left_px {
+            train
+                .gaze_left
+                .push(&f64s(g))
+                .map_err(|d| bad(col::GAZE_LEFT_PX, row, d))?;
+        }
+        if let Some(g) = &f.gaze_right_px {
+            train
+                .gaze_right
+                .push(&f64s(g))
+                .map_err(|d| bad(col::GAZE_RIGHT_PX, row, d))?;
+        }
+    }
+    for eyes in &loaded.images {
+        train.images[0].absorb(&eyes[0].stats);
+        train.images[1].absorb(&eyes[1].stats);
+        train.images[2].absorb(&eyes[0].global_stats);
+        train.images[3].absorb(&eyes[1].global_stats);
+    }
+    train.episodes += 1;
+    train.frames += loaded.table.frames.len() as u64;
+    Ok(())
+}
+
+fn fixed_list(values: Vec<f32>, n: i32, nulls: Option<NullBuffer>) -> Result<ArrayRef> {
+    let item = Arc::new(Field::new_list_field(DataType::Float32, false));
+    FixedSizeListArray::try_new(item, n, Arc::new(Float32Array::from(values)), nulls)
+        .map(|a| Arc::new(a) as ArrayRef)
+        .map_err(|e| Error::Usage(format!("building a shard column: {e}")))
+}
+
+/// Gaze column: invalid rows are null (their slots hold zeros).
+fn gaze_column(frames: &[Frame], get: impl Fn(&Frame) -> Option<[f32; 2]>) -> Result<ArrayRef> {
+    let valid: Vec<bool> = frames.iter().map(|f| get(f).is_some()).collect();
+    let values = frames
+        .iter()
+        .flat_map(|f| get(f).unwrap_or([0.0, 0.0]))
+        .collect();
+    fixed_list(values, 2, Some(NullBuffer::from(valid)))
+}
+
+fn batch(
+    schema: &SchemaRef,
+    episode_id: &str,
+    episode_index: i64,
+    first_index: i64,
+    fps: u32,
+    frames: &[Frame],
+    globals: [Vec<&[u8]>; 2],
+) -> Result<RecordBatch> {
+    let n = frames.len();
+    let fixed_binary = |rows: &[&[u8]]| -> Result<ArrayRef> {
+        if rows.iter().any(|r| r.len() != GLOBAL_BYTES) {
+            return Err(Error::Usage("global image missing (a gazeline bug)".into()));
+        }
+        let buffer = Buffer::from(rows.concat());
+        FixedSizeBinaryArray::try_new(GLOBAL_BYTES as i32, buffer, None)
+            .map(|a| Arc::new(a) as ArrayRef)
+            .map_err(|e| Error::Usage(format!("building a shard column: {e}")))
+    };
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from(vec![episode_id; n])),
+        Arc::new(Int64Array::from(vec![episode_index; n])),
+        Arc::new(Int64Array::from_iter_values(
+            frames.iter().map(|f| i64::from(f.frame_index)),
+        )),
+        Arc::new(Int64Array::from_iter_values(
+            (0..n as i64).map(|i| first_index + i),
+        )),
+        Arc::new(Float64Array::from_iter_values(
+            frames.iter().map(|f| f.timestamp_s(fps)),
+        )),
+        Arc::new(Int16Array::from_iter(
+            frames.iter().map(|f| f.subtask_index.map(i16::from)),
+        )),
+        fixed_list(
+            frames.iter().flat_map(|f| f.state).collect(),
+            STATE_DIM as i32,
+            None,
+        )?,
+        fixed_list(
+            frames.iter().flat_map(|f| f.action).collect(),
+            STATE_DIM as i32,
+            None,
+        )?,
+        Arc::new(BooleanArray::from_iter(
+            frames.iter().map(|f| Some(f.action_is_pad)),
+        )),
+        gaze_column(frames, |f| f.gaze_left_px)?,
+        gaze_column(frames, |f| f.gaze_right_px)?,
+        Arc::new(BooleanArray::from_iter(
+            frames.iter().map(|f| Some(f.gaze_left_px.is_some())),
+        )),
+        Arc::new(BooleanArray::from_iter(
+            frames.iter().map(|f| Some(f.gaze_right_px.is_some())),
+        )),
+        Arc::new(BinaryArray::from_iter_values(
+            frames.iter().map(|f| f.image_left.as_slice()),
+        )),
+        Arc::new(BinaryArray::from_iter_values(
+            frames.iter().map(|f| f.image_right.as_slice()),
+        )),
+        fixed_binary(&globals[0])?,
+        fixed_binary(&globals[1])?,
+    ];
+    RecordBatch::try_new(schema.clone(), columns)
+        .map_err(|e| Error::Usage(format!("building a shard batch (a gazeline bug): {e}")))
+}

@@ -1,0 +1,126 @@
+//! Seeded parameter creation: a `VarBuilder` backend that fills each new variable from
+//! gazeline's own generator, seeded by (seed, tensor name). candle's CPU random numbers cannot
+//! be seeded, and seeding by name makes the values independent of construction order.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use candle_core::{DType, Device, Result, Shape, Tensor, Var};
+use candle_nn::init::NormalOrUniform;
+use candle_nn::var_builder::SimpleBackend;
+use candle_nn::{Init, VarBuilder};
+
+use gazeline_base::rng::{mix64, Rng};
+
+/// The trainable variables by name; shared with the backend that creates them.
+#[derive(Clone, Default)]
+pub struct Params {
+    vars: Arc<Mutex<HashMap<String, Var>>>,
+}
+
+impl Params {
+    /// Variables sorted by name (the order the optimizer and checkpoints use).
+    pub fn sorted(&self) -> Vec<(String, Var)> {
+        let vars = self.vars.lock().unwrap_or_else(|p| p.into_inner());
+        let mut v: Vec<_> = vars.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+
+    /// Overwrites variables from `tensors` (a checkpoint); every variable must be present.
+    pub fn set_from(&self, tensors: &HashMap<String, Tensor>) -> Result<()> {
+        for (name, var) in self.sorted() {
+            let t = tensors
+                .get(&name)
+                .ok_or_else(|| candle_core::Error::msg(format!("checkpoint lacks {name}")))?;
+            var.set(t)?;
+        }
+        Ok(())
+    }
+}
+
+struct SeededBackend {
+    params: Params,
+    seed: u64,
+}
+
+fn name_seed(seed: u64, name: &str) -> u64 {
+    // FNV-1a over the name, mixed with the seed.
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in name.bytes() {
+        h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    mix64(seed ^ h)
+}
+
+fn sample(init: Init, shape: &Shape, rng: &mut Rng) -> Vec<f32> {
+    let n = shape.elem_count();
+    let mut uniform =
+        |lo: f64, up: f64| -> Vec<f32> { (0..n).map(|_| rng.uniform(lo, up) as f32).collect() };
+    match init {
+        Init::Const(c) => vec![c as f32; n],
+        Init::Uniform { lo, up } => uniform(lo, up),
+        Init::Randn { mean, stdev } => (0..n)
+            .map(|_| (mean + stdev * rng.normal()) as f32)
+            .collect(),
+        Init::Kaiming {
+            dist,
+            fan,
+            non_linearity,
+        } => {
+            let std = non_linearity.gain() / (fan.for_shape(shape) as f64).sqrt();
+            match dist {
+                NormalOrUniform::Uniform => {
+                    let bound = 3f64.sqrt() * std;
+                    uniform(-bound, bound)
+                }
+                NormalOrUniform::Normal => (0..n).map(|_| (std * rng.normal()) as f32).collect(),
+            }
+        }
+    }
+}
+
+impl SimpleBackend for SeededBackend {
+    fn get(&self, s: Shape, name: &str, h: Init, dtype: DType, dev: &Device) -> Result<Tensor> {
+        let mut vars = self.params.vars.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(v) = vars.get(name) {
+            if v.shape() != &s {
+                candle_core::bail!("{name}: shape {:?} requested, {:?} exists", s, v.shape());
+            }
+            return Ok(v.as_tensor().clone());
+        }
+        let mut rng = Rng::new(name_seed(self.seed, name));
+        let values = sample(h, &s, &mut rng);
+        let var = Var::from_tensor(&Tensor::from_vec(values, s, dev)?.to_dtype(dtype)?)?;
+        let t = var.as_tensor().clone();
+        vars.insert(name.to_string(), var);
+        Ok(t)
+    }
+
+    fn get_unchecked(&self, name: &str, _dtype: DType, _dev: &Device) -> Result<Tensor> {
+        let vars = self.params.vars.lock().unwrap_or_else(|p| p.into_inner());
+        vars.get(name)
+            .map(|v| v.as_tensor().clone())
+            .ok_or_else(|| candle_core::Error::msg(format!("no variable {name}")))
+    }
+
+    fn contains_tensor(&self, name: &str) -> bool {
+        self.params
+            .vars
+            .lock()
+            .map(|v| v.contains_key(name))
+            .unwrap_or(false)
+    }
+}
+
+/// A `VarBuilder` that creates seeded variables into `params`.
+pub fn seeded_var_builder(params: &Params, seed: u64, dev: &Device) -> VarBuilder<'static> {
+    VarBuilder::from_backend(
+        Box::new(SeededBackend {
+            params: params.clone(),
+            seed,
+        }),
+        DType::F32,
+        dev.clone(),
+    )
+}

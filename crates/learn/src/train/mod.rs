@@ -1,0 +1,671 @@
+//! `gazeline train`: fits a gaze or policy predictor on a dataset's training split with AdamW,
+//! seeded and reproducible, validating each epoch, checkpointing for `--resume`, and writing a
+//! model folder (`model.safetensors`, `config.json`, `metrics.json`; `docs/model.md`).
+//!
+//! Randomness (initial weights, episode order, dropout, the positional-encoding base W drawn
+//! once per minibatch) all comes from gazeline's seeded generator, one stream per epoch, so a
+//! resumed run continues exactly as an uninterrupted one.
+
+pub mod batch;
+pub mod data;
+pub mod init;
+pub mod optim;
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use gazeline_formats::dataset::Split;
+use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_nn::config::{
+    ModelConfig, Normalization, TrainingInfo, CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE,
+};
+use gazeline_nn::io::{build, Model};
+use gazeline_nn::layers::Dropout;
+use gazeline_nn::DeviceSpec;
+use gazeline_nn::{Arch, Net};
+use gazeline_base::rng::{mix64, Rng};
+use batch::Batch;
+use data::{LoadOptions, Source, TrainEpisode};
+use init::{seeded_var_builder, Params};
+use optim::AdamW;
+
+const CHECKPOINT_DIR: &str = "checkpoint";
+
+/// Everything `train` needs besides the input and output folders.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// The network to build (sizes, arch); `normalization` and `training` are filled in here.
+    pub model: ModelConfig,
+    pub epochs: usize,
+    /// Episodes per minibatch.
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    pub weight_decay: f64,
+    /// Global gradient-norm clip (0 = none).
+    pub grad_clip: f64,
+    pub seed: u64,
+    /// Stop after this many optimizer steps in all (tests, smoke runs).
+    pub max_steps: Option<usize>,
+    /// Continue from `MODEL_DIR/checkpoint` when it is there.
+    pub resume: bool,
+    pub show_progress: bool,
+    /// Where to train (`--device`). Bytes are reproducible on the CPU; CUDA kernels sum in
+    /// their own orders, so a GPU run is reproducible only to rounding.
+    pub device: DeviceSpec,
+    /// The command line, recorded in `config.json`.
+    pub command: String,
+}
+
+impl TrainOptions {
+    pub fn new(net: Net, arch: Arch) -> TrainOptions {
+        TrainOptions {
+            model: ModelConfig::paper(net, arch),
+            epochs: 30,
+            batch_size: 8,
+            learning_rate: 1e-3,
+            weight_decay: 1e-4,
+            grad_clip: 1.0,
+            seed: 0,
+            max_steps: None,
+            resume: false,
+            show_progress: false,
+            device: DeviceSpec::Cpu,
+            command: String::new(),
+        }
+    }
+}
+
+/// One epoch's figures (`metrics.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochMetrics {
+    pub epoch: usize,
+    pub steps: usize,
+    pub train_loss: f64,
+    /// Policy only: the two parts of the loss.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_action_loss: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_transition_loss: Option<f64>,
+    pub val_loss: Option<f64>,
+}
+
+/// `metrics.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrainMetrics {
+    pub epochs: Vec<EpochMetrics>,
+    /// Loss of every optimizer step, in order.
+    pub step_loss: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct CheckpointState {
+    epochs_done: usize,
+    steps: usize,
+    optimizer_t: usize,
+    metrics: TrainMetrics,
+    config: ModelConfig,
+}
+
+/// What a run did.
+#[derive(Debug, Clone)]
+pub struct TrainSummary {
+    pub out: PathBuf,
+    pub config: ModelConfig,
+    pub metrics: TrainMetrics,
+    pub resumed_from_epoch: Option<usize>,
+}
+
+/// Mean and std per dimension, std floored so a constant dimension is left unscaled.
+fn mean_std(rows: impl Iterator<Item = [f32; 10]>) -> (Vec<f32>, Vec<f32>) {
+    let mut sum = [0f64; 10];
+    let mut sq = [0f64; 10];
+    let mut n = 0f64;
+    for r in rows {
+        for k in 0..10 {
+            sum[k] += r[k] as f64;
+            sq[k] += (r[k] as f64).powi(2);
+        }
+        n += 1.0;
+    }
+    let n = n.max(1.0);
+    let mean: Vec<f32> = sum.iter().map(|s| (s / n) as f32).collect();
+    let std = (0..10)
+        .map(|k| {
+            let v = (sq[k] / n - (sum[k] / n).powi(2)).max(0.0).sqrt();
+            if v < 1e-6 {
+                1.0
+            } else {
+                v as f32
+            }
+        })
+        .collect();
+    (mean, std)
+}
+
+pub fn normalization(train: &[&TrainEpisode]) -> Normalization {
+    let (state_mean, state_std) = mean_std(train.iter().flat_map(|e| e.state.iter().copied()));
+    let (action_mean, action_std) = mean_std(train.iter().flat_map(|e| {
+        e.action
+            .iter()
+            .zip(&e.action_is_pad)
+            .filter(|(_, pad)| !**pad)
+            .map(|(a, _)| *a)
+    }));
+    Normalization {
+        state_mean,
+        state_std,
+        action_mean,
+        action_std,
+    }
+}
+
+fn dataset_hash(train: &[&TrainEpisode]) -> String {
+    let mut h = Sha256::new();
+    for e in train {
+        h.update(e.id.as_bytes());
+        h.update([0]);
+        h.update(e.sha256.as_bytes());
+        h.update([0]);
+    }
+    format!("{:x}", h.finalize())
+}
+
+/// Loss of one batch; `dropout` and `pe_base` as for training or evaluation.
+fn batch_loss(
+    model: &Model,
+    b: &Batch,
+    pe_base: f64,
+    dropout: &mut Option<Dropout<'_>>,
+) -> candle_core::Result<(Tensor, Option<(f64, f64)>)> {
+    match model {
+        Model::Gaze(m) => {
+            let out = m.forward(&b.images, pe_base, dropout)?;
+            Ok((m.loss(&out, &b.gaze_target, &b.gaze_mask)?, None))
+        }
+        Model::Policy(m) => {
+            let out = m.forward(&b.images, &b.gaze_input, &b.state, pe_base, dropout)?;
+            let (a, t) = m.loss(&out, &b.action, &b.action_mask, &b.step_mask)?;
+            let parts = (a.to_scalar::<f32>()? as f64, t.to_scalar::<f32>()? as f64);
+            Ok(((a + t)?, Some(parts)))
+        }
+    }
+}
+
+fn cerr(path: &Path) -> impl Fn(candle_core::Error) -> Error + '_ {
+    move |e| Error::invalid(path, format!("training: {e}"))
+}
+
+/// Trains on `input` (a dataset folder or training shards) and writes the model to `out`.
+pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSummary> {
+    let dev = opts.device.open()?;
+    tracing::info!("training on {}", opts.device);
+    let source = Source::detect(input)?;
+    let net = opts.model.net;
+    let episodes = data::load(
+        &source,
+        LoadOptions {
+            fovea: net == Net::Policy,
+            encoded: false,
+        },
+    )?;
+    let (train_eps, val_eps): (Vec<&TrainEpisode>, Vec<&TrainEpisode>) = episodes
+        .iter()
+        .filter(|e| !e.is_empty())
+        .partition(|e| e.split != Some(Split::Val));
+    if train_eps.is_empty() {
+        return Err(Error::invalid(
+            input,
+            "no training episodes (every episode is in the val split)",
+        ));
+    }
+    let frame_size = train_eps[0].frame_size;
+    if let Some(e) = episodes.iter().find(|e| e.frame_size != frame_size) {
+        return Err(Error::invalid(
+            input,
+            format!(
+                "episode {} has frames of {:?}, others {:?}; train on one frame size",
+                e.id, e.frame_size, frame_size
+            ),
+        ));
+    }
+
+    let mut cfg = opts.model.clone();
+    cfg.frame_size = frame_size;
+    cfg.normalization = normalization(&train_eps);
+    cfg.validate()
+        .map_err(|e| Error::invalid(input, format!("model config: {e}")))?;
+
+    let params = Params::default();
+    let model = build(&cfg, seeded_var_builder(&params, opts.seed, &dev)).map_err(cerr(input))?;
+    let vars = params.sorted();
+    let mut optimizer =
+        AdamW::new(&vars, opts.learning_rate, opts.weight_decay).map_err(cerr(input))?;
+
+    let ckpt_dir = out.join(CHECKPOINT_DIR);
+    let mut metrics = TrainMetrics::default();
+    let mut start_epoch = 0;
+    let mut steps = 0;
+    let mut resumed_from_epoch = None;
+    if opts.resume && ckpt_dir.join("state.json").is_file() {
+        let state_path = ckpt_dir.join("state.json");
+        let text = std::fs::read_to_string(&state_path).at(&state_path)?;
+        let state: CheckpointState =
+            serde_json::from_str(&text).map_err(|e| Error::invalid(&state_path, e.to_string()))?;
+        if state.config != cfg {
+            return Err(Error::invalid(
+                &state_path,
+                "the checkpoint was made with another model config or dataset; remove it or train into another folder",
+            ));
+        }
+        let wpath = ckpt_dir.join(WEIGHTS_FILE);
+        let weights = candle_core::safetensors::load(&wpath, &dev)
+            .map_err(|e| Error::invalid(&wpath, e.to_string()))?;
+        params.set_from(&weights).map_err(cerr(&wpath))?;
+        let opath = ckpt_dir.join("optimizer.safetensors");
+        let moments = candle_core::safetensors::load(&opath, &dev)
+            .map_err(|e| Error::invalid(&opath, e.to_string()))?;
+        optimizer
+            .load_state(&moments, state.optimizer_t)
+            .map_err(cerr(&opath))?;
+        start_epoch = state.epochs_done;
+        steps = state.steps;
+        metrics = state.metrics;
+        resumed_from_epoch = Some(start_epoch);
+        tracing::info!(
+            "resuming from {} after epoch {start_epoch}",
+            ckpt_dir.display()
+        );
+    }
+
+    let batches_per_epoch = train_eps.len().div_ceil(opts.batch_size.max(1));
+    let total = (opts.epochs * batches_per_epoch) as u64;
+    let pb = gazeline_base::progress::bar(total, "train", opts.show_progress);
+    pb.set_position(steps as u64);
+    let [w_lo, w_hi] = cfg.pe_base_train_range;
+    let mut stopped = false;
+    for epoch in start_epoch..opts.epochs {
+        if opts.max_steps.is_some_and(|m| steps >= m) {
+            stopped = true;
+            break;
+        }
+        let t0 = std::time::Instant::now();
+        let mut rng = Rng::new(mix64(opts.seed ^ mix64(epoch as u64 + 1)));
+        let mut order: Vec<usize> = (0..train_eps.len()).collect();
+        for i in (1..order.len()).rev() {
+            order.swap(i, rng.below(i as u64 + 1) as usize);
+        }
+        let (mut sum, mut sum_a, mut sum_t, mut n) = (0.0, 0.0, 0.0, 0usize);
+        for chunk in order.chunks(opts.batch_size.max(1)) {
+            if opts.max_steps.is_some_and(|m| steps >= m) {
+                break;
+            }
+            let eps: Vec<&TrainEpisode> = chunk.iter().map(|&i| train_eps[i]).collect();
+            let b = Batch::new(&eps, &cfg, &dev).map_err(cerr(input))?;
+            let pe_base = rng.uniform(w_lo, w_hi);
+            let mut dropout = Some(Dropout {
+                p: cfg.dropout,
+                rng: &mut rng,
+            });
+            let (loss, parts) =
+                batch_loss(&model, &b, pe_base, &mut dropout).map_err(cerr(input))?;
+            let value = loss.to_scalar::<f32>().map_err(cerr(input))? as f64;
+            if !value.is_finite() {
+                return Err(Error::invalid(
+                    input,
+                    format!("loss became {value} at step {steps}; lower --lr or check the data"),
+                ));
+            }
+            let grads = loss.backward().map_err(cerr(input))?;
+            optimizer
+                .step(&vars, &grads, opts.grad_clip)
+                .map_err(cerr(input))?;
+            steps += 1;
+            sum += value;
+            if let Some((a, t)) = parts {
+                sum_a += a;
+                sum_t += t;
+            }
+            n += 1;
+            metrics.step_loss.push(value);
+            pb.inc(1);
+            pb.set_message(format!("epoch {} loss {value:.4}", epoch + 1));
+        }
+        let val_loss = evaluate(&model, &val_eps, &cfg, &dev).map_err(cerr(input))?;
+        let nf = n.max(1) as f64;
+        let policy = net == Net::Policy;
+        metrics.epochs.push(EpochMetrics {
+            epoch: epoch + 1,
+            steps,
+            train_loss: sum / nf,
+            train_action_loss: policy.then_some(sum_a / nf),
+            train_transition_loss: policy.then_some(sum_t / nf),
+            val_loss,
+        });
+        // Seconds go to the log, not metrics.json: outputs stay byte-identical across runs.
+        tracing::info!(
+            "epoch {}: train loss {:.4}, val loss {} ({:.1} s)",
+            epoch + 1,
+            sum / nf,
+            val_loss.map_or("-".to_string(), |v| format!("{v:.4}")),
+            t0.elapsed().as_secs_f64()
+        );
+        if n > 0 {
+            save_checkpoint(
+                &ckpt_dir,
+                &vars,
+                &optimizer,
+                &CheckpointState {
+                    epochs_done: epoch + 1,
+                    steps,
+                    optimizer_t: optimizer.t(),
+                    metrics: metrics.clone(),
+                    config: cfg.clone(),
+                },
+            )?;
+        }
+    }
+    pb.finish_and_clear();
+
+    let last = metrics.epochs.last();
+    cfg.training = Some(TrainingInfo {
+        dataset: source.path().display().to_string(),
+        dataset_sha256: dataset_hash(&train_eps),
+        train_episodes: train_eps.len(),
+        val_episodes: val_eps.len(),
+        seed: opts.seed,
+        epochs: metrics.epochs.len(),
+        steps,
+        batch_size: opts.batch_size,
+        optimizer: format!(
+            "AdamW(betas=(0.9, 0.999), eps=1e-8, grad_clip={})",
+            opts.grad_clip
+        ),
+        learning_rate: opts.learning_rate,
+        weight_decay: opts.weight_decay,
+        final_train_loss: last.map(|e| e.train_loss),
+        final_val_loss: last.and_then(|e| e.val_loss),
+        command: opts.command.clone(),
+    });
+    if stopped {
+        tracing::info!("stopped after {steps} steps (--max-steps)");
+    }
+    write_model(out, &cfg, &vars, &metrics)?;
+    Ok(TrainSummary {
+        out: out.to_path_buf(),
+        config: cfg,
+        metrics,
+        resumed_from_epoch,
+    })
+}
+
+/// Mean loss over the validation episodes (W = the inference base, no dropout).
+pub fn evaluate(
+    model: &Model,
+    val: &[&TrainEpisode],
+    cfg: &ModelConfig,
+    dev: &Device,
+) -> candle_core::Result<Option<f64>> {
+    if val.is_empty() {
+        return Ok(None);
+    }
+    let mut sum = 0.0;
+    for ep in val {
+        let b = Batch::new(&[*ep], cfg, dev)?;
+        let (loss, _) = batch_loss(model, &b, cfg.pe_base, &mut None)?;
+        sum += loss.to_scalar::<f32>()? as f64;
+    }
+    Ok(Some(sum / val.len() as f64))
+}
+
+/// Safetensors bytes of named tensors (names sorted by the format; `format: pt` metadata as
+/// `safetensors.torch.save_file` writes, so PyTorch tools take the file as theirs).
+pub fn safetensors_bytes(tensors: &BTreeMap<String, Tensor>) -> candle_core::Result<Vec<u8>> {
+    let meta: HashMap<String, String> = [("format".to_string(), "pt".to_string())].into();
+    safetensors::serialize(tensors.iter().map(|(k, v)| (k.as_str(), v)), Some(meta))
+        .map_err(|e| candle_core::Error::msg(e.to_string()))
+}
+
+fn weights_map(vars: &[(String, candle_core::Var)]) -> BTreeMap<String, Tensor> {
+    vars.iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+        .collect()
+}
+
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let mut text =
+        serde_json::to_string_pretty(value).map_err(|e| Error::invalid(path, e.to_string()))?;
+    text.push('\n');
+    gazeline_base::fsutil::write_bytes_atomic(path, text.as_bytes())
+}
+
+fn save_checkpoint(
+    dir: &Path,
+    vars: &[(String, candle_core::Var)],
+    optimizer: &AdamW,
+    state: &CheckpointState,
+) -> Result<()> {
+    let w = dir.join(WEIGHTS_FILE);
+    gazeline_base::fsutil::write_bytes_atomic(
+        &w,
+        &safetensors_bytes(&weights_map(vars)).map_err(cerr(&w))?,
+    )?;
+    let o = dir.join("optimizer.safetensors");
+    gazeline_base::fsutil::write_bytes_atomic(
+        &o,
+        &safetensors_bytes(&optimizer.state()).map_err(cerr(&o))?,
+    )?;
+    // Written last: a checkpoint counts once its state names the epoch.
+    write_json(&dir.join("state.json"), state)
+}
+
+fn write_model(
+    out: &Path,
+    cfg: &ModelConfig,
+    vars: &[(String, candle_core::Var)],
+    metrics: &TrainMetrics,
+) -> Result<()> {
+    let w = out.join(WEIGHTS_FILE);
+    gazeline_base::fsutil::write_bytes_atomic(
+        &w,
+        &safetensors_bytes(&weights_map(vars)).map_err(cerr(&w))?,
+    )?;
+    write_json(&out.join(METRICS_FILE), metrics)?;
+    write_json(&out.join(CONFIG_FILE), cfg)
+}
+
+/// The end-of-run lines: where the model went and its losses.
+pub fn render_summary(s: &TrainSummary) -> String {
+    let mut out = String::new();
+    if let Some(e) = s.resumed_from_epoch {
+        out.push_str(&format!("resumed after epoch {e}\n"));
+    }
+    for e in &s.metrics.epochs {
+        out.push_str(&format!(
+            "epoch {:>3}  steps {:>5}  train loss {:>9.4}  val loss {:>9}\n",
+            e.epoch,
+            e.steps,
+            e.train_loss,
+            e.val_loss.map_or("-".to_string(), |v| format!("{v:.4}")),
+        ));
+    }
+    out.push_str(&format!(
+        "wrote {} (net {:?}, arch {})\n",
+        s.out.display(),
+        s.config.net,
+        s.config.arch.as_str()
+    ));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny(net: Net, arch: Arch) -> ModelConfig {
+        let mut m = ModelConfig::paper(net, arch);
+        m.conv_channels = if net == Net::Gaze {
+            vec![4, 4, 4, 4, 16]
+        } else {
+            vec![4, 4]
+        };
+        m.conv_strides = if net == Net::Gaze {
+            vec![2, 2, 2, 1, 1]
+        } else {
+            vec![2, 2]
+        };
+        m.d_model = 8;
+        m.n_heads = 2;
+        m.n_layers = 2;
+        m.ff_dim = 16;
+        m.mdn_hidden = 12;
+        m
+    }
+
+    /// A tiny network of `net`/`arch` with seeded weights, and its parameters by name.
+    fn tiny_model(
+        net: Net,
+        arch: Arch,
+        seed: u64,
+        dev: &Device,
+    ) -> candle_core::Result<(Params, Model)> {
+        let params = Params::default();
+        let model = build(&tiny(net, arch), seeded_var_builder(&params, seed, dev))?;
+        Ok((params, model))
+    }
+
+    /// A minibatch of `b` episodes of `l` steps with seeded random images, gaze and states.
+    fn random_batch(b: usize, l: usize, seed: u64, dev: &Device) -> candle_core::Result<Batch> {
+        let mut rng = Rng::new(seed);
+        let mut rand = |n: usize, lo: f64, hi: f64| -> Vec<f32> {
+            (0..n).map(|_| rng.uniform(lo, hi) as f32).collect()
+        };
+        Ok(Batch {
+            images: Tensor::from_vec(
+                rand(b * l * 2 * 3 * 64 * 64, 0.0, 1.0),
+                (b, l, 2, 3, 64, 64),
+                dev,
+            )?,
+            gaze_target: Tensor::from_vec(rand(b * l * 2, -0.9, 0.9), (b, l, 2), dev)?,
+            gaze_mask: Tensor::ones((b, l), candle_core::DType::F32, dev)?,
+            gaze_input: Tensor::from_vec(rand(b * l * 2, -0.9, 0.9), (b, l, 2), dev)?,
+            state: Tensor::from_vec(rand(b * l * 10, -1.0, 1.0), (b, l, 10), dev)?,
+            action: Tensor::from_vec(rand(b * l * 10, -1.0, 1.0), (b, l, 10), dev)?,
+            action_mask: Tensor::ones((b, l), candle_core::DType::F32, dev)?,
+            step_mask: Tensor::ones((b, l - 1), candle_core::DType::F32, dev)?,
+        })
+    }
+
+    /// What a GPU runs (candle's generic conv2d and softmax instead of gazeline's CPU kernels)
+    /// gives the same loss and gradients: a `cuda` build changes where the maths runs, not what.
+    #[test]
+    fn generic_ops_give_the_cpu_kernels_loss_and_gradients() -> candle_core::Result<()> {
+        use gazeline_nn::device::with_generic_ops;
+        let dev = Device::Cpu;
+        for (net, arch) in [
+            (Net::Gaze, Arch::Transformer),
+            (Net::Gaze, Arch::Lstm),
+            (Net::Policy, Arch::Transformer),
+        ] {
+            let (params, model) = tiny_model(net, arch, 5, &dev)?;
+            let batch = random_batch(2, 4, 21, &dev)?;
+            let run = || -> candle_core::Result<(f32, candle_core::backprop::GradStore)> {
+                let mut drng = Rng::new(2);
+                let mut dropout = Some(Dropout {
+                    p: 0.1,
+                    rng: &mut drng,
+                });
+                let (loss, _) = batch_loss(&model, &batch, 5000.0, &mut dropout)?;
+                Ok((loss.to_scalar::<f32>()?, loss.backward()?))
+            };
+            let (loss_cpu, grads_cpu) = run()?;
+            let (loss_generic, grads_generic) = with_generic_ops(run)?;
+            let what = format!("{net:?}/{}", arch.as_str());
+            assert!(
+                (loss_cpu - loss_generic).abs() <= 1e-5 * loss_cpu.abs().max(1.0),
+                "{what}: loss {loss_cpu} vs {loss_generic}"
+            );
+            for (name, var) in &params.sorted() {
+                let a = grads_cpu.get(var.as_tensor()).expect("gradient");
+                let b = grads_generic.get(var.as_tensor()).expect("gradient");
+                let scale = a.abs()?.max_all()?.to_scalar::<f32>()?;
+                let diff = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+                // + 1e-6: a conv bias before the spatial softmax has a zero gradient.
+                assert!(
+                    diff <= 1e-4 * scale + 1e-6,
+                    "{what}: {name} gradient differs by {diff} (max {scale})"
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// candle's fast kernels have no backward and stop gradients silently: every parameter of
+    /// every network must get a non-zero gradient from its training loss.
+    #[test]
+    fn every_parameter_gets_a_gradient() -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        for (net, arch) in [
+            (Net::Gaze, Arch::Transformer),
+            (Net::Gaze, Arch::Lstm),
+            (Net::Gaze, Arch::Nonseq),
+            (Net::Policy, Arch::Transformer),
+            (Net::Policy, Arch::Lstm),
+        ] {
+            let (params, model) = tiny_model(net, arch, 3, &dev)?;
+            let batch = random_batch(2, 5, 9, &dev)?;
+            let mut drng = Rng::new(1);
+            let mut dropout = Some(Dropout {
+                p: 0.1,
+                rng: &mut drng,
+            });
+            let (loss, _) = batch_loss(&model, &batch, 5000.0, &mut dropout)?;
+            let grads = loss.backward()?;
+            let vars = params.sorted();
+            assert!(vars.len() > 10);
+            for (name, var) in &vars {
+                let g = grads
+                    .get(var.as_tensor())
+                    .unwrap_or_else(|| panic!("{net:?}/{}: no gradient for {name}", arch.as_str()));
+                let s = g.abs()?.sum_all()?.to_scalar::<f32>()?;
+                assert!(
+                    s > 0.0 && s.is_finite(),
+                    "{net:?}/{}: {name} gradient {s}",
+                    arch.as_str()
+                );
+            }
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn seeded_initialisation_does_not_depend_on_construction_order() -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        let cfg = tiny(Net::Gaze, Arch::Transformer);
+        let p1 = Params::default();
+        build(&cfg, seeded_var_builder(&p1, 11, &dev))?;
+        let p2 = Params::default();
+        let vb = seeded_var_builder(&p2, 11, &dev);
+        // Ask for one tensor first, out of the usual order: its value must not change.
+        let _ = vb.pp("mdn").pp("4").get_with_hints(
+            (6 * cfg.mdn_components, cfg.mdn_hidden),
+            "weight",
+            candle_nn::Init::Const(0.0),
+        );
+        let _ = build(&cfg, vb);
+        for ((n1, v1), (n2, v2)) in p1.sorted().iter().zip(p2.sorted().iter()) {
+            assert_eq!(n1, n2);
+            if n1 != "mdn.4.weight" {
+                let d = (v1.as_tensor() - v2.as_tensor())?
+                    .abs()?
+                    .sum_all()?
+                    .to_scalar::<f32>()?;
+                assert_eq!(d, 0.0, "{n1}");
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,3 @@
+//! Integration tests of training, resuming and evaluation.
+
+mod train;

@@ -1,0 +1,552 @@
+//! `gazeline ingest`: session folders -> a dataset folder of MCAP + Parquet episodes.
+//!
+//! Per session (in parallel): read -> sync -> segment -> write Parquet, MCAP, the episode entry
+//! and the accounting report. Then the split is assigned and `dataset.json` rebuilt from the
+//! episode entries present, so folders from several `--shard K/N` runs merge by copying.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use gazeline_formats::dataset::{self, EpisodeEntry, SourceFile};
+use gazeline_base::error::{Error, IoContext, Result};
+use crate::segment::{self, Segmentation, TaskDef};
+use gazeline_session::{Session, StreamReport, SESSION_FILE};
+use crate::split::Side;
+use crate::sync::{self, SyncOptions, SyncReport};
+use gazeline_formats::{frame_table, mcap};
+
+/// A deterministic share of the sessions: `--shard K/N` (1-based K).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    pub k: u32,
+    pub n: u32,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        let (k, n) = s
+            .split_once('/')
+            .ok_or_else(|| format!("expected K/N like 2/8, got {s:?}"))?;
+        let k: u32 = k
+            .trim()
+            .parse()
+            .map_err(|_| format!("K in {s:?} is not a number"))?;
+        let n: u32 = n
+            .trim()
+            .parse()
+            .map_err(|_| format!("N in {s:?} is not a number"))?;
+        if n == 0 || k == 0 || k > n {
+            return Err(format!("need 1 <= K <= N in --shard K/N, got {s:?}"));
+        }
+        Ok(Shard { k, n })
+    }
+}
+
+impl Shard {
+    /// Whether the session `id` belongs to this shard (by hash, so adding sessions never moves
+    /// another session to a different shard).
+    pub fn contains(&self, id: &str) -> bool {
+        crate::split::rank_key(0x0053_4841_5244, id) % self.n as u64 == (self.k - 1) as u64
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct IngestOptions {
+    pub sync: SyncOptions,
+    pub jobs: Option<usize>,
+    pub shard: Option<Shard>,
+    pub val_fraction: f64,
+    pub split_seed: u64,
+    /// Show progress bars (off in tests).
+    pub progress: bool,
+    /// A gazeline executable to read HDF5 episodes in first, in a child process
+    /// (`hdf5_episode::probe_in_child`); `None` reads them in this process only.
+    pub hdf5_probe_exe: Option<PathBuf>,
+}
+
+impl Default for IngestOptions {
+    fn default() -> Self {
+        IngestOptions {
+            sync: SyncOptions::default(),
+            jobs: None,
+            shard: None,
+            val_fraction: 0.1,
+            split_seed: 0,
+            progress: false,
+            hdf5_probe_exe: None,
+        }
+    }
+}
+
+/// Per-stream accounting in the episode report: every raw record is kept or dropped by the
+/// reader (with a reason); every kept one is written to the MCAP; some are used by frames.
+#[derive(Debug, Clone, Serialize)]
+pub struct StreamAccount {
+    #[serde(flatten)]
+    pub reader: StreamReport,
+    pub written_to_mcap: u64,
+    pub used_by_frames: u64,
+}
+
+/// `DATASET/reports/<episode>.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeReport {
+    pub episode: String,
+    pub session_dir: PathBuf,
+    pub streams: BTreeMap<String, StreamAccount>,
+    pub sync: SyncReport,
+    pub segmentation: Segmentation,
+    pub mcap_messages: BTreeMap<String, u64>,
+}
+
+/// The result of one ingest run.
+#[derive(Debug, Default)]
+pub struct IngestSummary {
+    pub dataset: PathBuf,
+    pub episodes: Vec<EpisodeSummary>,
+    pub failures: Vec<(PathBuf, Error)>,
+    pub skipped_by_shard: usize,
+    pub split_assigned: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct EpisodeSummary {
+    pub id: String,
+    pub frames: u64,
+    pub split: Option<Side>,
+    pub raw_records: u64,
+    pub raw_dropped: u64,
+    pub ticks_dropped: u64,
+    pub segmentation_warning: Option<String>,
+}
+
+/// Find session folders: each input is a session (has `session.toml`) or a parent of some.
+pub fn discover_sessions(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut found = Vec::new();
+    for input in inputs {
+        if input.join(SESSION_FILE).is_file() {
+            found.push(input.clone());
+            continue;
+        }
+        if !input.is_dir() {
+            return Err(Error::invalid(
+                input,
+                "not a session folder (no session.toml) nor a folder of sessions",
+            ));
+        }
+        let mut here: Vec<PathBuf> = std::fs::read_dir(input)
+            .at(input)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.join(SESSION_FILE).is_file())
+            .collect();
+        if here.is_empty() {
+            return Err(Error::invalid(
+                input,
+                "no session folders (with a session.toml) inside",
+            ));
+        }
+        here.sort();
+        found.extend(here);
+    }
+    found.sort();
+    found.dedup();
+    Ok(found)
+}
+
+/// Run ingest over `inputs` into `out`.
+pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<IngestSummary> {
+    let sessions = discover_sessions(inputs)?;
+    std::fs::create_dir_all(out.join("episodes")).at(out)?;
+    std::fs::create_dir_all(out.join("reports")).at(out)?;
+
+    // Read configs first: ids for the shard and split, strata from the annotations.
+    let mut selected = Vec::new();
+    let mut summary = IngestSummary {
+        dataset: out.to_path_buf(),
+        ..Default::default()
+    };
+    for dir in sessions {
+        match gazeline_session::SessionConfig::load(&dir) {
+            Ok(cfg) => {
+                if opts.shard.is_some_and(|s| !s.contains(&cfg.session_id)) {
+                    summary.skipped_by_shard += 1;
+                } else {
+                    selected.push((dir, cfg));
+                }
+            }
+            Err(e) => summary.failures.push((dir, e)),
+        }
+    }
+    let mut ids = BTreeMap::new();
+    for (dir, cfg) in &selected {
+        if let Some(other) = ids.insert(cfg.session_id.clone(), dir.clone()) {
+            return Err(Error::invalid(
+                dir,
+                format!(
+                    "session_id {:?} is also used by {}; session ids must be unique",
+                    cfg.session_id,
+                    other.display()
+                ),
+            ));
+        }
+    }
+
+    // Sides are decided before anything is written, so each MCAP carries its final split. A
+    // share of a sharded run leaves them to `gazeline split` over the merged folder.
+    let sides = if opts.shard.is_none() {
+        planned_sides(out, &selected, opts)
+    } else {
+        BTreeMap::new()
+    };
+
+    let bar = gazeline_base::progress::bar(selected.len() as u64, "ingest", opts.progress);
+    let work = || {
+        selected
+            .par_iter()
+            .map(|(dir, cfg)| {
+                let side = sides.get(&cfg.session_id).copied();
+                let r = ingest_session(dir, out, opts, side);
+                bar.inc(1);
+                (dir.clone(), r)
+            })
+            .collect::<Vec<_>>()
+    };
+    let results = match opts.jobs {
+        Some(j) => rayon::ThreadPoolBuilder::new()
+            .num_threads(j.max(1))
+            .build()
+            .map_err(|e| Error::Usage(format!("cannot start {j} worker threads: {e}")))?
+            .install(work),
+        None => work(),
+    };
+    bar.finish_and_clear();
+    for (dir, r) in results {
+        match r {
+            Ok(ep) => summary.episodes.push(ep),
+            Err(e) => summary.failures.push((dir, e)),
+        }
+    }
+    summary.episodes.sort_by(|a, b| a.id.cmp(&b.id));
+
+    // A share of a sharded run leaves the split to `gazeline split` over the merged folder.
+    if opts.shard.is_none() {
+        let assigned = crate::split::run(
+            out,
+            opts.val_fraction,
+            opts.split_seed,
+            Some(crate::split::STRATUM_GREEN_PLATE),
+        )?;
+        for ep in &mut summary.episodes {
+            ep.split = assigned.get(&ep.id).copied();
+        }
+        summary.split_assigned = true;
+    } else {
+        let settings = dataset::load_manifest(out)
+            .map(|m| m.split)
+            .unwrap_or_default();
+        dataset::rebuild_manifest(out, &settings)?;
+    }
+    Ok(summary)
+}
+
+/// The split sides of the dataset once these sessions are in: episodes already in `out` keep
+/// theirs; new ones are assigned by [`crate::split::assign`], stratified by the green plate.
+fn planned_sides(
+    out: &Path,
+    selected: &[(PathBuf, gazeline_session::SessionConfig)],
+    opts: &IngestOptions,
+) -> BTreeMap<String, Side> {
+    let mut items: BTreeMap<String, crate::split::SplitItem> = dataset::load_episode_entries(out)
+        .unwrap_or_default()
+        .into_iter()
+        .map(|e| {
+            let item = crate::split::SplitItem {
+                id: e.id.clone(),
+                stratum: e.stratum,
+                current: e.split,
+            };
+            (e.id, item)
+        })
+        .collect();
+    for (dir, cfg) in selected {
+        let file = dir.join(
+            cfg.annotations
+                .clone()
+                .unwrap_or_else(|| PathBuf::from(gazeline_session::ANNOTATIONS_FILE)),
+        );
+        // An unreadable annotations file fails its session later, with its own error.
+        let stratum = gazeline_session::Annotations::load(&file)
+            .ok()
+            .and_then(|a| a.scene)
+            .map(|s| s.green_plate);
+        let current = items.get(&cfg.session_id).and_then(|i| i.current);
+        items.insert(
+            cfg.session_id.clone(),
+            crate::split::SplitItem {
+                id: cfg.session_id.clone(),
+                stratum,
+                current,
+            },
+        );
+    }
+    let items: Vec<_> = items.into_values().collect();
+    crate::split::assign(&items, opts.val_fraction, opts.split_seed)
+}
+
+fn ingest_session(
+    dir: &Path,
+    out: &Path,
+    opts: &IngestOptions,
+    split: Option<Side>,
+) -> Result<EpisodeSummary> {
+    if let Some(exe) = &opts.hdf5_probe_exe {
+        for file in gazeline_session::SessionConfig::load(dir)?.hdf5_files(dir) {
+            gazeline_readers::hdf5_episode::probe_in_child(exe, &file)?;
+        }
+    }
+    let session = gazeline_readers::load_session(dir)?;
+    let (mut episode, sync_report) = sync::synchronize(&session, &opts.sync)?;
+    let task = match TaskDef::builtin(&session.config.task) {
+        Some(t) => t,
+        None => {
+            let path = dir.join(format!("{}.task.toml", session.config.task));
+            if !path.is_file() {
+                return Err(Error::invalid(
+                    dir.join(SESSION_FILE),
+                    format!(
+                        "task {:?} is not built in (built in: replace) and {} does not exist: add that task file or fix `task`",
+                        session.config.task,
+                        path.display()
+                    ),
+                ));
+            }
+            TaskDef::load(&path)?
+        }
+    };
+    let manual = session.annotations.as_ref().and_then(|a| {
+        (!a.subtask_start_s.is_empty()).then(|| segment::ManualStarts {
+            start_s: a.subtask_start_s.clone(),
+            start_frame: BTreeMap::new(),
+        })
+    });
+    let closure: Vec<(f64, f64)> = session
+        .gripper
+        .samples
+        .iter()
+        .map(|s| (s.t_session_s, session.config.robot.gripper.closure(s.raw)))
+        .collect();
+    let seg = segment::segment_episode(&mut episode, &task, &closure, manual.as_ref());
+    if let Some(w) = &seg.warning {
+        tracing::warn!("{}: {w}", episode.id);
+    }
+
+    let id = episode.id.clone();
+    let ep_dir = out.join("episodes");
+    let parquet_path = ep_dir.join(format!("{id}.parquet"));
+    let mcap_path = ep_dir.join(format!("{id}.mcap"));
+    let source_files = source_files(&session)?;
+    let stratum = session
+        .annotations
+        .as_ref()
+        .and_then(|a| a.scene.as_ref())
+        .map(|s| s.green_plate.clone());
+
+    frame_table::write_episode(&parquet_path, &episode)?;
+    let session_toml_path = dir.join(SESSION_FILE);
+    let meta = mcap::EpisodeMeta::new(
+        split,
+        source_files.clone(),
+        std::fs::read_to_string(&session_toml_path).at(&session_toml_path)?,
+    )
+    .with_annotations(annotations_text(&session)?);
+    let mcap_stats = mcap::write_episode(&mcap_path, &session, &episode, &meta)?;
+
+    let account = |r: &StreamReport, written: u64, used: u64| StreamAccount {
+        reader: r.clone(),
+        written_to_mcap: written,
+        used_by_frames: used,
+    };
+    let topic = |t: &str| mcap_stats.messages_per_topic.get(t).copied().unwrap_or(0);
+    let mut streams = BTreeMap::new();
+    streams.insert(
+        "camera".to_string(),
+        account(
+            &session.camera.report,
+            topic(mcap::TOPIC_IMAGE_LEFT),
+            sync_report.camera_frames_used,
+        ),
+    );
+    streams.insert(
+        "gaze".to_string(),
+        account(
+            &session.gaze.report,
+            topic(mcap::TOPIC_GAZE_RAW),
+            sync_report.gaze_samples_used,
+        ),
+    );
+    streams.insert(
+        "robot".to_string(),
+        account(
+            &session.robot.report,
+            topic(mcap::TOPIC_JOINT_STATES),
+            sync_report.robot_samples_used,
+        ),
+    );
+    let report = EpisodeReport {
+        episode: id.clone(),
+        session_dir: dir.to_path_buf(),
+        streams,
+        sync: sync_report.clone(),
+        segmentation: seg.clone(),
+        mcap_messages: mcap_stats.messages_per_topic.clone(),
+    };
+    let report_path = out.join("reports").join(format!("{id}.json"));
+    gazeline_base::fsutil::write_bytes_atomic(
+        &report_path,
+        (serde_json::to_string_pretty(&report).expect("report serializes") + "\n").as_bytes(),
+    )?;
+
+    let mut entry = EpisodeEntry::for_episode(&episode, source_files);
+    entry.split = split;
+    entry.stratum = stratum;
+    dataset::write_episode_entry(out, &entry)?;
+
+    let raw_records = [
+        &session.camera.report,
+        &session.gaze.report,
+        &session.robot.report,
+    ]
+    .iter()
+    .map(|r| r.records)
+    .sum();
+    let raw_dropped = [
+        &session.camera.report,
+        &session.gaze.report,
+        &session.robot.report,
+    ]
+    .iter()
+    .map(|r| r.dropped_total())
+    .sum();
+    Ok(EpisodeSummary {
+        id,
+        frames: episode.frames.len() as u64,
+        split,
+        raw_records,
+        raw_dropped,
+        ticks_dropped: sync_report.ticks_dropped.values().sum(),
+        segmentation_warning: seg.warning,
+    })
+}
+
+/// The verbatim text of the session's annotations file, if it has one (the MCAP attaches it).
+fn annotations_text(session: &Session) -> Result<Option<String>> {
+    let path = match &session.config.annotations {
+        Some(rel) => session.dir.join(rel),
+        None => session.dir.join(gazeline_session::ANNOTATIONS_FILE),
+    };
+    if session.annotations.is_none() || !path.is_file() {
+        return Ok(None);
+    }
+    std::fs::read_to_string(&path).at(&path).map(Some)
+}
+
+/// The session's files with their hashes (relative paths, sorted), for provenance.
+fn source_files(session: &Session) -> Result<Vec<SourceFile>> {
+    let cfg = &session.config;
+    let mut files = vec![
+        PathBuf::from(SESSION_FILE),
+        cfg.gaze.file.clone(),
+        cfg.robot.file.clone(),
+    ];
+    files.extend(cfg.camera.timestamps.clone());
+    files.extend(cfg.camera.bag.clone());
+    files.extend(cfg.camera.file.clone());
+    if let Some(g) = &cfg.robot.gripper.file {
+        files.push(g.clone());
+    }
+    // A rosbag2 folder: its metadata.yaml and .mcap files.
+    let files: Vec<PathBuf> = files
+        .into_iter()
+        .flat_map(|rel| {
+            let abs = session.dir.join(&rel);
+            if abs.is_dir() {
+                let mut inside: Vec<PathBuf> = std::fs::read_dir(&abs)
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|e| e.ok())
+                    .filter(|e| e.path().is_file())
+                    .map(|e| rel.join(e.file_name()))
+                    .collect();
+                inside.sort();
+                inside
+            } else {
+                vec![rel]
+            }
+        })
+        .collect();
+    let mut files = files;
+    files.sort();
+    files.dedup();
+    files
+        .into_iter()
+        .map(|rel| SourceFile::hash(&session.dir, &rel))
+        .collect()
+}
+
+/// The one-screen summary printed at the end of `gazeline ingest`.
+pub fn render_summary(s: &IngestSummary) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let frames: u64 = s.episodes.iter().map(|e| e.frames).sum();
+    let records: u64 = s.episodes.iter().map(|e| e.raw_records).sum();
+    let dropped: u64 = s.episodes.iter().map(|e| e.raw_dropped).sum();
+    let ticks: u64 = s.episodes.iter().map(|e| e.ticks_dropped).sum();
+    let _ = writeln!(o, "dataset  {}", s.dataset.display());
+    let _ = writeln!(
+        o,
+        "episodes {} written, {} failed{}",
+        s.episodes.len(),
+        s.failures.len(),
+        if s.skipped_by_shard > 0 {
+            format!(", {} left to other shards", s.skipped_by_shard)
+        } else {
+            String::new()
+        }
+    );
+    let n_val = s
+        .episodes
+        .iter()
+        .filter(|e| e.split == Some(Side::Val))
+        .count();
+    if s.split_assigned {
+        let _ = writeln!(
+            o,
+            "split    {} train, {} val",
+            s.episodes.len() - n_val,
+            n_val
+        );
+    } else {
+        let _ = writeln!(
+            o,
+            "split    not assigned (sharded run): merge the shard folders, then `gazeline split {}`",
+            s.dataset.display()
+        );
+    }
+    let _ = writeln!(
+        o,
+        "frames   {frames}; raw records {records}, {dropped} dropped by readers, {ticks} grid ticks without a camera frame (see reports/)"
+    );
+    for e in &s.episodes {
+        if let Some(w) = &e.segmentation_warning {
+            let _ = writeln!(o, "warning  {}: {w}", e.id);
+        }
+    }
+    for (dir, err) in &s.failures {
+        let _ = writeln!(o, "FAILED   {}: {err}", dir.display());
+    }
+    o
+}

@@ -1,0 +1,511 @@
+//! The bad-input corpus (see `README.md` here): broken sessions and files, each made from one
+//! short real-format session by one mutation, all ingested in ONE run next to a good session.
+//! Each case asserts the exact error (the session fails alone) or the exact drops and warnings
+//! (the session converts); the good session and every recoverable case still convert.
+
+
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+
+use gazeline_pipeline::ingest::{self, IngestOptions};
+
+/// A mutation of the base session in `dir`.
+type Mutate = fn(&Path);
+
+struct Case {
+    id: &'static str,
+    mutate: Mutate,
+    /// The outcome line, `<S>` standing for the case's session folder.
+    expect: &'static str,
+}
+
+// ---- helpers over the base session's files ---------------------------------------------------
+
+const ROBOT: &str = "robot/robot_data.csv";
+const GAZE: &str = "gaze/gazedata.gz";
+const STAMPS: &str = "camera/timestamps.csv";
+
+fn read(dir: &Path, rel: &str) -> Vec<u8> {
+    std::fs::read(dir.join(rel)).unwrap()
+}
+
+fn write(dir: &Path, rel: &str, bytes: &[u8]) {
+    std::fs::write(dir.join(rel), bytes).unwrap();
+}
+
+fn text(dir: &Path, rel: &str) -> String {
+    String::from_utf8(read(dir, rel)).unwrap()
+}
+
+fn gunzip(bytes: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    flate2::read::MultiGzDecoder::new(bytes)
+        .read_to_end(&mut out)
+        .unwrap();
+    out
+}
+
+fn gzip(bytes: &[u8]) -> Vec<u8> {
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    gz.write_all(bytes).unwrap();
+    gz.finish().unwrap()
+}
+
+/// Lines of a text file with their endings, so a rewrite keeps `\r\n` as it was.
+fn lines(s: &str) -> Vec<String> {
+    s.split_inclusive('\n').map(String::from).collect()
+}
+
+/// Rewrite data line `k` (0 = header) of a text file.
+fn edit_line(dir: &Path, rel: &str, k: usize, f: impl Fn(&str) -> String) {
+    let mut ls = lines(&text(dir, rel));
+    ls[k] = f(&ls[k]);
+    write(dir, rel, ls.concat().as_bytes());
+}
+
+/// Rewrite every data line of the gaze file (decompressed).
+fn edit_gaze(dir: &Path, f: impl Fn(usize, &str) -> String) {
+    let plain = String::from_utf8(gunzip(&read(dir, GAZE))).unwrap();
+    let out: String = lines(&plain)
+        .iter()
+        .enumerate()
+        .map(|(i, l)| f(i, l))
+        .collect();
+    write(dir, GAZE, &gzip(out.as_bytes()));
+}
+
+/// Replace the `timestamp` of a G3 JSON line.
+fn gaze_time(line: &str, f: impl Fn(f64) -> f64) -> String {
+    let (head, rest) = line.split_once("\"timestamp\":").unwrap();
+    let (t, tail) = rest.split_once(',').unwrap();
+    format!("{head}\"timestamp\":{},{tail}", f(t.parse().unwrap()))
+}
+
+/// Replace the first field (timestamp) of an RTDE row.
+fn robot_time(line: &str, f: impl Fn(f64) -> f64) -> String {
+    let (t, rest) = line.split_once(' ').unwrap();
+    format!("{} {rest}", f(t.parse().unwrap()))
+}
+
+/// Replace field `col` of an RTDE row.
+fn robot_field(line: &str, col: usize, value: &str) -> String {
+    let end = line.trim_end_matches(['\r', '\n']);
+    let eol = &line[end.len()..];
+    let mut fields: Vec<&str> = end.split(' ').collect();
+    fields[col] = value;
+    format!("{}{eol}", fields.join(" "))
+}
+
+fn robot_column(dir: &Path, name: &str) -> usize {
+    let header = lines(&text(dir, ROBOT))[0].clone();
+    header
+        .trim_end()
+        .split(' ')
+        .position(|c| c == name)
+        .unwrap()
+}
+
+fn utf16(bytes: &[u8]) -> Vec<u8> {
+    let s = String::from_utf8(bytes.to_vec()).unwrap();
+    let mut out = vec![0xFF, 0xFE];
+    for u in s.encode_utf16() {
+        out.extend_from_slice(&u.to_le_bytes());
+    }
+    out
+}
+
+fn session_toml(dir: &Path, f: impl Fn(&str) -> String) {
+    let s = text(dir, "session.toml");
+    let t = f(&s);
+    assert_ne!(s, t, "mutation changed nothing");
+    write(dir, "session.toml", t.as_bytes());
+}
+
+fn first_image(dir: &Path, side: &str) -> PathBuf {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join("camera").join(side))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    files[3].clone()
+}
+
+// ---- the corpus -------------------------------------------------------------------------------
+
+fn cases() -> Vec<Case> {
+    vec![
+        // Gaze: Tobii Glasses 3 gazedata.gz
+        Case { id: "gaze_truncated_gzip", mutate: |d| {
+            let b = read(d, GAZE);
+            write(d, GAZE, &b[..b.len() * 6 / 10]);
+        }, expect:
+            "ok frames=18; gaze: dropped [truncated=1], truncated, first warning \"<S>/gaze/gazedata.gz:277: gzip stream ends early (truncated file): the last line is cut off (300 bytes)\"; gaze frames valid=8 invalid=10" },
+        Case { id: "gaze_empty_file", mutate: |d| write(d, GAZE, b""), expect:
+            "ok frames=18; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gazedata.gz: no valid gaze in any frame (0 records, 0 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"" },
+        Case { id: "gaze_invalid_whole_session", mutate: |d| edit_gaze(d, |_, l| {
+            let t = l.split("\"timestamp\":").nth(1).unwrap().split(',').next().unwrap().to_string();
+            format!("{{\"type\":\"gaze\",\"timestamp\":{t},\"data\":{{}}}}\n")
+        }), expect:
+            "ok frames=18; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gazedata.gz: no valid gaze in any frame (483 records, 0 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"" },
+        Case { id: "gaze_infinite_timestamp", mutate: |d| edit_gaze(d, |i, l| {
+            if i == 10 { l.replacen("\"timestamp\":", "\"timestamp\":1e999,\"x\":", 1) } else { l.to_string() }
+        }), expect:
+            "ok frames=18; gaze: dropped [malformed=1], first warning \"<S>/gaze/gazedata.gz:11: expected a JSON object {\\\"type\\\":\\\"gaze\\\",\\\"timestamp\\\":s,\\\"data\\\":{...}}: number out of range at line 1 column 32\"; gaze frames valid=18 invalid=0" },
+        Case { id: "gaze_nan_point", mutate: |d| edit_gaze(d, |i, l| {
+            if i == 20 { l.replacen("\"gaze2d\":[", "\"gaze2d\":[NaN,", 1) } else { l.to_string() }
+        }), expect:
+            "ok frames=18; gaze: dropped [malformed=1], first warning \"<S>/gaze/gazedata.gz:21: expected a JSON object {\\\"type\\\":\\\"gaze\\\",\\\"timestamp\\\":s,\\\"data\\\":{...}}: expected value at line 1 column 55\"; gaze frames valid=18 invalid=0" },
+        Case { id: "gaze_timestamps_backwards", mutate: |d| edit_gaze(d, |i, l| {
+            if (30..35).contains(&i) { gaze_time(l, |_| 0.0001) } else { l.to_string() }
+        }), expect:
+            "ok frames=18; gaze: dropped [timestamp_backwards=5], first warning \"<S>/gaze/gazedata.gz:31: timestamp 0.0001 is before 0.2975 (line 30)\"; gaze frames valid=18 invalid=0" },
+        Case { id: "gaze_jumps_by_hours", mutate: |d| edit_gaze(d, |i, l| {
+            if i >= 150 { gaze_time(l, |t| t + 7200.0) } else { l.to_string() }
+        }), expect:
+            "ok frames=18; gaze frames valid=2 invalid=16; sync warning \"<S>/gaze/gazedata.gz:151: the gaze stream has no sample for 7200.010 s (session time 0.169 s to 7200.179 s, lines 150 to 151): a clock jump or a recording pause inside the episode\"" },
+        Case { id: "gaze_utf16", mutate: |d| {
+            let plain = gunzip(&read(d, GAZE));
+            write(d, GAZE, &gzip(&utf16(&plain)));
+        }, expect:
+            "FAILED <S>/gaze/gazedata.gz:1: the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)" },
+        Case { id: "gaze_random_bytes", mutate: |d| {
+            let junk: Vec<u8> = (0..4096u32).map(|i| (i.wrapping_mul(2654435761) >> 13) as u8).collect();
+            write(d, GAZE, &junk);
+        }, expect:
+            "ok frames=18; gaze: dropped [malformed=17 truncated=1], truncated, first warning \"<S>/gaze/gazedata.gz:1: expected a JSON object {\\\"type\\\":\\\"gaze\\\",\\\"timestamp\\\":s,\\\"data\\\":{...}}: expected value at line 1 column 1\"; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gazedata.gz: no valid gaze in any frame (18 records, 0 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"" },
+        Case { id: "gaze_missing_file", mutate: |d| std::fs::remove_file(d.join(GAZE)).unwrap(), expect:
+            "FAILED <S>/gaze/gazedata.gz: missing file: expected the Tobii Glasses 3 gazedata (JSON lines, gzip or plain) here" },
+        // Robot: RTDE record.py CSV
+        Case { id: "robot_empty_file", mutate: |d| write(d, ROBOT, b""), expect:
+            "FAILED <S>/robot/robot_data.csv:1: empty file: expected a header of RTDE field names (timestamp actual_TCP_pose_0 ...)" },
+        Case { id: "robot_header_only", mutate: |d| {
+            let h = lines(&text(d, ROBOT))[0].clone();
+            write(d, ROBOT, h.as_bytes());
+        }, expect:
+            "FAILED <S>/robot/robot_data.csv: no usable robot samples (0 records, all dropped); nothing to synchronize: fix or replace this file" },
+        Case { id: "robot_nan_value", mutate: |d| edit_line(d, ROBOT, 40, |l| robot_field(l, 2, "nan")), expect:
+            "ok frames=18; robot: dropped [non_finite=1], first warning \"<S>/robot/robot_data.csv:41: column actual_TCP_pose_1 is nan\"; gaze frames valid=18 invalid=0" },
+        Case { id: "robot_infinite_value", mutate: |d| edit_line(d, ROBOT, 41, |l| robot_field(l, 3, "-inf")), expect:
+            "ok frames=18; robot: dropped [non_finite=1], first warning \"<S>/robot/robot_data.csv:42: column actual_TCP_pose_2 is -inf\"; gaze frames valid=18 invalid=0" },
+        Case { id: "robot_timestamp_backwards", mutate: |d| edit_line(d, ROBOT, 50, |l| robot_time(l, |t| t - 1.0)), expect:
+            "ok frames=18; robot: dropped [timestamp_backwards=1], first warning \"<S>/robot/robot_data.csv:51: timestamp 18117.625 is before 18118.617 (line 50)\"; gaze frames valid=18 invalid=0" },
+        Case { id: "robot_duplicate_row", mutate: |d| {
+            let mut ls = lines(&text(d, ROBOT));
+            let row = ls[60].clone();
+            ls.insert(61, row);
+            write(d, ROBOT, ls.concat().as_bytes());
+        }, expect:
+            "ok frames=18; robot: dropped [duplicate_timestamp=1], first warning \"<S>/robot/robot_data.csv:62: timestamp 18118.705 repeats line 61\"; gaze frames valid=18 invalid=0" },
+        Case { id: "robot_shorter_than_video", mutate: |d| {
+            let ls = lines(&text(d, ROBOT));
+            let n = ls.len() / 2;
+            write(d, ROBOT, ls[..n].concat().as_bytes());
+        }, expect:
+            "ok frames=8; gaze frames valid=8 invalid=0; sync warning \"<S>/robot/robot_data.csv:245: the robot log ends at session time 1.524 s, 1.942 s before the camera's last frame: the episode stops there\"; segmentation warning \"gripper events do not fit task \\\"replace\\\": subtask \\\"green_pick\\\" ends at a grasp event but none follows; events found: []; no boundaries written (add manual starts to annotations.toml or an overrides file)\"" },
+        Case { id: "robot_jumps_by_hours", mutate: |d| {
+            let ls: Vec<String> = lines(&text(d, ROBOT)).iter().enumerate().map(|(i, l)| {
+                if i > 200 { robot_time(l, |t| t + 3600.0) } else { l.clone() }
+            }).collect();
+            write(d, ROBOT, ls.concat().as_bytes());
+        }, expect:
+            "ok frames=18; gaze frames valid=18 invalid=0; sync warning \"<S>/robot/robot_data.csv:202: the robot stream has no sample for 3600.142 s (session time 1.172 s to 3601.314 s, lines 201 to 202): a clock jump or a recording pause inside the episode\"; segmentation warning \"gripper events do not fit task \\\"replace\\\": the event ending \\\"green_pick\\\" is after the last frame; no boundaries written\"" },
+        Case { id: "robot_utf16", mutate: |d| {
+            let b = read(d, ROBOT);
+            write(d, ROBOT, &utf16(&b));
+        }, expect:
+            "FAILED <S>/robot/robot_data.csv:1: the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)" },
+        Case { id: "robot_latin1_row", mutate: |d| {
+            let mut ls = lines(&text(d, ROBOT)).into_iter().map(String::into_bytes).collect::<Vec<_>>();
+            ls[70].insert(0, 0xE9);
+            write(d, ROBOT, &ls.concat());
+        }, expect:
+            "ok frames=18; robot: dropped [malformed=1], first warning \"<S>/robot/robot_data.csv:71: not UTF-8 text\"; gaze frames valid=18 invalid=0" },
+        Case { id: "robot_cut_mid_row", mutate: |d| {
+            let b = read(d, ROBOT);
+            let end = b.len() - 40;
+            write(d, ROBOT, &b[..end]);
+        }, expect:
+            "ok frames=18; robot: dropped [truncated=1], truncated, first warning \"<S>/robot/robot_data.csv:491: the last line is cut off: 12 of 16 fields and no line end\"; gaze frames valid=18 invalid=0" },
+        Case { id: "robot_missing_pose_column", mutate: |d| edit_line(d, ROBOT, 0, |l| l.replacen("actual_TCP_pose_2", "actual_TCP_posX_2", 1)), expect:
+            "FAILED <S>/robot/robot_data.csv:1: missing required column actual_TCP_pose_2 (or actual_q_0..5 for the TCP by UR5 forward kinematics); columns found: \"timestamp\", \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_posX_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\", \"actual_TCP_speed_0\", \"actual_TCP_speed_1\", \"actual_TCP_speed_2\", \"actual_TCP_speed_3\", \"actual_TCP_speed_4\", \"actual_TCP_speed_5\", \"output_int_register_24\", \"speed_scaling\", \"runtime_state\"" },
+        Case { id: "robot_missing_gripper_column", mutate: |d| edit_line(d, ROBOT, 0, |l| l.replacen("output_int_register_24", "output_int_register_25", 1)), expect:
+            "FAILED <S>/robot/robot_data.csv:1: missing gripper column \"output_int_register_24\" (robot.gripper.column in session.toml); columns found: \"timestamp\", \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_pose_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\", \"actual_TCP_speed_0\", \"actual_TCP_speed_1\", \"actual_TCP_speed_2\", \"actual_TCP_speed_3\", \"actual_TCP_speed_4\", \"actual_TCP_speed_5\", \"output_int_register_25\", \"speed_scaling\", \"runtime_state\"" },
+        Case { id: "all_clocks_jump_by_years", mutate: |d| {
+            // The last camera row and robot row far in the future: the streams "overlap" for
+            // years, which no recording does.
+            let mut ls = lines(&text(d, ROBOT));
+            let last = ls.len() - 1;
+            ls[last] = robot_time(&ls[last], |t| t + 1e9);
+            write(d, ROBOT, ls.concat().as_bytes());
+            let mut ls = lines(&text(d, STAMPS));
+            let last = ls.len() - 1;
+            let f: Vec<String> = ls[last].trim_end().split(',').map(String::from).collect();
+            let tl: f64 = f[1].parse().unwrap();
+            let tr: f64 = f[2].parse().unwrap();
+            ls[last] = format!("{},{:.6},{:.6}\n", f[0], tl + 1e9, tr + 1e9);
+            write(d, STAMPS, ls.concat().as_bytes());
+        }, expect:
+            "FAILED <S>: the streams overlap for 1000000003 s (camera 0.000..1000000003.466 s, robot -0.420..1000037203.492 s, gripper -0.420..1000037203.492 s), more than 24 h: a timestamp or a clock offset in session.toml is wrong" },
+        // Gripper
+        Case { id: "gripper_never_closes", mutate: |d| {
+            let col = robot_column(d, "output_int_register_24");
+            let ls: Vec<String> = lines(&text(d, ROBOT)).iter().enumerate().map(|(i, l)| {
+                if i == 0 { l.clone() } else { robot_field(l, col, "0") }
+            }).collect();
+            write(d, ROBOT, ls.concat().as_bytes());
+        }, expect:
+            "ok frames=18; gaze frames valid=18 invalid=0; segmentation warning \"gripper events do not fit task \\\"replace\\\": subtask \\\"green_pick\\\" ends at a grasp event but none follows; events found: []; no boundaries written (add manual starts to annotations.toml or an overrides file)\"" },
+        Case { id: "gripper_nan_values", mutate: |d| {
+            let col = robot_column(d, "output_int_register_24");
+            let ls: Vec<String> = lines(&text(d, ROBOT)).iter().enumerate().map(|(i, l)| {
+                if (100..110).contains(&i) { robot_field(l, col, "nan") } else { l.clone() }
+            }).collect();
+            write(d, ROBOT, ls.concat().as_bytes());
+        }, expect:
+            "ok frames=18; gripper: dropped [non_finite=10], first warning \"<S>/robot/robot_data.csv:101: gripper column \\\"output_int_register_24\\\" is not a finite number\"; gaze frames valid=18 invalid=0" },
+        // Camera: frames and timestamps.csv
+        Case { id: "camera_truncated_jpeg", mutate: |d| {
+            let p = first_image(d, "left");
+            let b = std::fs::read(&p).unwrap();
+            std::fs::write(&p, &b[..b.len() / 2]).unwrap();
+        }, expect:
+            "ok frames=17; ticks dropped [undecodable_image=1]; gaze frames valid=17 invalid=0; sync warning \"tick 1 dropped: <S>/camera/left/000003.jpg: JPEG is truncated: expected the end-of-image marker ff d9 at the end of its 2390 bytes\"" },
+        Case { id: "camera_empty_jpeg", mutate: |d| std::fs::write(first_image(d, "right"), b"").unwrap(), expect:
+            "ok frames=17; ticks dropped [undecodable_image=1]; gaze frames valid=17 invalid=0; sync warning \"tick 1 dropped: <S>/camera/right/000003.jpg: expected a JPEG (ff d8 ff) or PNG (89 50 4e 47) image, file starts with nothing (empty file)\"" },
+        Case { id: "camera_text_as_jpeg", mutate: |d| std::fs::write(first_image(d, "left"), b"not an image\n").unwrap(), expect:
+            "ok frames=17; ticks dropped [undecodable_image=1]; gaze frames valid=17 invalid=0; sync warning \"tick 1 dropped: <S>/camera/left/000003.jpg: expected a JPEG (ff d8 ff) or PNG (89 50 4e 47) image, file starts with 6e 6f 74 20 61 6e 20 69\"" },
+        Case { id: "camera_duplicate_frame", mutate: |d| {
+            let mut ls = lines(&text(d, STAMPS));
+            let row = ls[5].clone();
+            ls.insert(6, row);
+            write(d, STAMPS, ls.concat().as_bytes());
+        }, expect:
+            "ok frames=18; camera: dropped [malformed=1], first warning \"<S>/camera/timestamps.csv:7: frame_index 4 does not increase (previous kept 4)\"; gaze frames valid=18 invalid=0" },
+        Case { id: "camera_timestamp_backwards", mutate: |d| edit_line(d, STAMPS, 8, |l| {
+            let f: Vec<&str> = l.trim_end().split(',').collect();
+            let t: f64 = f[1].parse().unwrap();
+            format!("{},{:.6},{}\n", f[0], t - 5.0, f[2])
+        }), expect:
+            "ok frames=18; camera: dropped [timestamp_backwards=1], first warning \"<S>/camera/timestamps.csv:9: frame 7: t_left_s 1753164393.605509 is before 1753164398.537273 of frame 6 (line 8)\"; gaze frames valid=18 invalid=0" },
+        Case { id: "camera_jumps_by_hours", mutate: |d| {
+            let ls: Vec<String> = lines(&text(d, STAMPS)).iter().enumerate().map(|(i, l)| {
+                if i > 20 {
+                    let f: Vec<&str> = l.trim_end().split(',').collect();
+                    let tl: f64 = f[1].parse().unwrap();
+                    let tr: f64 = f[2].parse().unwrap();
+                    format!("{},{:.6},{:.6}\n", f[0], tl + 3600.0, tr + 3600.0)
+                } else { l.clone() }
+            }).collect();
+            write(d, STAMPS, ls.concat().as_bytes());
+        }, expect:
+            "ok frames=7; ticks dropped [no_camera_frame=11]; gaze frames valid=7 invalid=0; sync warning \"<S>/camera/timestamps.csv:22: the camera stream has no sample for 3600.069 s (session time 1.265 s to 3601.334 s, lines 21 to 22): a clock jump or a recording pause inside the episode\"; sync warning \"<S>/robot/robot_data.csv:491: the robot log ends at session time 3.492 s, 3599.974 s before the camera's last frame: the episode stops there\"; segmentation warning \"gripper events do not fit task \\\"replace\\\": the event ending \\\"green_pick\\\" is after the last frame; no boundaries written\"" },
+        Case { id: "camera_nan_timestamp", mutate: |d| edit_line(d, STAMPS, 9, |l| {
+            let f: Vec<&str> = l.trim_end().split(',').collect();
+            format!("{},nan,{}\n", f[0], f[2])
+        }), expect:
+            "ok frames=18; camera: dropped [non_finite=1], first warning \"<S>/camera/timestamps.csv:10: frame 8: timestamp is not finite (nan, 1753164398.676792)\"; gaze frames valid=18 invalid=0" },
+        Case { id: "camera_missing_image", mutate: |d| std::fs::remove_file(first_image(d, "right")).unwrap(), expect:
+            "ok frames=18; camera: dropped [missing_image=1], first warning \"<S>/camera/timestamps.csv:5: frame 3: no right image file\"; gaze frames valid=18 invalid=0" },
+        Case { id: "camera_image_without_row", mutate: |d| {
+            let p = first_image(d, "left");
+            std::fs::copy(&p, d.join("camera/left/000999.jpg")).unwrap();
+        }, expect:
+            "ok frames=18; camera: dropped [no_timestamp=1], first warning \"<S>/camera/left/000999.jpg: frame 999 has image files but no row in <S>/camera/timestamps.csv\"; gaze frames valid=18 invalid=0" },
+        Case { id: "camera_timestamps_empty", mutate: |d| write(d, STAMPS, b""), expect:
+            "FAILED <S>/camera/timestamps.csv:1: empty file: expected a header frame_index,t_left_s,t_right_s" },
+        Case { id: "camera_timestamps_utf16", mutate: |d| {
+            let b = read(d, STAMPS);
+            write(d, STAMPS, &utf16(&b));
+        }, expect:
+            "FAILED <S>/camera/timestamps.csv:1: the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)" },
+        // session.toml, annotations, task
+        Case { id: "toml_names_missing_file", mutate: |d| session_toml(d, |s| s.replace("robot/robot_data.csv", "robot/robot_data_v2.csv")), expect:
+            "FAILED <S>/robot/robot_data_v2.csv: missing file: expected the robot RTDE CSV (record.py or ur_rtde output) here" },
+        Case { id: "toml_names_missing_folder", mutate: |d| session_toml(d, |s| s.replace("left = \"camera/left\"", "left = \"camera/left_eye\"")), expect:
+            "FAILED <S>/camera/left_eye: missing folder: expected the left camera frames (files <frame_index>.jpg or .png)" },
+        Case { id: "toml_syntax_error", mutate: |d| session_toml(d, |s| s.replace("[robot.clock]", "[robot.clock")), expect:
+            "FAILED <S>/session.toml:52: invalid table header; expected `.`, `]`" },
+        Case { id: "toml_unknown_key", mutate: |d| session_toml(d, |s| s.replace("[robot.gripper]", "[robot.gripper]\ncolour = \"red\"")), expect:
+            "FAILED <S>/session.toml:57: unknown field `colour`, expected one of `column`, `file`, `clock`, `open_raw`, `closed_raw`" },
+        Case { id: "toml_future_version", mutate: |d| session_toml(d, |s| s.replace("format_version = 1", "format_version = 2")), expect:
+            "FAILED <S>/session.toml: format_version 2 is not supported; this gazeline reads format_version 1" },
+        Case { id: "toml_nan_clock", mutate: |d| session_toml(d, |s| s.replace("offset_s = -1.32802", "offset_s = nan")), expect:
+            "FAILED <S>/session.toml: gaze.clock.offset_s is NaN; expected a finite number" },
+        Case { id: "toml_utf16", mutate: |d| {
+            let b = read(d, "session.toml");
+            write(d, "session.toml", &utf16(&b));
+        }, expect:
+            "FAILED <S>/session.toml:1: not UTF-8 text (byte 0 is invalid, the file starts with a UTF-16 byte-order mark); save the file as UTF-8" },
+        Case { id: "toml_unknown_task", mutate: |d| session_toml(d, |s| s.replace("task = \"replace\"", "task = \"stack\"")), expect:
+            "FAILED <S>/session.toml: task \"stack\" is not built in (built in: replace) and <S>/stack.task.toml does not exist: add that task file or fix `task`" },
+        Case { id: "annotations_syntax_error", mutate: |d| {
+            let s = text(d, "annotations.toml");
+            write(d, "annotations.toml", s.replacen("[scene]", "[scene", 1).as_bytes());
+        }, expect:
+            "FAILED <S>/annotations.toml:1: invalid table header; expected `.`, `]`" },
+    ]
+}
+
+// ---- running and describing -------------------------------------------------------------------
+
+fn rel(dir: &Path, s: &str) -> String {
+    s.replace(&dir.display().to_string(), "<S>")
+}
+
+/// One line that says how a session came out of the run.
+fn outcome(
+    dir: &Path,
+    failure: Option<&gazeline_base::Error>,
+    report: Option<&serde_json::Value>,
+    base_segmentation: Option<&str>,
+) -> String {
+    if let Some(e) = failure {
+        return format!("FAILED {}", rel(dir, &e.to_string()));
+    }
+    let Some(report) = report else {
+        return "NO REPORT".into();
+    };
+    let mut parts = vec![format!("ok frames={}", report["sync"]["frames"])];
+    for stream in ["camera", "gaze", "robot"] {
+        let s = &report["streams"][stream];
+        let dropped = s["dropped"].as_object().unwrap();
+        let warnings = s["warnings"].as_array().unwrap();
+        if dropped.is_empty() && warnings.is_empty() && s["truncated"] == false {
+            continue;
+        }
+        let d: Vec<String> = dropped.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        parts.push(format!(
+            "{stream}: dropped [{}]{}, first warning {:?}",
+            d.join(" "),
+            if s["truncated"] == true {
+                ", truncated"
+            } else {
+                ""
+            },
+            rel(dir, warnings.first().and_then(|w| w.as_str()).unwrap_or(""))
+        ));
+    }
+    // The gripper stream (a column of the robot file here) is not in the ingest report.
+    let session = gazeline_readers::load_session(dir).unwrap();
+    let g = &session.gripper.report;
+    if !g.dropped.is_empty() {
+        let d: Vec<String> = g
+            .dropped
+            .iter()
+            .map(|(k, v)| format!("{}={v}", k.as_str()))
+            .collect();
+        parts.push(format!(
+            "gripper: dropped [{}], first warning {:?}",
+            d.join(" "),
+            rel(dir, g.warnings.first().map(String::as_str).unwrap_or(""))
+        ));
+    }
+    let sync = &report["sync"];
+    let ticks = sync["ticks_dropped"].as_object().unwrap();
+    if !ticks.is_empty() {
+        let d: Vec<String> = ticks.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        parts.push(format!("ticks dropped [{}]", d.join(" ")));
+    }
+    parts.push(format!(
+        "gaze frames valid={} invalid={}",
+        sync["gaze_frames_valid"], sync["gaze_frames_invalid"]
+    ));
+    for w in sync["warnings"].as_array().unwrap() {
+        parts.push(format!("sync warning {:?}", rel(dir, w.as_str().unwrap())));
+    }
+    // The short base session ends before its first release: only a different warning counts.
+    let seg = report["segmentation"]["warning"].as_str();
+    if seg != base_segmentation {
+        parts.push(format!("segmentation warning {:?}", seg.unwrap_or("")));
+    }
+    parts.join("; ")
+}
+
+#[test]
+fn every_bad_input_gets_its_exact_error_or_warning_and_the_rest_converts() {
+    let cases = cases();
+    assert!(cases.len() >= 30);
+    let tmp = tempfile::tempdir().unwrap();
+    let base = crate::common::small_session(tmp.path(), "base", 3.5);
+    let sessions = tmp.path().join("sessions");
+    let mut dirs = BTreeMap::new();
+    for id in std::iter::once("good").chain(cases.iter().map(|c| c.id)) {
+        let dir = sessions.join(id);
+        for (rel, bytes) in crate::common::files_under(&base) {
+            let p = dir.join(rel);
+            std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+            std::fs::write(p, bytes).unwrap();
+        }
+        let toml = std::fs::read_to_string(dir.join("session.toml")).unwrap();
+        std::fs::write(
+            dir.join("session.toml"),
+            toml.replace("\"base\"", &format!("\"{id}\"")),
+        )
+        .unwrap();
+        dirs.insert(id, dir);
+    }
+    for c in &cases {
+        (c.mutate)(&dirs[c.id]);
+    }
+
+    let out = tmp.path().join("ds");
+    let summary = ingest::run(
+        std::slice::from_ref(&sessions),
+        &out,
+        &IngestOptions::default(),
+    )
+    .unwrap();
+    let failures: BTreeMap<&Path, &gazeline_base::Error> = summary
+        .failures
+        .iter()
+        .map(|(d, e)| (d.as_path(), e))
+        .collect();
+    let report = |id: &str| -> Option<serde_json::Value> {
+        let p = out.join("reports").join(format!("{id}.json"));
+        std::fs::read_to_string(p)
+            .ok()
+            .map(|t| serde_json::from_str(&t).unwrap())
+    };
+
+    let good_report = report("good").unwrap();
+    let base_seg = good_report["segmentation"]["warning"].as_str();
+    let good = outcome(
+        &dirs["good"],
+        failures.get(dirs["good"].as_path()).copied(),
+        Some(&good_report),
+        base_seg,
+    );
+    assert_eq!(good, "ok frames=18; gaze frames valid=18 invalid=0");
+
+    let mut wrong = Vec::new();
+    for c in &cases {
+        let dir = &dirs[c.id];
+        let got = outcome(
+            dir,
+            failures.get(dir.as_path()).copied(),
+            report(c.id).as_ref(),
+            base_seg,
+        );
+        if got != c.expect {
+            wrong.push(format!(
+                "{}:\n  expected {:?}\n  got      {:?}",
+                c.id, c.expect, got
+            ));
+        }
+    }
+    assert!(
+        wrong.is_empty(),
+        "{} case(s) differ:\n{}",
+        wrong.len(),
+        wrong.join("\n")
+    );
+
+    // Every session that converted is a complete, verified episode.
+    let v = gazeline_pipeline::verify::verify(&out).unwrap();
+    assert!(v.ok(), "{v}");
+    assert_eq!(
+        summary.episodes.len() + summary.failures.len(),
+        cases.len() + 1
+    );
+}

@@ -1,0 +1,617 @@
+//! Readers of device formats. Each turns one device file into typed samples on session time
+//! and a [`StreamReport`](gazeline_session::StreamReport) that accounts for every raw record.
+//!
+//! Structural problems (missing file, missing header or column, unknown format) are errors that
+//! name the file and line; problems of single records are dropped and counted by reason, so
+//! `records == kept + dropped_total()` for every stream.
+
+pub mod camera;
+pub mod gaze_csv;
+pub mod gripper_csv;
+pub mod hdf5_episode;
+pub mod lines;
+pub mod ros2_bag;
+pub mod rtde;
+pub mod tobii_g3;
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use flate2::read::MultiGzDecoder;
+use serde::Serialize;
+
+use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_session::config::{
+    CameraFormat, GazeConfig, GazeFormat, GazeUnits, RobotConfig, RobotFormat,
+};
+use gazeline_session::{
+    Annotations, GazeStream, ImageEncoding, RobotStream, Session, SessionConfig, ANNOTATIONS_FILE,
+    SESSION_FILE,
+};
+
+pub use camera::{load_image, LoadedImage};
+
+/// The file that marks a dataset folder (written by ingest).
+pub const DATASET_FILE: &str = "dataset.json";
+/// The first bytes of every MCAP file.
+pub const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+/// Read a whole session folder (or its `session.toml`): the config, the annotations, and every
+/// stream with its clock map applied.
+pub fn load_session(dir: &Path) -> Result<Session> {
+    let dir: PathBuf = if dir.is_file() {
+        dir.parent().unwrap_or(Path::new(".")).to_path_buf()
+    } else {
+        dir.to_path_buf()
+    };
+    if !dir.join(SESSION_FILE).is_file() {
+        return Err(Error::invalid(
+            &dir,
+            format!("not a session folder: expected a {SESSION_FILE} in it"),
+        ));
+    }
+    let mut config = SessionConfig::load(&dir)?;
+    if config.instruction.is_none() && config.robot.format == RobotFormat::Hdf5Episode {
+        config.instruction = hdf5_episode::read_instruction(&dir.join(&config.robot.file));
+    }
+    let annotations = match &config.annotations {
+        Some(file) => Some(Annotations::load(&dir.join(file))?),
+        None => {
+            let default = dir.join(ANNOTATIONS_FILE);
+            if default.is_file() {
+                Some(Annotations::load(&default)?)
+            } else {
+                None
+            }
+        }
+    };
+
+    let cam = &config.camera;
+    let gaze_cfg = &config.gaze;
+    let robot_cfg = &config.robot;
+    let grip = &robot_cfg.gripper;
+    // Bag images are written out as files; the folder lives as long as the session.
+    let scratch = match cam.format {
+        CameraFormat::ImageFolder => None,
+        CameraFormat::Ros2Bag | CameraFormat::Hdf5Episode => Some(std::sync::Arc::new(
+            tempfile::Builder::new()
+                .prefix("gazeline-bag-frames-")
+                .tempdir()
+                .map_err(|e| Error::io(std::env::temp_dir(), e))?,
+        )),
+    };
+    let (camera, (gaze, robot)) = rayon::join(
+        || read_camera(&dir, &config, scratch.as_ref().map(|s| s.path())),
+        || {
+            rayon::join(
+                || read_gaze(&dir, gaze_cfg, &cam.intrinsics, row_rate_hz(&config)),
+                || read_robot(&dir, robot_cfg),
+            )
+        },
+    );
+    let (camera, gaze, robot) = (camera?, gaze?, robot?);
+    let gripper = match (&grip.file, robot_cfg.format) {
+        // A separate logger; without a clock of its own it shares the robot's.
+        (Some(file), _) => gripper_csv::read_gripper_csv(
+            &dir.join(file),
+            &grip.column,
+            grip.clock.as_ref().unwrap_or(&robot_cfg.clock),
+        )?,
+        (None, RobotFormat::Ros2Bag) => ros2_bag::read_bag_gripper(
+            &dir.join(&robot_cfg.file),
+            robot_cfg
+                .topic
+                .as_deref()
+                .unwrap_or(ros2_bag::DEFAULT_JOINT_TOPIC),
+            &grip.column,
+            robot_cfg.stamp.unwrap_or_default(),
+            grip.clock.as_ref().unwrap_or(&robot_cfg.clock),
+        )?,
+        (None, RobotFormat::Hdf5Episode) => {
+            hdf5_episode::read_robot(
+                &dir.join(&robot_cfg.file),
+                robot_arm(&dir, robot_cfg)?,
+                row_rate_hz(&config),
+                grip.clock.as_ref().unwrap_or(&robot_cfg.clock),
+            )?
+            .1
+        }
+        (None, _) => rtde::gripper_from_robot(&robot, &grip.column),
+    };
+    Ok(Session {
+        dir,
+        config,
+        annotations,
+        camera,
+        gaze,
+        robot,
+        gripper,
+        scratch,
+    })
+}
+
+/// The camera stream that `config.camera` names; `scratch`: where bag frames are written.
+fn read_camera(
+    dir: &Path,
+    config: &SessionConfig,
+    scratch: Option<&Path>,
+) -> Result<gazeline_session::CameraStream> {
+    let cam = &config.camera;
+    let file = dir.join(SESSION_FILE);
+    match cam.format {
+        CameraFormat::ImageFolder => camera::read_camera(
+            &dir.join(cam.required(&cam.timestamps, "timestamps", &file)?),
+            &dir.join(cam.required(&cam.left, "left", &file)?),
+            &dir.join(cam.required(&cam.right, "right", &file)?),
+            &cam.clock,
+        ),
+        CameraFormat::Hdf5Episode => {
+            let path = cam.file.as_ref().ok_or_else(|| {
+                Error::invalid(
+                    &file,
+                    "camera.file is required for camera.format = \"hdf5_episode\"",
+                )
+            })?;
+            hdf5_episode::read_camera(
+                &dir.join(path),
+                cam.images.unwrap_or_default(),
+                cam.channel_order.unwrap_or_default(),
+                row_rate_hz(config),
+                &cam.clock,
+                scratch.unwrap_or(Path::new(".")),
+            )
+        }
+        CameraFormat::Ros2Bag => {
+            let need = |v: &Option<String>, key: &str| {
+                v.clone().ok_or_else(|| {
+                    Error::invalid(
+                        &file,
+                        format!("camera.{key} is required for camera.format = \"ros2_bag\""),
+                    )
+                })
+            };
+            let bag = cam.bag.as_ref().ok_or_else(|| {
+                Error::invalid(
+                    &file,
+                    "camera.bag is required for camera.format = \"ros2_bag\"",
+                )
+            })?;
+            let (left, right) = (
+                need(&cam.left_topic, "left_topic")?,
+                need(&cam.right_topic, "right_topic")?,
+            );
+            let scratch = scratch.unwrap_or(Path::new("."));
+            ros2_bag::read_bag_camera(
+                &dir.join(bag),
+                [&left, &right],
+                cam.stamp.unwrap_or_default(),
+                &cam.clock,
+                scratch,
+            )
+        }
+    }
+}
+
+/// The row rate of formats whose rows carry no time (an HDF5 episode's streams share it):
+/// `robot.rate_hz`, default the dataset's 5 Hz.
+fn row_rate_hz(config: &SessionConfig) -> f64 {
+    config
+        .robot
+        .rate_hz
+        .filter(|r| r.is_finite() && *r > 0.0)
+        .unwrap_or(hdf5_episode::DEFAULT_RATE_HZ)
+}
+
+fn robot_arm(dir: &Path, cfg: &RobotConfig) -> Result<gazeline_session::config::Arm> {
+    cfg.arm.ok_or_else(|| {
+        Error::invalid(
+            dir.join(SESSION_FILE),
+            "robot.arm (\"left\" or \"right\") is required for robot.format = \"hdf5_episode\"",
+        )
+    })
+}
+
+/// Read the gaze stream that `cfg` names (its file relative to `dir`). `intrinsics`: the
+/// camera's, for formats whose gaze is a direction (SRanipal) or in pixels (plain CSV);
+/// `row_rate_hz`: for formats whose rows carry no time (HDF5 episodes).
+pub fn read_gaze(
+    dir: &Path,
+    cfg: &GazeConfig,
+    intrinsics: &gazeline_base::geometry::Pinhole,
+    row_rate_hz: f64,
+) -> Result<GazeStream> {
+    let file = dir.join(&cfg.file);
+    let time = cfg.time_column.as_deref();
+    match cfg.format {
+        GazeFormat::TobiiG3 => tobii_g3::read_gazedata(&file, &cfg.clock),
+        GazeFormat::TobiiProCsv => gaze_csv::read_tobii_pro_csv(
+            &file,
+            &cfg.clock,
+            time.unwrap_or(gaze_csv::TOBII_PRO_DEFAULT_TIME),
+        ),
+        GazeFormat::PupilCore => gaze_csv::read_pupil_core(
+            &file,
+            &cfg.clock,
+            cfg.min_confidence
+                .unwrap_or(gaze_csv::PUPIL_DEFAULT_MIN_CONFIDENCE),
+        ),
+        GazeFormat::SranipalCsv => gaze_csv::read_sranipal_csv(
+            &file,
+            &cfg.clock,
+            time.unwrap_or(gaze_csv::SRANIPAL_DEFAULT_TIME),
+            intrinsics,
+        ),
+        GazeFormat::Hdf5Episode => hdf5_episode::read_gaze(
+            &file,
+            cfg.displayed_image,
+            cfg.image_size_px
+                .unwrap_or(hdf5_episode::GAZE_IMAGE_SIZE_PX),
+            row_rate_hz,
+            &cfg.clock,
+        ),
+        GazeFormat::Ros2Bag => {
+            let topic = cfg.topic.as_deref().ok_or_else(|| {
+                Error::invalid(
+                    dir.join(SESSION_FILE),
+                    "gaze.topic is required for gaze.format = \"ros2_bag\"",
+                )
+            })?;
+            let [w, h] = cfg
+                .image_size_px
+                .unwrap_or([intrinsics.width_px, intrinsics.height_px]);
+            let scale = match cfg.units.unwrap_or(GazeUnits::Px) {
+                GazeUnits::Px => [1.0 / w.max(1) as f64, 1.0 / h.max(1) as f64],
+                GazeUnits::Normalized => [1.0, 1.0],
+            };
+            ros2_bag::read_bag_gaze(
+                &file,
+                topic,
+                cfg.stamp.unwrap_or_default(),
+                &cfg.clock,
+                scale,
+            )
+        }
+        GazeFormat::PlainCsv => {
+            let names = cfg
+                .columns
+                .clone()
+                .unwrap_or(gaze_csv::PLAIN_DEFAULT_COLUMNS.map(String::from));
+            let size = cfg
+                .image_size_px
+                .unwrap_or([intrinsics.width_px, intrinsics.height_px]);
+            gaze_csv::read_plain_csv(
+                &file,
+                &cfg.clock,
+                [&names[0], &names[1], &names[2], &names[3]].map(|s| s.as_str()),
+                cfg.units.unwrap_or_default(),
+                size,
+            )
+        }
+    }
+}
+
+/// Read the robot stream that `cfg` names (its file relative to `dir`).
+pub fn read_robot(dir: &Path, cfg: &RobotConfig) -> Result<RobotStream> {
+    if cfg.format == RobotFormat::Hdf5Episode {
+        let rate = cfg
+            .rate_hz
+            .filter(|r| r.is_finite() && *r > 0.0)
+            .unwrap_or(hdf5_episode::DEFAULT_RATE_HZ);
+        return Ok(hdf5_episode::read_robot(
+            &dir.join(&cfg.file),
+            robot_arm(dir, cfg)?,
+            rate,
+            &cfg.clock,
+        )?
+        .0);
+    }
+    if cfg.format == RobotFormat::Ros2Bag {
+        let names = cfg
+            .joint_names
+            .clone()
+            .unwrap_or(ros2_bag::UR_JOINT_NAMES.map(String::from));
+        return ros2_bag::read_bag_robot(
+            &dir.join(&cfg.file),
+            cfg.topic
+                .as_deref()
+                .unwrap_or(ros2_bag::DEFAULT_JOINT_TOPIC),
+            cfg.tcp_topic.as_deref(),
+            &names,
+            cfg.stamp.unwrap_or_default(),
+            &cfg.clock,
+        );
+    }
+    let grip = &cfg.gripper;
+    let column_here = grip.file.is_none().then_some(grip.column.as_str());
+    let opts = rtde::RtdeOptions {
+        rate_hz: cfg.rate_hz,
+        tcp: cfg.tcp,
+        allow_row_index_time: false,
+    };
+    rtde::read_rtde_with(&dir.join(&cfg.file), &cfg.clock, column_here, &opts)
+}
+
+/// What a path holds, found from its content (never from its name).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[serde(tag = "format", rename_all = "snake_case")]
+pub enum DetectedFormat {
+    /// A folder with `session.toml`.
+    SessionDir,
+    /// A `session.toml` file itself (its folder is the session).
+    SessionFile,
+    /// A folder with `dataset.json` (written by ingest).
+    DatasetDir,
+    /// An export folder (training shards, LeRobot v2.x / v3.x), found from its metadata.
+    ExportDir {
+        export: gazeline_formats::export::ExportFormat,
+    },
+    /// `frame_index,t_left_s,t_right_s`.
+    CameraTimestamps,
+    /// Tobii Pro Glasses 3 JSON lines; `gzip` when compressed.
+    TobiiG3 {
+        gzip: bool,
+    },
+    /// Universal Robots RTDE CSV (`record.py`); `timestamp: false` when the recipe had none.
+    RtdeCsv {
+        timestamp: bool,
+    },
+    /// SDU `ur_rtde` `startFileRecording` CSV (comma, fixed 6 decimals).
+    UrRtdeCsv {
+        timestamp: bool,
+    },
+    /// Tobii Pro SDK screen-based gaze data as CSV (`tuples`: pandas `"(x, y)"` cells).
+    TobiiProCsv {
+        tuples: bool,
+    },
+    /// Pupil Core `gaze_positions.csv`.
+    PupilCore,
+    /// SRanipal (HTC Vive Pro Eye) CSV logger.
+    SranipalCsv,
+    /// A plain `time,x,y,valid` gaze table.
+    PlainGazeCsv,
+    /// A gripper log: `timestamp` plus value columns; `columns` are the non-timestamp ones.
+    GripperCsv {
+        columns: Vec<String>,
+    },
+    Image {
+        encoding: ImageEncoding,
+    },
+    /// An MCAP file (gazeline episodes, ROS 2 bags, ZED SVO2).
+    Mcap,
+    /// A rosbag2 folder (`metadata.yaml` + `.mcap` files) with this many files.
+    Ros2Bag {
+        files: usize,
+    },
+    /// An HDF5 file (the group's episodes: `Pick_0.h5`).
+    Hdf5,
+}
+
+impl DetectedFormat {
+    /// A short human name.
+    pub fn describe(&self) -> String {
+        match self {
+            DetectedFormat::SessionDir => "session folder".into(),
+            DetectedFormat::SessionFile => "session.toml".into(),
+            DetectedFormat::DatasetDir => "dataset folder".into(),
+            DetectedFormat::ExportDir { export } => format!("{export} export folder"),
+            DetectedFormat::CameraTimestamps => "camera timestamp CSV".into(),
+            DetectedFormat::TobiiG3 { gzip: true } => "Tobii Glasses 3 gazedata (gzip)".into(),
+            DetectedFormat::TobiiG3 { gzip: false } => "Tobii Glasses 3 gazedata (plain)".into(),
+            DetectedFormat::RtdeCsv { timestamp } => format!(
+                "UR RTDE CSV{}",
+                if *timestamp { "" } else { " without timestamp" }
+            ),
+            DetectedFormat::UrRtdeCsv { timestamp } => format!(
+                "ur_rtde startFileRecording CSV{}",
+                if *timestamp { "" } else { " without timestamp" }
+            ),
+            DetectedFormat::TobiiProCsv { tuples: true } => {
+                "Tobii Pro SDK gaze CSV (pandas tuple cells)".into()
+            }
+            DetectedFormat::TobiiProCsv { tuples: false } => "Tobii Pro SDK gaze CSV".into(),
+            DetectedFormat::PupilCore => "Pupil Core gaze_positions.csv".into(),
+            DetectedFormat::SranipalCsv => "SRanipal eye CSV".into(),
+            DetectedFormat::PlainGazeCsv => "plain gaze CSV (time,x,y,valid)".into(),
+            DetectedFormat::GripperCsv { .. } => "gripper CSV".into(),
+            DetectedFormat::Image { encoding } => format!("{} image", encoding.as_str()),
+            DetectedFormat::Mcap => "MCAP".into(),
+            DetectedFormat::Hdf5 => "HDF5 episode".into(),
+            DetectedFormat::Ros2Bag { files } => format!(
+                "ROS 2 bag folder ({files} MCAP file{})",
+                if *files == 1 { "" } else { "s" }
+            ),
+        }
+    }
+}
+
+/// Find what `path` holds from its content.
+pub fn detect(path: &Path) -> Result<DetectedFormat> {
+    if path.is_dir() {
+        if path.join(SESSION_FILE).is_file() {
+            return Ok(DetectedFormat::SessionDir);
+        }
+        if path.join(DATASET_FILE).is_file() {
+            return Ok(DetectedFormat::DatasetDir);
+        }
+        if let Some(export) = gazeline_formats::export::detect(path) {
+            return Ok(DetectedFormat::ExportDir { export });
+        }
+        if path.join("metadata.yaml").is_file() {
+            let files = ros2_bag::bag_files(path)?;
+            return Ok(DetectedFormat::Ros2Bag { files: files.len() });
+        }
+        return Err(Error::invalid(
+            path,
+            format!(
+                "unknown folder: expected a session folder (with {SESSION_FILE}), a dataset folder (with {DATASET_FILE}) or a ROS 2 bag folder (with metadata.yaml)"
+            ),
+        ));
+    }
+    let head = lines::head_bytes(path, 64 * 1024)?;
+    if head.starts_with(MCAP_MAGIC) {
+        return Ok(DetectedFormat::Mcap);
+    }
+    if head.starts_with(hdf5_episode::HDF5_MAGIC) {
+        return Ok(DetectedFormat::Hdf5);
+    }
+    if let Some(encoding) = ImageEncoding::sniff(&head) {
+        return Ok(DetectedFormat::Image { encoding });
+    }
+    if head.starts_with(&tobii_g3::GZIP_MAGIC) {
+        // Decode the first line only.
+        let file = std::fs::File::open(path).at(path)?;
+        let mut text = Vec::new();
+        let _ = MultiGzDecoder::new(file)
+            .take(64 * 1024)
+            .read_to_end(&mut text);
+        if looks_like_g3(first_line(&text)) {
+            return Ok(DetectedFormat::TobiiG3 { gzip: true });
+        }
+        return Err(unknown(
+            path,
+            "gzip file whose first line is not a G3 JSON object",
+        ));
+    }
+    let first = first_line(&head);
+    if looks_like_g3(first) {
+        return Ok(DetectedFormat::TobiiG3 { gzip: false });
+    }
+    let Ok(first_text) = std::str::from_utf8(first) else {
+        return Err(unknown(path, "binary content"));
+    };
+    let delim = lines::Delimiter::sniff(first_text);
+    let mut fields = Vec::new();
+    delim.split(first_text, &mut fields);
+    let has = |name: &str| fields.contains(&name);
+    if camera::TIMESTAMP_COLUMNS.iter().all(|c| has(c)) {
+        return Ok(DetectedFormat::CameraTimestamps);
+    }
+    if has("time(100ns)") || (has("eye_valid_L") && delim == lines::Delimiter::Semicolon) {
+        return Ok(DetectedFormat::SranipalCsv);
+    }
+    if has("gaze_timestamp") && has("norm_pos_x") {
+        return Ok(DetectedFormat::PupilCore);
+    }
+    if has("device_time_stamp") && has("system_time_stamp") {
+        if has("left_gaze_point_on_display_area") {
+            return Ok(DetectedFormat::TobiiProCsv { tuples: true });
+        }
+        if has("left_gaze_point_on_display_area_x") {
+            return Ok(DetectedFormat::TobiiProCsv { tuples: false });
+        }
+        return Err(unknown(
+            path,
+            "Tobii Pro SDK data without left_gaze_point_on_display_area (HMD gaze data has no 2-D point)",
+        ));
+    }
+    if fields
+        .iter()
+        .any(|f| f.starts_with("actual_") || f.starts_with("target_"))
+    {
+        let timestamp = has("timestamp");
+        if delim == lines::Delimiter::Comma && fixed_six_decimals(&head) {
+            return Ok(DetectedFormat::UrRtdeCsv { timestamp });
+        }
+        return Ok(DetectedFormat::RtdeCsv { timestamp });
+    }
+    if gaze_csv::PLAIN_DEFAULT_COLUMNS.iter().all(|c| has(c)) {
+        return Ok(DetectedFormat::PlainGazeCsv);
+    }
+    if has("timestamp") && fields.len() >= 2 {
+        let columns = fields
+            .iter()
+            .filter(|f| **f != "timestamp")
+            .map(|s| s.to_string())
+            .collect();
+        return Ok(DetectedFormat::GripperCsv { columns });
+    }
+    if let Ok(text) = std::str::from_utf8(&head) {
+        if let Ok(value) = text.parse::<toml::Table>() {
+            if value.contains_key("session_id") && value.contains_key("format_version") {
+                return Ok(DetectedFormat::SessionFile);
+            }
+        }
+    }
+    Err(unknown(path, "text that matches none of them"))
+}
+
+fn unknown(path: &Path, found: &str) -> Error {
+    Error::invalid(
+        path,
+        format!(
+            "unknown format: expected a session folder, camera timestamps CSV, Tobii G3 gazedata, \
+             Tobii Pro SDK CSV, Pupil Core gaze_positions.csv, SRanipal CSV, plain gaze CSV \
+             (time,x,y,valid), RTDE or ur_rtde CSV, gripper CSV, JPEG/PNG image, MCAP file or \
+             dataset folder; found {found}"
+        ),
+    )
+}
+
+/// Whether the first data row's non-integer numbers all have exactly six decimals, as
+/// `ur_rtde` writes them (`std::fixed << setprecision(6)`); `record.py` writes Python `repr`.
+fn fixed_six_decimals(head: &[u8]) -> bool {
+    let Ok(text) = std::str::from_utf8(head) else {
+        return false;
+    };
+    let Some(row) = text.lines().map(str::trim).filter(|l| !l.is_empty()).nth(1) else {
+        return false;
+    };
+    let mut decimals = row
+        .split(',')
+        .filter_map(|f| f.trim().split_once('.').map(|(_, frac)| frac.len()))
+        .peekable();
+    decimals.peek().is_some() && decimals.all(|n| n == 6)
+}
+
+fn first_line(bytes: &[u8]) -> &[u8] {
+    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+    let end = bytes
+        .iter()
+        .position(|&b| b == b'\n')
+        .unwrap_or(bytes.len());
+    let mut line = &bytes[..end];
+    while let Some(rest) = line.strip_suffix(b"\r") {
+        line = rest;
+    }
+    line
+}
+
+fn looks_like_g3(line: &[u8]) -> bool {
+    if !line.trim_ascii_start().starts_with(b"{") {
+        return false;
+    }
+    serde_json::from_slice::<serde_json::Value>(line)
+        .is_ok_and(|v| v.get("type").is_some_and(|t| t.is_string()) && v.get("timestamp").is_some())
+}
+
+/// Drop and count a sample whose device time does not increase over the previous kept one
+/// (`prev` = its time and line); true when it was dropped. RTDE, gripper and G3 files share
+/// this rule and its messages.
+pub(crate) fn drop_unless_increasing(
+    report: &mut gazeline_session::StreamReport,
+    line: u64,
+    t: f64,
+    prev: Option<(f64, u64)>,
+) -> bool {
+    use gazeline_session::DropReason;
+    let Some((t_prev, prev_line)) = prev else {
+        return false;
+    };
+    if t == t_prev {
+        report.drop_record(
+            DropReason::DuplicateTimestamp,
+            line,
+            format!("timestamp {t} repeats line {prev_line}"),
+        );
+        return true;
+    }
+    if t < t_prev {
+        report.drop_record(
+            DropReason::TimestampBackwards,
+            line,
+            format!("timestamp {t} is before {t_prev} (line {prev_line})"),
+        );
+        return true;
+    }
+    false
+}

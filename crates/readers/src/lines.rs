@@ -1,0 +1,502 @@
+//! Line-by-line reading shared by the text readers: numbered lines, any number of trailing `\r`
+//! stripped (`\n`, `\r\n` and the Windows `record.py` `\r\r\n`), a cut-off stream reported as
+//! such instead of as an error, and delimiter sniffing for the CSV-like formats.
+
+use std::fs::File;
+use std::io::{BufRead, BufReader, ErrorKind, Read};
+use std::path::{Path, PathBuf};
+
+use gazeline_base::error::{Error, IoContext, Result};
+
+/// Open an input file, turning "not found" into an error that says what was expected there.
+pub(crate) fn open_input(path: &Path, what: &str) -> Result<File> {
+    match File::open(path) {
+        Ok(f) => Ok(f),
+        Err(e) if e.kind() == ErrorKind::NotFound => Err(Error::invalid(
+            path,
+            format!("missing file: expected the {what} here"),
+        )),
+        Err(e) => Err(Error::io(path, e)),
+    }
+}
+
+/// The first `n` bytes of a file (fewer if it is shorter).
+pub fn head_bytes(path: &Path, n: usize) -> Result<Vec<u8>> {
+    let mut f = File::open(path).at(path)?;
+    let mut buf = vec![0u8; n];
+    let mut filled = 0;
+    while filled < n {
+        match f.read(&mut buf[filled..]) {
+            Ok(0) => break,
+            Ok(k) => filled += k,
+            Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+            Err(e) => return Err(Error::io(path, e)),
+        }
+    }
+    buf.truncate(filled);
+    Ok(buf)
+}
+
+/// One line of input without its line ending.
+pub(crate) struct RawLine<'a> {
+    /// 1-based line number.
+    pub no: u64,
+    pub bytes: &'a [u8],
+    /// False for a last line that the file (or stream) ended in the middle of.
+    pub complete: bool,
+}
+
+impl RawLine<'_> {
+    pub fn text(&self) -> std::result::Result<&str, std::str::Utf8Error> {
+        std::str::from_utf8(self.bytes)
+    }
+
+    pub fn is_blank(&self) -> bool {
+        self.bytes.iter().all(|b| b.is_ascii_whitespace())
+    }
+}
+
+pub(crate) enum Next<'a> {
+    Line(RawLine<'a>),
+    /// The end of the input, after a complete last line (or an unterminated one, see `complete`).
+    Eof,
+    /// The stream was cut off (a truncated gzip member); `partial` is what was read of the line
+    /// it stopped in, if anything.
+    Truncated {
+        partial: Option<RawLine<'a>>,
+    },
+}
+
+/// Numbered lines from a `BufRead`; memory is one line, whatever the file's length.
+pub(crate) struct LineReader<R> {
+    reader: R,
+    buf: Vec<u8>,
+    line_no: u64,
+    path: PathBuf,
+    done: bool,
+}
+
+impl<R: BufRead> LineReader<R> {
+    pub fn new(reader: R, path: &Path) -> Self {
+        LineReader {
+            reader,
+            buf: Vec::with_capacity(4096),
+            line_no: 0,
+            path: path.to_path_buf(),
+            done: false,
+        }
+    }
+
+    /// Lines read so far (the number of the last line returned).
+    pub fn line_no(&self) -> u64 {
+        self.line_no
+    }
+
+    pub fn next_line(&mut self) -> Result<Next<'_>> {
+        if self.done {
+            return Ok(Next::Eof);
+        }
+        self.buf.clear();
+        match self.reader.read_until(b'\n', &mut self.buf) {
+            Ok(0) => {
+                self.done = true;
+                Ok(Next::Eof)
+            }
+            Ok(_) => {
+                self.line_no += 1;
+                let complete = self.buf.last() == Some(&b'\n');
+                if !complete {
+                    self.done = true;
+                }
+                let mut bytes = strip_line_ending(&self.buf);
+                if self.line_no == 1 {
+                    bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+                    // Every line would be "malformed"; say once what the whole file is.
+                    if bytes.starts_with(&[0xFF, 0xFE]) || bytes.starts_with(&[0xFE, 0xFF]) {
+                        return Err(Error::parse(
+                            &self.path,
+                            1,
+                            "the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)",
+                        ));
+                    }
+                }
+                Ok(Next::Line(RawLine {
+                    no: self.line_no,
+                    bytes,
+                    complete,
+                }))
+            }
+            Err(e) if e.kind() == ErrorKind::UnexpectedEof => {
+                // `read_until` keeps what it read before the error in `buf`.
+                self.done = true;
+                if self.buf.is_empty() {
+                    Ok(Next::Truncated { partial: None })
+                } else {
+                    self.line_no += 1;
+                    Ok(Next::Truncated {
+                        partial: Some(RawLine {
+                            no: self.line_no,
+                            bytes: strip_line_ending(&self.buf),
+                            complete: false,
+                        }),
+                    })
+                }
+            }
+            Err(e) => Err(Error::parse(
+                &self.path,
+                self.line_no + 1,
+                format!("cannot read the file here: {e}"),
+            )),
+        }
+    }
+}
+
+/// Drop a trailing `\n` and every `\r` before it.
+fn strip_line_ending(mut b: &[u8]) -> &[u8] {
+    if let Some(rest) = b.strip_suffix(b"\n") {
+        b = rest;
+    }
+    while let Some(rest) = b.strip_suffix(b"\r") {
+        b = rest;
+    }
+    b
+}
+
+/// Open a plain text file as a line reader.
+pub(crate) fn text_lines(path: &Path, what: &str) -> Result<LineReader<BufReader<File>>> {
+    let file = open_input(path, what)?;
+    Ok(LineReader::new(BufReader::new(file), path))
+}
+
+/// How the fields of a CSV-like line are separated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Delimiter {
+    /// `,` with `"..."` quoting (pandas quotes the `"(x, y)"` tuple cells of a Tobii dump).
+    Comma,
+    /// `;` (the SRanipal CSV loggers).
+    Semicolon,
+    /// Runs of spaces or tabs (RTDE `record.py` writes one space).
+    Whitespace,
+}
+
+impl Delimiter {
+    /// `;` when the header has one, else comma when it has one, else whitespace.
+    pub fn sniff(header: &str) -> Delimiter {
+        if header.contains(';') {
+            Delimiter::Semicolon
+        } else if header.contains(',') {
+            Delimiter::Comma
+        } else {
+            Delimiter::Whitespace
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Delimiter::Comma => "comma",
+            Delimiter::Semicolon => "semicolon",
+            Delimiter::Whitespace => "space",
+        }
+    }
+
+    /// Split a line into fields, trimmed of surrounding spaces. A field wholly inside double
+    /// quotes loses its quotes and keeps its delimiters (`""` escapes are left as they are:
+    /// no device format here writes them).
+    pub fn split<'a>(self, line: &'a str, out: &mut Vec<&'a str>) {
+        out.clear();
+        let sep = match self {
+            Delimiter::Whitespace => {
+                out.extend(line.split_ascii_whitespace());
+                return;
+            }
+            Delimiter::Comma => b',',
+            Delimiter::Semicolon => b';',
+        };
+        if !line.contains('"') {
+            out.extend(line.split(sep as char).map(str::trim));
+            return;
+        }
+        let bytes = line.as_bytes();
+        let (mut start, mut quoted) = (0, false);
+        for (i, &b) in bytes.iter().enumerate() {
+            if b == b'"' {
+                quoted = !quoted;
+            } else if b == sep && !quoted {
+                out.push(unquote(&line[start..i]));
+                start = i + 1;
+            }
+        }
+        out.push(unquote(&line[start..]));
+    }
+}
+
+fn unquote(field: &str) -> &str {
+    let f = field.trim();
+    f.strip_prefix('"')
+        .and_then(|f| f.strip_suffix('"'))
+        .unwrap_or(f)
+}
+
+/// The header of a CSV-like file: its line, its column names and the delimiter they use.
+pub(crate) struct CsvHeader {
+    pub path: PathBuf,
+    pub line: u64,
+    pub columns: Vec<String>,
+    pub delim: Delimiter,
+}
+
+impl CsvHeader {
+    pub fn find(&self, name: &str) -> Option<usize> {
+        self.columns.iter().position(|c| c == name)
+    }
+
+    /// The positions of `names`, or an error at the header line naming the missing ones and
+    /// the columns that are there (a file with another delimiter shows up here as one column).
+    pub fn require(&self, names: &[&str], what: &str) -> Result<Vec<usize>> {
+        let missing: Vec<&str> = names
+            .iter()
+            .copied()
+            .filter(|n| self.find(n).is_none())
+            .collect();
+        if !missing.is_empty() {
+            return Err(Error::parse(
+                &self.path,
+                self.line,
+                format!(
+                    "missing column{} {} (expected a {what}); {} columns found ({} separated): {}",
+                    if missing.len() > 1 { "s" } else { "" },
+                    missing.join(", "),
+                    self.columns.len(),
+                    self.delim.name(),
+                    list_columns(&self.columns, 12)
+                ),
+            ));
+        }
+        Ok(names.iter().filter_map(|n| self.find(n)).collect())
+    }
+}
+
+/// A CSV-like text file opened at its first data row.
+pub(crate) struct CsvFile {
+    pub header: CsvHeader,
+    lines: LineReader<BufReader<File>>,
+}
+
+impl CsvFile {
+    /// Open `path` and read its header: the first non-blank line, with the delimiter `delim`
+    /// or, when `None`, the sniffed one. `what` names the format in errors.
+    pub fn open(path: &Path, what: &str, delim: Option<Delimiter>) -> Result<CsvFile> {
+        let mut lines = text_lines(path, what)?;
+        loop {
+            match lines.next_line()? {
+                Next::Line(l) if l.is_blank() => continue,
+                Next::Line(l) => {
+                    let text = l
+                        .text()
+                        .map_err(|_| Error::parse(path, l.no, "header is not UTF-8 text"))?;
+                    let delim = delim.unwrap_or_else(|| Delimiter::sniff(text));
+                    let mut fields = Vec::new();
+                    delim.split(text, &mut fields);
+                    let header = CsvHeader {
+                        path: path.to_path_buf(),
+                        line: l.no,
+                        columns: fields.iter().map(|s| s.to_string()).collect(),
+                        delim,
+                    };
+                    return Ok(CsvFile { header, lines });
+                }
+                Next::Eof | Next::Truncated { .. } => {
+                    return Err(Error::parse(
+                        path,
+                        1,
+                        format!("empty file: expected a {what}, starting with its header line"),
+                    ))
+                }
+            }
+        }
+    }
+
+    /// Call `row(line_no, fields, report)` for every data row that has as many fields as the
+    /// header. Blank lines are skipped; other rows are counted in `report.records`, and the
+    /// ones that are not UTF-8 or have the wrong field count are dropped here (a cut-off last
+    /// line as truncated).
+    pub fn rows(
+        &mut self,
+        report: &mut gazeline_session::StreamReport,
+        mut row: impl FnMut(u64, &[&str], &mut gazeline_session::StreamReport),
+    ) -> Result<()> {
+        use gazeline_session::DropReason;
+        let width = self.header.columns.len();
+        while let Next::Line(line) = self.lines.next_line()? {
+            let mut fields = Vec::with_capacity(width);
+            if line.is_blank() {
+                continue;
+            }
+            report.records += 1;
+            let Ok(text) = line.text() else {
+                report.drop_record(DropReason::Malformed, line.no, "not UTF-8 text");
+                continue;
+            };
+            self.header.delim.split(text, &mut fields);
+            if fields.len() != width {
+                if line.complete {
+                    report.drop_record(
+                        DropReason::Malformed,
+                        line.no,
+                        format!(
+                            "expected {width} {}-separated fields like the header, got {}",
+                            self.header.delim.name(),
+                            fields.len()
+                        ),
+                    );
+                } else {
+                    report.truncated = true;
+                    report.drop_record(
+                        DropReason::Truncated,
+                        line.no,
+                        format!(
+                            "the last line is cut off: {} of {width} fields and no line end",
+                            fields.len()
+                        ),
+                    );
+                }
+                continue;
+            }
+            if !line.complete {
+                // Every recorder read here ends each line; a last line without its end was
+                // cut while being written, so its last field may be short ("12" of "120").
+                report.truncated = true;
+                report.drop_record(
+                    DropReason::Truncated,
+                    line.no,
+                    format!("the last line is cut off: no line end after its {width} fields, the last may be incomplete"),
+                );
+                continue;
+            }
+            row(line.no, &fields, report);
+        }
+        Ok(())
+    }
+}
+
+/// A number field, or a message naming the column and what was there.
+pub(crate) fn number(fields: &[&str], col: usize, name: &str) -> std::result::Result<f64, String> {
+    let raw = fields.get(col).copied().unwrap_or("");
+    parse_f64(raw).ok_or_else(|| format!("column {name}: expected a number, got {raw:?}"))
+}
+
+/// A number field where an empty cell means "no value" (pandas writes NaN as an empty cell,
+/// Pupil writes a missing value as one).
+pub(crate) fn number_or_empty(
+    fields: &[&str],
+    col: usize,
+    name: &str,
+) -> std::result::Result<Option<f64>, String> {
+    match fields.get(col).copied().unwrap_or("").trim() {
+        "" => Ok(None),
+        _ => number(fields, col, name).map(Some),
+    }
+}
+
+/// A Python tuple cell `(x, y)` or `(x, y, z)` as pandas writes it (`nan` allowed).
+pub(crate) fn tuple_cell<const N: usize>(
+    fields: &[&str],
+    col: usize,
+    name: &str,
+) -> std::result::Result<[f64; N], String> {
+    let raw = fields.get(col).copied().unwrap_or("");
+    let bad = || {
+        format!("column {name}: expected a tuple of {N} numbers like \"(0.5, 0.5)\", got {raw:?}")
+    };
+    let inner = raw
+        .trim()
+        .strip_prefix('(')
+        .and_then(|r| r.strip_suffix(')'))
+        .ok_or_else(bad)?;
+    let mut out = [0.0; N];
+    let mut parts = inner.split(',');
+    for slot in out.iter_mut() {
+        *slot = parts.next().and_then(parse_f64).ok_or_else(bad)?;
+    }
+    if parts.next().is_some() {
+        return Err(bad());
+    }
+    Ok(out)
+}
+
+/// A validity cell: `0`/`1`, `True`/`False`, `Valid`/`Invalid` (any case).
+pub(crate) fn flag(fields: &[&str], col: usize, name: &str) -> std::result::Result<bool, String> {
+    let raw = fields.get(col).copied().unwrap_or("");
+    match raw.trim().to_ascii_lowercase().as_str() {
+        "1" | "true" | "valid" | "1.0" => Ok(true),
+        "0" | "false" | "invalid" | "0.0" => Ok(false),
+        _ => Err(format!(
+            "column {name}: expected a validity 0/1 (or true/false), got {raw:?}"
+        )),
+    }
+}
+
+/// `a b c` as `"a", "b", "c"` (the first `max` names, then how many in all), for error messages.
+pub(crate) fn list_columns(columns: &[String], max: usize) -> String {
+    let shown: Vec<String> = columns.iter().take(max).map(|c| format!("{c:?}")).collect();
+    if columns.len() > max {
+        format!("{} ... ({} in all)", shown.join(", "), columns.len())
+    } else {
+        shown.join(", ")
+    }
+}
+
+/// A float field: Python `repr`, C `%f`, `nan`, `inf` all parse (non-finite values are
+/// returned, the caller decides what they mean).
+pub(crate) fn parse_f64(field: &str) -> Option<f64> {
+    field.trim().parse::<f64>().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn all_lines(input: &[u8]) -> Vec<(u64, String, bool)> {
+        let mut r = LineReader::new(input, Path::new("x"));
+        let mut out = Vec::new();
+        while let Next::Line(l) = r.next_line().unwrap() {
+            out.push((l.no, l.text().unwrap().to_string(), l.complete));
+        }
+        out
+    }
+
+    #[test]
+    fn strips_every_line_ending_kind() {
+        let lines = all_lines(b"a\nb\r\nc\r\r\nd");
+        assert_eq!(
+            lines,
+            vec![
+                (1, "a".into(), true),
+                (2, "b".into(), true),
+                (3, "c".into(), true),
+                (4, "d".into(), false)
+            ]
+        );
+    }
+
+    #[test]
+    fn splits_runs_of_spaces_and_commas() {
+        let mut v = Vec::new();
+        Delimiter::Whitespace.split("1  2 3", &mut v);
+        assert_eq!(v, ["1", "2", "3"]);
+        Delimiter::Comma.split("1, 2,3", &mut v);
+        assert_eq!(v, ["1", "2", "3"]);
+        Delimiter::Comma.split(r#"7,"(nan, nan)",0,,"(0.5, 0.25)""#, &mut v);
+        assert_eq!(v, ["7", "(nan, nan)", "0", "", "(0.5, 0.25)"]);
+        Delimiter::Semicolon.split("a;b;;c", &mut v);
+        assert_eq!(v, ["a", "b", "", "c"]);
+        let f = ["(0.5, nan)", "(1, 2, 3)"];
+        let t: [f64; 2] = tuple_cell(&f, 0, "p").unwrap();
+        assert_eq!(t[0], 0.5);
+        assert!(t[1].is_nan());
+        assert!(tuple_cell::<2>(&f, 1, "p").is_err());
+        assert_eq!(parse_f64("1e-05"), Some(1e-5));
+        assert_eq!(parse_f64("15327.456000000002"), Some(15327.456000000002));
+        assert!(parse_f64("nan").unwrap().is_nan());
+    }
+}

@@ -1,0 +1,434 @@
+//! Universal Robots RTDE `record.py` CSV: a header of RTDE field names (vectors as
+//! `name_0..name_5`), then one row per package. Space separated as upstream writes it (runs of
+//! spaces accepted), comma separated when the header has commas (forks, ur_rtde). Any number of
+//! `\r` before the `\n` (Windows `record.py` writes `\r\r\n`). Floats in Python `repr`.
+//!
+//! The same reader takes SDU `ur_rtde` `startFileRecording` files (comma, 6 decimals; its timer
+//! repeats rows, dropped as duplicate timestamps, and skips some, seen as gaps), files without
+//! `timestamp` (row k at `k / robot.rate_hz`), and joint-only files (TCP by UR5 forward
+//! kinematics; where a file has both, [`FkCheck`] says how well they agree).
+
+use std::path::Path;
+
+use gazeline_base::clock::ClockMap;
+use gazeline_base::error::{Error, Result};
+use gazeline_base::geometry::ur5_forward_kinematics;
+use crate::lines::{list_columns, parse_f64, text_lines, Delimiter, Next};
+use gazeline_session::config::TcpSource;
+use gazeline_session::{
+    DropReason, FkCheck, GripperSample, GripperStream, RobotSample, RobotStream, RobotTime,
+    StreamReport, TcpFrom,
+};
+
+/// The TCP pose columns (x, y, z in m, rotation vector in rad, base frame).
+pub const POSE_COLUMNS: [&str; 6] = [
+    "actual_TCP_pose_0",
+    "actual_TCP_pose_1",
+    "actual_TCP_pose_2",
+    "actual_TCP_pose_3",
+    "actual_TCP_pose_4",
+    "actual_TCP_pose_5",
+];
+
+/// How rows get their time and TCP pose beyond what the file says.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RtdeOptions {
+    /// Rows per second when the file has no `timestamp` column (`robot.rate_hz`).
+    pub rate_hz: Option<f64>,
+    pub tcp: TcpSource,
+    /// Without `timestamp` and `rate_hz`, number the rows 0, 1, 2 ... s instead of failing
+    /// (`inspect` on a lone file, which then says the rate is unknown).
+    pub allow_row_index_time: bool,
+}
+
+/// Where the needed values sit in a row.
+struct Layout {
+    /// `None`: no timestamp column, row k is at `k * dt_s`.
+    timestamp: Option<usize>,
+    dt_s: f64,
+    pose: Option<[usize; 6]>,
+    joints: Option<[usize; 6]>,
+    /// TCP from the joints (forward kinematics) rather than the pose columns.
+    use_fk: bool,
+    gripper: Option<usize>,
+    width: usize,
+}
+
+/// Read an RTDE CSV with its timestamps and pose columns (`record.py` default recipe).
+/// `gripper_column`: the raw gripper position column in this file (`robot.gripper.column`
+/// when the gripper has no file of its own); it must exist when given.
+pub fn read_rtde(
+    path: &Path,
+    clock: &ClockMap,
+    gripper_column: Option<&str>,
+) -> Result<RobotStream> {
+    read_rtde_with(path, clock, gripper_column, &RtdeOptions::default())
+}
+
+/// Read an RTDE or `ur_rtde` CSV; `opts` covers files without `timestamp` or without the
+/// TCP pose (joint-only recipes, whose TCP comes from UR5 forward kinematics).
+pub fn read_rtde_with(
+    path: &Path,
+    clock: &ClockMap,
+    gripper_column: Option<&str>,
+    opts: &RtdeOptions,
+) -> Result<RobotStream> {
+    let mut lines = text_lines(path, "robot RTDE CSV (record.py or ur_rtde output)")?;
+    let mut report = StreamReport::new(path);
+
+    // Header: the first non-blank line.
+    let (header_no, header) = loop {
+        match lines.next_line()? {
+            Next::Line(l) if l.is_blank() => continue,
+            Next::Line(l) => {
+                let text = l
+                    .text()
+                    .map_err(|_| Error::parse(path, l.no, "header is not UTF-8 text"))?;
+                break (l.no, text.to_string());
+            }
+            Next::Eof | Next::Truncated { .. } => {
+                return Err(Error::parse(
+                    path,
+                    1,
+                    "empty file: expected a header of RTDE field names (timestamp actual_TCP_pose_0 ...)",
+                ))
+            }
+        }
+    };
+    let delim = Delimiter::sniff(&header);
+    let mut fields = Vec::new();
+    delim.split(&header, &mut fields);
+    let columns: Vec<String> = fields.iter().map(|s| s.to_string()).collect();
+    if columns.first().and_then(|c| parse_f64(c)).is_some() {
+        return Err(Error::parse(
+            path,
+            header_no,
+            format!(
+                "missing header: expected RTDE field names (timestamp actual_TCP_pose_0 ...), found numbers {}",
+                list_columns(&columns, 4)
+            ),
+        ));
+    }
+    let find = |name: &str| columns.iter().position(|c| c == name);
+    let missing_error = |missing: Vec<String>, why: &str| {
+        Error::parse(
+            path,
+            header_no,
+            format!(
+                "missing required column{} {}{why}; columns found: {}",
+                if missing.len() > 1 { "s" } else { "" },
+                missing.join(", "),
+                list_columns(&columns, 24)
+            ),
+        )
+    };
+    let missing_of = |names: &[String]| -> Vec<String> {
+        names
+            .iter()
+            .filter(|c| find(c).is_none())
+            .cloned()
+            .collect()
+    };
+    let names6 =
+        |prefix: &str| -> Vec<String> { (0..6).map(|j| format!("{prefix}_{j}")).collect() };
+    let idx6 = |prefix: &str| -> Option<[usize; 6]> {
+        let mut out = [0usize; 6];
+        for (j, slot) in out.iter_mut().enumerate() {
+            *slot = find(&format!("{prefix}_{j}"))?;
+        }
+        Some(out)
+    };
+    let pose = idx6("actual_TCP_pose");
+    let joints = idx6("actual_q");
+    let use_fk = match opts.tcp {
+        TcpSource::PoseColumns => {
+            if pose.is_none() {
+                return Err(missing_error(missing_of(&names6("actual_TCP_pose")), ""));
+            }
+            false
+        }
+        TcpSource::ForwardKinematics => {
+            if joints.is_none() {
+                return Err(missing_error(
+                    missing_of(&names6("actual_q")),
+                    " (robot.tcp = \"forward_kinematics\" needs the joint angles)",
+                ));
+            }
+            true
+        }
+        // Only a recipe without any pose column is joint-only; a partial pose is a broken file.
+        TcpSource::Auto => {
+            let any_pose = columns.iter().any(|c| c.starts_with("actual_TCP_pose_"));
+            match (pose, joints) {
+                (Some(_), _) => false,
+                (None, Some(_)) if !any_pose => true,
+                (None, Some(_)) => {
+                    return Err(missing_error(missing_of(&names6("actual_TCP_pose")), ""))
+                }
+                (None, None) => {
+                    return Err(missing_error(
+                        missing_of(&names6("actual_TCP_pose")),
+                        " (or actual_q_0..5 for the TCP by UR5 forward kinematics)",
+                    ))
+                }
+            }
+        }
+    };
+    let timestamp = find("timestamp");
+    let dt_s = match (timestamp, opts.rate_hz) {
+        (Some(_), _) => 0.0,
+        (None, Some(rate)) if rate.is_finite() && rate > 0.0 => 1.0 / rate,
+        (None, Some(rate)) => {
+            return Err(Error::invalid(
+                path,
+                format!("robot.rate_hz = {rate} in session.toml: expected a rate above 0 rows per second"),
+            ))
+        }
+        (None, None) if opts.allow_row_index_time => 1.0,
+        (None, None) => {
+            return Err(Error::parse(
+                path,
+                header_no,
+                format!(
+                    "no timestamp column: give the recording rate as robot.rate_hz in session.toml (rows per second, e.g. 125 or 500); columns found: {}",
+                    list_columns(&columns, 24)
+                ),
+            ))
+        }
+    };
+    let gripper = match gripper_column {
+        None => None,
+        Some(name) => Some(find(name).ok_or_else(|| {
+            Error::parse(
+                path,
+                header_no,
+                format!(
+                    "missing gripper column {name:?} (robot.gripper.column in session.toml); columns found: {}",
+                    list_columns(&columns, 24)
+                ),
+            )
+        })?),
+    };
+    let layout = Layout {
+        timestamp,
+        dt_s,
+        pose,
+        joints,
+        use_fk,
+        gripper,
+        width: columns.len(),
+    };
+    let time = match (timestamp, opts.rate_hz) {
+        (Some(_), _) => RobotTime::TimestampColumn,
+        (None, Some(rate_hz)) => RobotTime::FixedRate { rate_hz },
+        (None, None) => RobotTime::RowIndex,
+    };
+    let tcp = if use_fk {
+        TcpFrom::ForwardKinematics
+    } else {
+        TcpFrom::PoseColumns
+    };
+    let mut fk_check = (pose.is_some() && joints.is_some()).then(FkCheck::default);
+
+    let mut samples: Vec<RobotSample> = Vec::new();
+    // A text file has no truncation of its own: a cut last line shows up as a bad row.
+    while let Next::Line(line) = lines.next_line()? {
+        let mut fields = Vec::with_capacity(layout.width);
+        if line.is_blank() {
+            continue;
+        }
+        // Without timestamps a row's time is its place among the data rows, bad rows included.
+        let row_index = report.records;
+        report.records += 1;
+        let no = line.no;
+        let Ok(text) = line.text() else {
+            report.drop_record(DropReason::Malformed, no, "not UTF-8 text");
+            continue;
+        };
+        delim.split(text, &mut fields);
+        if fields.len() != layout.width {
+            if line.complete {
+                report.drop_record(
+                    DropReason::Malformed,
+                    no,
+                    format!(
+                        "expected {} fields like the header, got {}",
+                        layout.width,
+                        fields.len()
+                    ),
+                );
+            } else {
+                // The file ends in the middle of its last row (a recorder killed mid-write).
+                report.truncated = true;
+                report.drop_record(
+                    DropReason::Truncated,
+                    no,
+                    format!(
+                        "the last line is cut off: {} of {} fields and no line end",
+                        fields.len(),
+                        layout.width
+                    ),
+                );
+            }
+            continue;
+        }
+        if !line.complete {
+            // record.py and ur_rtde end every row; without its line end the last field of a
+            // cut row may be short ("12" of "120").
+            report.truncated = true;
+            report.drop_record(
+                DropReason::Truncated,
+                no,
+                format!(
+                    "the last line is cut off: no line end after its {} fields, the last may be incomplete",
+                    layout.width
+                ),
+            );
+            continue;
+        }
+        match parse_row(&fields, &layout, row_index) {
+            Err(RowError::NotANumber(col)) => {
+                report.drop_record(
+                    DropReason::Malformed,
+                    no,
+                    format!(
+                        "column {}: expected a number, got {:?}",
+                        columns.get(col).map_or("?", |s| s.as_str()),
+                        fields.get(col).copied().unwrap_or("")
+                    ),
+                );
+            }
+            Err(RowError::NonFinite(col)) => {
+                report.drop_record(
+                    DropReason::NonFinite,
+                    no,
+                    format!(
+                        "column {} is {}",
+                        columns.get(col).map_or("?", |s| s.as_str()),
+                        fields.get(col).copied().unwrap_or("")
+                    ),
+                );
+            }
+            Ok(row) => {
+                let prev = samples.last().map(|p| (p.t_device_s, p.line));
+                if super::drop_unless_increasing(&mut report, no, row.t, prev) {
+                    continue;
+                }
+                let (tcp_in_base_m, tcp_rotvec_rad) = match (layout.use_fk, row.joints) {
+                    (true, Some(q)) => {
+                        let (p, rot) = ur5_forward_kinematics(q);
+                        (p, rot.to_rotvec())
+                    }
+                    _ => (
+                        [row.pose[0], row.pose[1], row.pose[2]],
+                        [row.pose[3], row.pose[4], row.pose[5]],
+                    ),
+                };
+                if let (Some(check), Some(q), Some(_)) =
+                    (fk_check.as_mut(), row.joints, layout.pose)
+                {
+                    check.add(&row.pose, q);
+                }
+                samples.push(RobotSample {
+                    line: no,
+                    t_device_s: row.t,
+                    t_session_s: clock.session_from_device(row.t),
+                    tcp_in_base_m,
+                    tcp_rotvec_rad,
+                    joints_rad: row.joints,
+                    gripper_raw: row.gripper,
+                });
+            }
+        }
+    }
+    report.kept = samples.len() as u64;
+    Ok(RobotStream {
+        samples,
+        report,
+        columns,
+        time,
+        tcp,
+        fk_check,
+    })
+}
+
+struct Row {
+    t: f64,
+    pose: [f64; 6],
+    joints: Option<[f64; 6]>,
+    /// `None` when the column is absent or its value is not a finite number: the robot row is
+    /// still good, only the gripper sample is lost (see [`gripper_from_robot`]).
+    gripper: Option<f64>,
+}
+
+enum RowError {
+    NotANumber(usize),
+    NonFinite(usize),
+}
+
+fn parse_row(
+    fields: &[&str],
+    layout: &Layout,
+    row_index: u64,
+) -> std::result::Result<Row, RowError> {
+    let num = |col: usize| -> std::result::Result<f64, RowError> {
+        let v = fields
+            .get(col)
+            .and_then(|f| parse_f64(f))
+            .ok_or(RowError::NotANumber(col))?;
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(RowError::NonFinite(col))
+        }
+    };
+    let t = match layout.timestamp {
+        Some(col) => num(col)?,
+        None => row_index as f64 * layout.dt_s,
+    };
+    let six = |cols: Option<[usize; 6]>| -> std::result::Result<Option<[f64; 6]>, RowError> {
+        let Some(cols) = cols else { return Ok(None) };
+        let mut v = [0.0; 6];
+        for (x, &col) in v.iter_mut().zip(&cols) {
+            *x = num(col)?;
+        }
+        Ok(Some(v))
+    };
+    let pose = six(layout.pose)?.unwrap_or([0.0; 6]);
+    let joints = six(layout.joints)?;
+    let gripper = layout
+        .gripper
+        .and_then(|col| fields.get(col).and_then(|f| parse_f64(f)))
+        .filter(|v| v.is_finite());
+    Ok(Row {
+        t,
+        pose,
+        joints,
+        gripper,
+    })
+}
+
+/// The gripper stream of a robot file that carries the gripper column: one record per kept
+/// robot row; a row whose gripper value is not a finite number is dropped here only.
+pub fn gripper_from_robot(robot: &RobotStream, column: &str) -> GripperStream {
+    let mut report = StreamReport::new(&robot.report.file);
+    let mut samples = Vec::with_capacity(robot.samples.len());
+    for s in &robot.samples {
+        report.records += 1;
+        match s.gripper_raw {
+            Some(raw) => samples.push(GripperSample {
+                line: s.line,
+                t_device_s: s.t_device_s,
+                t_session_s: s.t_session_s,
+                raw,
+            }),
+            None => report.drop_record(
+                DropReason::NonFinite,
+                s.line,
+                format!("gripper column {column:?} is not a finite number"),
+            ),
+        }
+    }
+    report.kept = samples.len() as u64;
+    GripperStream { samples, report }
+}

@@ -1,0 +1,103 @@
+//! The canonical dataset unit: fixed-rate frames with images, state, action, gaze and subtask.
+//! Readers produce a [`crate::Session`]; `sync` turns it into an [`Episode`]; writers
+//! consume Episodes and never learn which device format a session came from.
+
+use serde::{Deserialize, Serialize};
+
+use crate::ImageEncoding;
+
+/// Names of the 10 state (and action) dimensions, in order.
+pub const STATE_NAMES: [&str; 10] = [
+    "tcp_x_m",
+    "tcp_y_m",
+    "tcp_z_m",
+    "cos_roll",
+    "sin_roll",
+    "cos_pitch",
+    "sin_pitch",
+    "cos_yaw",
+    "sin_yaw",
+    "gripper_closure",
+];
+
+/// One frame of the fixed-rate grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Contiguous from 0; `timestamp_s = frame_index / fps` exactly.
+    pub frame_index: u32,
+    /// Encoded stored frames (JPEG or PNG bytes, as in the source when the size matches).
+    pub image_left: Vec<u8>,
+    pub image_right: Vec<u8>,
+    /// State (see [`STATE_NAMES`]): TCP xyz (m, base), cos/sin of roll, pitch, yaw, gripper [0, 1].
+    pub state: [f32; 10],
+    /// `state[t+1] - state[t]`; zero on the last frame.
+    pub action: [f32; 10],
+    /// True on the last frame, whose action is zero padding rather than a real difference.
+    pub action_is_pad: bool,
+    /// Gaze in pixels of the stored left/right frame (origin top-left); `None` when invalid.
+    pub gaze_left_px: Option<[f32; 2]>,
+    pub gaze_right_px: Option<[f32; 2]>,
+    /// Valid raw eye-tracker samples aggregated into this frame's gaze (0 when filled or invalid).
+    pub gaze_samples: u32,
+    /// The gaze was filled across a short gap (blink) rather than measured in this window.
+    pub gaze_filled: bool,
+    /// Index into the task's subtask names; `None` when segmentation found no fitting events.
+    pub subtask_index: Option<u8>,
+    /// Audit trail: session time of the grid tick, and the raw clock times used for it.
+    pub t_session_s: f64,
+    pub camera_frame_index: u64,
+    pub t_camera_device_s: f64,
+    pub t_camera_session_s: f64,
+}
+
+impl Frame {
+    pub fn timestamp_s(&self, fps: u32) -> f64 {
+        self.frame_index as f64 / fps as f64
+    }
+}
+
+/// Where one subtask starts, and whether a person or the gripper events put it there.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SubtaskBoundary {
+    pub subtask: String,
+    /// First frame of the subtask.
+    pub start_frame: u32,
+    /// `events` (found from the gripper) or `manual` (annotations or an overrides file).
+    pub source: BoundarySource,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BoundarySource {
+    Events,
+    Manual,
+}
+
+/// A synchronized episode.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    /// Episode id (= the session id); names the output files.
+    pub id: String,
+    pub session_id: String,
+    pub task: String,
+    pub instruction: Option<String>,
+    pub fps: u32,
+    /// Stored frame size (both eyes alike).
+    pub width_px: u32,
+    pub height_px: u32,
+    pub image_encoding: ImageEncoding,
+    /// Whether the source has a separate right-eye gaze (else `gaze_right_px` is always `None`).
+    pub has_right_gaze: bool,
+    pub subtask_names: Vec<String>,
+    /// One per subtask found, in order; empty when the events did not fit the task.
+    pub subtasks: Vec<SubtaskBoundary>,
+    /// Session time of frame 0.
+    pub t0_session_s: f64,
+    pub frames: Vec<Frame>,
+}
+
+impl Episode {
+    pub fn duration_s(&self) -> f64 {
+        self.frames.len() as f64 / self.fps as f64
+    }
+}
