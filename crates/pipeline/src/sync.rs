@@ -6,15 +6,15 @@
 //! tick's window. Windows without a valid sample are filled across short gaps (blinks) and
 //! marked invalid across long ones.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-use gazeline_session::episode::{Episode, Frame};
 use gazeline_base::error::{Error, Result};
 use gazeline_base::geometry::Quat;
 use gazeline_readers::camera::{load_image, LoadedImage};
 use gazeline_session::config::DisplayedImage;
+use gazeline_session::episode::{Episode, Frame};
 use gazeline_session::{ImageEncoding, RobotSample, Session};
 
 /// Knobs of the synchronization; the defaults are the paper's setting.
@@ -53,7 +53,7 @@ impl SyncOptions {
 }
 
 /// Why a grid tick produced no frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TickDrop {
     /// No camera frame within the tolerance of the tick.
@@ -63,7 +63,8 @@ pub enum TickDrop {
 }
 
 /// What the synchronization did with the session's samples.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+// Deserialize: the episode report (ingest) is read back by verify and segment.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct SyncReport {
     pub ticks: u64,
     pub frames: u64,
@@ -185,44 +186,152 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
     if opts.fps == 0 {
         return Err(Error::Usage("--fps must be at least 1".into()));
     }
+    let spans = overlap(session)?;
+    let (t_start, t_end) = (spans.start, spans.end);
+    let mut report = SyncReport {
+        t_start_session_s: t_start,
+        t_end_session_s: t_end,
+        ..Default::default()
+    };
+    stream_warnings(
+        session,
+        spans.camera,
+        (t_start, t_end),
+        &mut report.warnings,
+    );
+    let dt = 1.0 / opts.fps as f64;
+    let n_ticks = ((t_end - t_start) / dt + 1e-9).floor() as u64 + 1;
+    report.ticks = n_ticks;
+    let valid_gaze: Vec<(f64, [f64; 2])> = session
+        .gaze
+        .samples
+        .iter()
+        .filter_map(|s| s.point.map(|p| (s.t_session_s, p.in_norm)))
+        .collect();
+
+    let mut grid = Grid {
+        session,
+        opts,
+        valid_gaze: &valid_gaze,
+        frames: Vec::with_capacity(n_ticks as usize),
+        used_cam: BTreeSet::new(),
+        used_robot: BTreeSet::new(),
+        used_gaze: BTreeSet::new(),
+        encoding: None,
+    };
+    for k in 0..n_ticks {
+        grid.tick(k, t_start + k as f64 * dt, &mut report)?;
+    }
+    let Grid {
+        mut frames,
+        used_cam,
+        used_robot,
+        used_gaze,
+        encoding,
+        ..
+    } = grid;
+    if frames.is_empty() {
+        return Err(Error::invalid(
+            &session.dir,
+            "no grid tick had a camera frame within tolerance; nothing to write",
+        ));
+    }
+    if report.gaze_frames_valid + report.gaze_frames_filled == 0 {
+        report.warnings.push(format!(
+            "{}: no valid gaze in any frame ({} records, {} with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml",
+            session.gaze.report.file.display(),
+            session.gaze.report.records,
+            valid_gaze.len()
+        ));
+    }
+    fill_actions(&mut frames);
+    report.frames = frames.len() as u64;
+    report.camera_frames_used = used_cam.len() as u64;
+    report.robot_samples_used = used_robot.len() as u64;
+    report.gaze_samples_used = used_gaze.len() as u64;
+
+    let episode = episode_of(session, opts, t_start, encoding, frames);
+    Ok((episode, report))
+}
+
+/// The episode of `frames`: its header from the session config and the grid's settings.
+fn episode_of(
+    session: &Session,
+    opts: &SyncOptions,
+    t_start: f64,
+    encoding: Option<ImageEncoding>,
+    frames: Vec<Frame>,
+) -> Episode {
+    let cfg = &session.config;
+    Episode {
+        id: cfg.session_id.clone(),
+        session_id: cfg.session_id.clone(),
+        task: cfg.task.clone(),
+        instruction: cfg.instruction.clone(),
+        fps: opts.fps,
+        width_px: opts.width_px,
+        height_px: opts.height_px,
+        image_encoding: encoding.unwrap_or(ImageEncoding::Jpeg),
+        has_right_gaze: cfg.gaze.displayed_image == DisplayedImage::Right,
+        subtask_names: Vec::new(),
+        subtasks: Vec::new(),
+        t0_session_s: t_start,
+        frames,
+    }
+}
+
+/// The camera's session-time span (the coverage warnings measure against it) and the
+/// episode's: where camera, robot and gripper overlap.
+struct Spans {
+    camera: (f64, f64),
+    start: f64,
+    end: f64,
+}
+
+/// The first and last session time of a stream; a stream without samples is an error that
+/// names its file, how many records it had and why they went.
+fn stream_span(
+    name: &str,
+    r: &gazeline_session::StreamReport,
+    first: Option<f64>,
+    last: Option<f64>,
+) -> Result<(f64, f64)> {
+    match (first, last) {
+        (Some(a), Some(b)) => Ok((a, b)),
+        _ => Err(Error::invalid(
+            &r.file,
+            format!(
+                "no usable {name} samples ({} records, all dropped{}); nothing to synchronize: fix or replace this file",
+                r.records,
+                r.warnings
+                    .first()
+                    .map(|w| format!(", first: {w}"))
+                    .unwrap_or_default()
+            ),
+        )),
+    }
+}
+
+/// The time range that camera, robot and gripper all cover: the episode's. An empty or
+/// implausibly long overlap is a clock problem, reported with every stream's span.
+fn overlap(session: &Session) -> Result<Spans> {
     let cam = &session.camera.frames;
     let robot = &session.robot.samples;
     let gripper = &session.gripper.samples;
     let dir = &session.dir;
-    // A stream without samples names its file, how many records it had and why they went.
-    let span = |name: &str,
-                r: &gazeline_session::StreamReport,
-                first: Option<f64>,
-                last: Option<f64>|
-     -> Result<(f64, f64)> {
-        match (first, last) {
-            (Some(a), Some(b)) => Ok((a, b)),
-            _ => Err(Error::invalid(
-                &r.file,
-                format!(
-                    "no usable {name} samples ({} records, all dropped{}); nothing to synchronize: fix or replace this file",
-                    r.records,
-                    r.warnings
-                        .first()
-                        .map(|w| format!(", first: {w}"))
-                        .unwrap_or_default()
-                ),
-            )),
-        }
-    };
-    let (c0, c1) = span(
+    let (c0, c1) = stream_span(
         "camera",
         &session.camera.report,
         cam.first().map(|f| f.t_session_s),
         cam.last().map(|f| f.t_session_s),
     )?;
-    let (r0, r1) = span(
+    let (r0, r1) = stream_span(
         "robot",
         &session.robot.report,
         robot.first().map(|s| s.t_session_s),
         robot.last().map(|s| s.t_session_s),
     )?;
-    let (g0, g1) = span(
+    let (g0, g1) = stream_span(
         "gripper",
         &session.gripper.report,
         gripper.first().map(|s| s.t_session_s),
@@ -252,47 +361,112 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
             ),
         ));
     }
-    let mut report = SyncReport {
-        t_start_session_s: t_start,
-        t_end_session_s: t_end,
-        ..Default::default()
-    };
-    stream_warnings(session, (c0, c1), (t_start, t_end), &mut report.warnings);
-    let dt = 1.0 / opts.fps as f64;
-    let n_ticks = ((t_end - t_start) / dt + 1e-9).floor() as u64 + 1;
-    report.ticks = n_ticks;
-    let tol = opts.camera_tolerance();
-    let gaze_cfg = &session.config.gaze;
-    let grip_cfg = &session.config.robot.gripper;
-    let valid_gaze: Vec<(f64, [f64; 2])> = session
-        .gaze
-        .samples
-        .iter()
-        .filter_map(|s| s.point.map(|p| (s.t_session_s, p.in_norm)))
-        .collect();
+    Ok(Spans {
+        camera: (c0, c1),
+        start: t_start,
+        end: t_end,
+    })
+}
 
-    let mut frames: Vec<Frame> = Vec::with_capacity(n_ticks as usize);
-    let mut used_cam = std::collections::BTreeSet::new();
-    let mut used_robot = std::collections::BTreeSet::new();
-    let mut used_gaze = std::collections::BTreeSet::new();
-    let mut encoding: Option<ImageEncoding> = None;
+/// The frames built so far on the grid, and which raw samples they used.
+struct Grid<'a> {
+    session: &'a Session,
+    opts: &'a SyncOptions,
+    /// (session time, normalized point) of every gaze sample with a point.
+    valid_gaze: &'a [(f64, [f64; 2])],
+    frames: Vec<Frame>,
+    used_cam: BTreeSet<usize>,
+    used_robot: BTreeSet<usize>,
+    used_gaze: BTreeSet<usize>,
+    /// The stored encoding of the first frame's left image.
+    encoding: Option<ImageEncoding>,
+}
 
-    for k in 0..n_ticks {
-        let t = t_start + k as f64 * dt;
-        let Some(ci) = nearest(cam, t, |f| f.t_session_s) else {
-            continue;
+/// The gaze of one grid tick, before it is put in pixels.
+struct TickGaze {
+    /// Normalized point; `None` when the tick's gaze is invalid.
+    norm: Option<[f64; 2]>,
+    /// Raw samples aggregated (0 when filled or invalid).
+    samples: u32,
+    /// Interpolated across a short gap rather than measured.
+    filled: bool,
+}
+
+impl Grid<'_> {
+    /// Add the frame of grid tick `k` at session time `t`, or count why it has none.
+    fn tick(&mut self, k: u64, t: f64, report: &mut SyncReport) -> Result<()> {
+        let opts = self.opts;
+        let Some((ci, left, right)) = self.camera_frame(k, t, report) else {
+            return Ok(());
         };
+        let cf = &self.session.camera.frames[ci];
+        let (image_left, enc_l, resized_l) = store_image(left, &cf.left_path, opts)?;
+        let (image_right, _, resized_r) = store_image(right, &cf.right_path, opts)?;
+        if resized_l || resized_r {
+            report.frames_resized += 1;
+        }
+        self.encoding.get_or_insert(enc_l);
+        self.used_cam.insert(ci);
+
+        let state = self.robot_state(t);
+        let gaze = self.gaze(t);
+        match (gaze.norm.is_some(), gaze.filled) {
+            (true, false) => report.gaze_frames_valid += 1,
+            (true, true) => report.gaze_frames_filled += 1,
+            (false, _) => report.gaze_frames_invalid += 1,
+        }
+        let gaze_px = gaze.norm.map(|p| {
+            [
+                (p[0] * opts.width_px as f64) as f32,
+                (p[1] * opts.height_px as f64) as f32,
+            ]
+        });
+        let (gaze_left_px, gaze_right_px) = match self.session.config.gaze.displayed_image {
+            DisplayedImage::Left => (gaze_px, None),
+            DisplayedImage::Right => (None, gaze_px),
+        };
+
+        self.frames.push(Frame {
+            frame_index: self.frames.len() as u32,
+            image_left,
+            image_right,
+            state,
+            action: [0.0; 10],
+            action_is_pad: false,
+            gaze_left_px,
+            gaze_right_px,
+            gaze_samples: gaze.samples,
+            gaze_filled: gaze.filled,
+            subtask_index: None,
+            t_session_s: t,
+            camera_frame_index: cf.frame_index,
+            t_camera_device_s: cf.t_left_device_s,
+            t_camera_session_s: cf.t_session_s,
+        });
+        Ok(())
+    }
+
+    /// The camera frame nearest `t` and its two decoded images; `None` (counted in the
+    /// report) when it is outside the tolerance or an image does not decode.
+    fn camera_frame(
+        &self,
+        k: u64,
+        t: f64,
+        report: &mut SyncReport,
+    ) -> Option<(usize, LoadedImage, LoadedImage)> {
+        let cam = &self.session.camera.frames;
+        let ci = nearest(cam, t, |f| f.t_session_s)?;
         let cf = &cam[ci];
-        if (cf.t_session_s - t).abs() > tol {
+        if (cf.t_session_s - t).abs() > self.opts.camera_tolerance() {
             *report
                 .ticks_dropped
                 .entry(TickDrop::NoCameraFrame)
                 .or_insert(0) += 1;
-            continue;
+            return None;
         }
         let images = load_image(&cf.left_path).and_then(|l| Ok((l, load_image(&cf.right_path)?)));
-        let (left, right) = match images {
-            Ok(pair) => pair,
+        match images {
+            Ok((left, right)) => Some((ci, left, right)),
             Err(e) => {
                 *report
                     .ticks_dropped
@@ -301,24 +475,25 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
                 if report.warnings.len() < gazeline_session::MAX_WARNINGS_KEPT {
                     report.warnings.push(format!("tick {k} dropped: {e}"));
                 }
-                continue;
+                None
             }
-        };
-        let (image_left, enc_l, resized_l) = store_image(left, &cf.left_path, opts)?;
-        let (image_right, _, resized_r) = store_image(right, &cf.right_path, opts)?;
-        if resized_l || resized_r {
-            report.frames_resized += 1;
         }
-        encoding.get_or_insert(enc_l);
-        used_cam.insert(ci);
+    }
 
-        // Robot pose and gripper at t.
-        let (pos, rot, (ia, ib)) = interpolate_pose(robot, t);
-        used_robot.insert(ia);
-        used_robot.insert(ib);
-        let raw = interpolate_scalar(gripper, t, |s| s.t_session_s, |s| s.raw);
+    /// The state vector at `t`: TCP position, roll/pitch/yaw as cos/sin pairs (no wrap at
+    /// +-pi), gripper closure; pose and gripper interpolated between their bracketing rows.
+    fn robot_state(&mut self, t: f64) -> [f32; 10] {
+        let (pos, rot, (ia, ib)) = interpolate_pose(&self.session.robot.samples, t);
+        self.used_robot.insert(ia);
+        self.used_robot.insert(ib);
+        let raw = interpolate_scalar(
+            &self.session.gripper.samples,
+            t,
+            |s| s.t_session_s,
+            |s| s.raw,
+        );
         let rpy = rot.to_rpy();
-        let state = [
+        [
             pos[0] as f32,
             pos[1] as f32,
             pos[2] as f32,
@@ -328,106 +503,47 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
             rpy[1].sin() as f32,
             rpy[2].cos() as f32,
             rpy[2].sin() as f32,
-            grip_cfg.closure(raw) as f32,
-        ];
+            self.session.config.robot.gripper.closure(raw) as f32,
+        ]
+    }
 
-        // Gaze: median of the valid samples in the window, else fill short gaps.
-        let half = opts.gaze_window_s * 0.5;
+    /// The gaze at `t`: the per-axis median of the valid samples in the window around it,
+    /// else a blink-length gap filled by interpolating its two sides, else invalid.
+    fn gaze(&mut self, t: f64) -> TickGaze {
+        let valid_gaze = self.valid_gaze;
+        let half = self.opts.gaze_window_s * 0.5;
         let lo = valid_gaze.partition_point(|(ts, _)| *ts < t - half);
         let hi = valid_gaze.partition_point(|(ts, _)| *ts < t + half);
-        let (gaze_norm, n_samples, filled) = if hi > lo {
+        if hi > lo {
             let xs: Vec<f64> = valid_gaze[lo..hi].iter().map(|(_, p)| p[0]).collect();
             let ys: Vec<f64> = valid_gaze[lo..hi].iter().map(|(_, p)| p[1]).collect();
-            used_gaze.extend(lo..hi);
-            (Some([median(xs), median(ys)]), (hi - lo) as u32, false)
-        } else {
-            // lo == hi: the last valid sample before the window is lo-1, the next is hi.
-            match (
-                lo.checked_sub(1).and_then(|i| valid_gaze.get(i)),
-                valid_gaze.get(hi),
-            ) {
-                (Some(&(ta, pa)), Some(&(tb, pb))) if tb - ta <= opts.gaze_fill_max_s => {
-                    let w = ((t - ta) / (tb - ta)).clamp(0.0, 1.0);
-                    (
-                        Some([pa[0] + w * (pb[0] - pa[0]), pa[1] + w * (pb[1] - pa[1])]),
-                        0,
-                        true,
-                    )
-                }
-                _ => (None, 0, false),
-            }
-        };
-        match (gaze_norm.is_some(), filled) {
-            (true, false) => report.gaze_frames_valid += 1,
-            (true, true) => report.gaze_frames_filled += 1,
-            (false, _) => report.gaze_frames_invalid += 1,
+            self.used_gaze.extend(lo..hi);
+            return TickGaze {
+                norm: Some([median(xs), median(ys)]),
+                samples: (hi - lo) as u32,
+                filled: false,
+            };
         }
-        let gaze_px = gaze_norm.map(|p| {
-            [
-                (p[0] * opts.width_px as f64) as f32,
-                (p[1] * opts.height_px as f64) as f32,
-            ]
-        });
-        let (gaze_left_px, gaze_right_px) = match gaze_cfg.displayed_image {
-            DisplayedImage::Left => (gaze_px, None),
-            DisplayedImage::Right => (None, gaze_px),
-        };
-
-        frames.push(Frame {
-            frame_index: frames.len() as u32,
-            image_left,
-            image_right,
-            state,
-            action: [0.0; 10],
-            action_is_pad: false,
-            gaze_left_px,
-            gaze_right_px,
-            gaze_samples: n_samples,
-            gaze_filled: filled,
-            subtask_index: None,
-            t_session_s: t,
-            camera_frame_index: cf.frame_index,
-            t_camera_device_s: cf.t_left_device_s,
-            t_camera_session_s: cf.t_session_s,
-        });
+        // lo == hi: the last valid sample before the window is lo-1, the next is hi.
+        match (
+            lo.checked_sub(1).and_then(|i| valid_gaze.get(i)),
+            valid_gaze.get(hi),
+        ) {
+            (Some(&(ta, pa)), Some(&(tb, pb))) if tb - ta <= self.opts.gaze_fill_max_s => {
+                let w = ((t - ta) / (tb - ta)).clamp(0.0, 1.0);
+                TickGaze {
+                    norm: Some([pa[0] + w * (pb[0] - pa[0]), pa[1] + w * (pb[1] - pa[1])]),
+                    samples: 0,
+                    filled: true,
+                }
+            }
+            _ => TickGaze {
+                norm: None,
+                samples: 0,
+                filled: false,
+            },
+        }
     }
-    if frames.is_empty() {
-        return Err(Error::invalid(
-            dir,
-            "no grid tick had a camera frame within tolerance; nothing to write",
-        ));
-    }
-    if report.gaze_frames_valid + report.gaze_frames_filled == 0 {
-        report.warnings.push(format!(
-            "{}: no valid gaze in any frame ({} records, {} with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml",
-            session.gaze.report.file.display(),
-            session.gaze.report.records,
-            valid_gaze.len()
-        ));
-    }
-    fill_actions(&mut frames);
-    report.frames = frames.len() as u64;
-    report.camera_frames_used = used_cam.len() as u64;
-    report.robot_samples_used = used_robot.len() as u64;
-    report.gaze_samples_used = used_gaze.len() as u64;
-
-    let cfg = &session.config;
-    let episode = Episode {
-        id: cfg.session_id.clone(),
-        session_id: cfg.session_id.clone(),
-        task: cfg.task.clone(),
-        instruction: cfg.instruction.clone(),
-        fps: opts.fps,
-        width_px: opts.width_px,
-        height_px: opts.height_px,
-        image_encoding: encoding.unwrap_or(ImageEncoding::Jpeg),
-        has_right_gaze: gaze_cfg.displayed_image == DisplayedImage::Right,
-        subtask_names: Vec::new(),
-        subtasks: Vec::new(),
-        t0_session_s: t_start,
-        frames,
-    };
-    Ok((episode, report))
 }
 
 /// `action[t] = state[t+1] - state[t]`; the last frame's action is zero and flagged.

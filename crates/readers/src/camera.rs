@@ -8,9 +8,9 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
+use crate::lines::{parse_f64, CsvFile, CsvLine};
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{Error, IoContext, Result};
-use crate::lines::{list_columns, parse_f64, text_lines, Delimiter, Next};
 use gazeline_session::{CameraFrame, CameraStream, DropReason, ImageEncoding, StreamReport};
 
 /// Header columns of the timestamp CSV (any order; extra columns are ignored).
@@ -74,118 +74,137 @@ fn frame_index_of(path: &Path) -> Option<u64> {
     stem.parse().ok()
 }
 
+/// The left and right folders' image files by frame index.
 type Folders<'a> = (&'a BTreeMap<u64, PathBuf>, &'a BTreeMap<u64, PathBuf>);
 
+/// The timestamp rows as frames; with `folders`, matched to their image files and the files
+/// without a row counted.
 fn read_rows(
     timestamps: &Path,
     folders: Option<Folders<'_>>,
     clock: &ClockMap,
 ) -> Result<CameraStream> {
-    let mut lines = text_lines(
+    let (mut csv, idx) = open_timestamps(timestamps)?;
+    let mut report = StreamReport::new(timestamps);
+    let mut rows = Rows {
+        folders,
+        default_dir: timestamps.parent().unwrap_or(Path::new(".")),
+        clock,
+        frames: Vec::new(),
+        named: BTreeSet::new(),
+        last_index: None,
+    };
+    // No width check: the columns are looked up, and a short row is malformed in `parse_row`.
+    csv.lines(&mut report, |line, report| rows.add(&line, idx, report))?;
+    if let Some(folders) = folders {
+        report_orphans(folders, &rows.named, timestamps, &mut report);
+    }
+    report.kept = rows.frames.len() as u64;
+    Ok(CameraStream {
+        frames: rows.frames,
+        report,
+    })
+}
+
+/// Open the timestamp CSV at its header and find the columns of [`TIMESTAMP_COLUMNS`].
+fn open_timestamps(timestamps: &Path) -> Result<(CsvFile, [usize; 3])> {
+    let csv = CsvFile::open_with(
         timestamps,
         "camera timestamp CSV (frame_index,t_left_s,t_right_s)",
+        None,
+        "empty file: expected a header frame_index,t_left_s,t_right_s",
     )?;
-    let mut report = StreamReport::new(timestamps);
-    let mut frames: Vec<CameraFrame> = Vec::new();
-    let mut named: BTreeSet<u64> = BTreeSet::new();
-    let default_dir = timestamps.parent().unwrap_or(Path::new("."));
-
-    // Header.
-    let (delim, idx) = loop {
-        match lines.next_line()? {
-            Next::Line(l) if l.is_blank() => continue,
-            Next::Line(l) => {
-                let text = l
-                    .text()
-                    .map_err(|_| Error::parse(timestamps, l.no, "header is not UTF-8 text"))?;
-                let delim = Delimiter::sniff(text);
-                let mut fields = Vec::new();
-                delim.split(text, &mut fields);
-                let columns: Vec<String> = fields.iter().map(|s| s.to_string()).collect();
-                let mut idx = [0usize; 3];
-                let mut missing = Vec::new();
-                for (k, name) in TIMESTAMP_COLUMNS.iter().enumerate() {
-                    match columns.iter().position(|c| c == name) {
-                        Some(i) => idx[k] = i,
-                        None => missing.push(*name),
-                    }
-                }
-                if !missing.is_empty() {
-                    return Err(Error::parse(
-                        timestamps,
-                        l.no,
-                        format!(
-                            "expected a header with columns frame_index,t_left_s,t_right_s; missing {}; found {}",
-                            missing.join(", "),
-                            list_columns(&columns, 10)
-                        ),
-                    ));
-                }
-                break (delim, idx);
-            }
-            Next::Eof | Next::Truncated { .. } => {
-                return Err(Error::parse(
-                    timestamps,
-                    1,
-                    "empty file: expected a header frame_index,t_left_s,t_right_s",
-                ))
-            }
+    let h = &csv.header;
+    let idx = match h.positions(&TIMESTAMP_COLUMNS) {
+        Ok(found) => [found[0], found[1], found[2]],
+        Err(missing) => {
+            return Err(h.error(format!(
+            "expected a header with columns frame_index,t_left_s,t_right_s; missing {}; found {}",
+            missing.join(", "),
+            h.list(10)
+        )))
         }
     };
+    Ok((csv, idx))
+}
 
-    let mut last_index: Option<u64> = None;
-    // A text file has no truncation of its own: a cut last line shows up as a bad row.
-    while let Next::Line(line) = lines.next_line()? {
-        let mut fields = Vec::with_capacity(3);
-        if line.is_blank() {
-            continue;
+/// The frames kept so far, and what the next row is checked against.
+struct Rows<'a> {
+    folders: Option<Folders<'a>>,
+    /// Where a lone CSV's frames are said to be.
+    default_dir: &'a Path,
+    clock: &'a ClockMap,
+    frames: Vec<CameraFrame>,
+    /// Every frame index some row names, kept or not: its images are not orphans.
+    named: BTreeSet<u64>,
+    last_index: Option<u64>,
+}
+
+/// One timestamp row as read, before it is checked against the others.
+struct TimestampRow<'a> {
+    frame_index: u64,
+    t_left: f64,
+    t_right: f64,
+    /// The time cells as written, for messages.
+    raw: [&'a str; 2],
+}
+
+impl Rows<'_> {
+    /// Keep one row as a frame, or drop it and say why.
+    fn add(&mut self, line: &CsvLine<'_>, idx: [usize; 3], report: &mut StreamReport) {
+        let Some(row) = parse_row(line, idx, report) else {
+            return;
+        };
+        self.named.insert(row.frame_index);
+        if self.drop_out_of_order(&row, line.no, report) {
+            return;
         }
-        report.records += 1;
-        let no = line.no;
-        let Ok(text) = line.text() else {
-            report.drop_record(DropReason::Malformed, no, "not UTF-8 text");
-            continue;
-        };
-        delim.split(text, &mut fields);
-        let get = |k: usize| fields.get(idx[k]).copied();
-        let (Some(fi), Some(tl), Some(tr)) = (get(0), get(1), get(2)) else {
-            report.drop_record(
-                DropReason::Malformed,
-                no,
-                format!("expected frame_index,t_left_s,t_right_s, got {text:?}"),
-            );
-            continue;
-        };
-        let (Ok(frame_index), Some(t_left), Some(t_right)) =
-            (fi.parse::<u64>(), parse_f64(tl), parse_f64(tr))
+        let Some((left_path, right_path)) = self.image_paths(row.frame_index, line.no, report)
         else {
-            report.drop_record(
-                DropReason::Malformed,
-                no,
-                format!("expected an integer frame_index and two times in seconds, got {text:?}"),
-            );
-            continue;
+            return;
         };
-        named.insert(frame_index);
-        if !t_left.is_finite() || !t_right.is_finite() {
+        self.last_index = Some(row.frame_index);
+        self.frames.push(CameraFrame {
+            frame_index: row.frame_index,
+            line: line.no,
+            t_left_device_s: row.t_left,
+            t_right_device_s: row.t_right,
+            t_session_s: self.clock.session_from_device(row.t_left),
+            left_path,
+            right_path,
+        });
+    }
+
+    /// Drop a row whose time is not finite, or whose index or left time does not increase
+    /// over the last kept frame; true when dropped.
+    fn drop_out_of_order(
+        &self,
+        row: &TimestampRow<'_>,
+        no: u64,
+        report: &mut StreamReport,
+    ) -> bool {
+        let frame_index = row.frame_index;
+        let t_left = row.t_left;
+        if !t_left.is_finite() || !row.t_right.is_finite() {
+            let [tl, tr] = row.raw;
             report.drop_record(
                 DropReason::NonFinite,
                 no,
                 format!("frame {frame_index}: timestamp is not finite ({tl}, {tr})"),
             );
-            continue;
+            return true;
         }
-        if let Some(prev) = last_index {
+        if let Some(prev) = self.last_index {
             if frame_index <= prev {
                 report.drop_record(
                     DropReason::Malformed,
                     no,
                     format!("frame_index {frame_index} does not increase (previous kept {prev})"),
                 );
-                continue;
+                return true;
             }
         }
-        if let Some(prev) = frames.last() {
+        if let Some(prev) = self.frames.last() {
             if t_left == prev.t_left_device_s {
                 report.drop_record(
                     DropReason::DuplicateTimestamp,
@@ -195,7 +214,7 @@ fn read_rows(
                         prev.frame_index, prev.line
                     ),
                 );
-                continue;
+                return true;
             }
             if t_left < prev.t_left_device_s {
                 report.drop_record(
@@ -206,69 +225,110 @@ fn read_rows(
                         prev.t_left_device_s, prev.frame_index, prev.line
                     ),
                 );
-                continue;
+                return true;
             }
         }
-        let (left_path, right_path) = match folders {
-            Some((left, right)) => match (left.get(&frame_index), right.get(&frame_index)) {
-                (Some(l), Some(r)) => (l.clone(), r.clone()),
-                (l, r) => {
-                    let sides: Vec<&str> = [("left", l.is_none()), ("right", r.is_none())]
-                        .iter()
-                        .filter(|(_, missing)| *missing)
-                        .map(|(s, _)| *s)
-                        .collect();
-                    report.drop_record(
-                        DropReason::MissingImage,
-                        no,
-                        format!("frame {frame_index}: no {} image file", sides.join(" or ")),
-                    );
-                    continue;
-                }
-            },
-            None => (
-                default_dir.join("left").join(format!("{frame_index}.jpg")),
-                default_dir.join("right").join(format!("{frame_index}.jpg")),
-            ),
+        false
+    }
+
+    /// The left and right image files of a frame: from the folders (dropped as a missing
+    /// image when either side has none), else the default paths beside a lone CSV.
+    fn image_paths(
+        &self,
+        frame_index: u64,
+        no: u64,
+        report: &mut StreamReport,
+    ) -> Option<(PathBuf, PathBuf)> {
+        let Some((left, right)) = self.folders else {
+            return Some((
+                self.default_dir
+                    .join("left")
+                    .join(format!("{frame_index}.jpg")),
+                self.default_dir
+                    .join("right")
+                    .join(format!("{frame_index}.jpg")),
+            ));
         };
-        last_index = Some(frame_index);
-        frames.push(CameraFrame {
-            frame_index,
-            line: no,
-            t_left_device_s: t_left,
-            t_right_device_s: t_right,
-            t_session_s: clock.session_from_device(t_left),
-            left_path,
-            right_path,
-        });
-    }
-
-    // Image files that no row names.
-    if let Some((left, right)) = folders {
-        let orphans: BTreeSet<u64> = left
-            .keys()
-            .chain(right.keys())
-            .filter(|i| !named.contains(i))
-            .copied()
-            .collect();
-        for index in orphans {
-            report.records += 1;
-            let path = left.get(&index).or_else(|| right.get(&index));
-            if let Some(path) = path {
-                report.drop_file(
-                    DropReason::NoTimestamp,
-                    path,
-                    format!(
-                        "frame {index} has image files but no row in {}",
-                        timestamps.display()
-                    ),
+        match (left.get(&frame_index), right.get(&frame_index)) {
+            (Some(l), Some(r)) => Some((l.clone(), r.clone())),
+            (l, r) => {
+                let sides: Vec<&str> = [("left", l.is_none()), ("right", r.is_none())]
+                    .iter()
+                    .filter(|(_, missing)| *missing)
+                    .map(|(s, _)| *s)
+                    .collect();
+                report.drop_record(
+                    DropReason::MissingImage,
+                    no,
+                    format!("frame {frame_index}: no {} image file", sides.join(" or ")),
                 );
+                None
             }
         }
     }
+}
 
-    report.kept = frames.len() as u64;
-    Ok(CameraStream { frames, report })
+/// A row's frame index and two times, or `None` after dropping it as malformed.
+fn parse_row<'a>(
+    line: &CsvLine<'a>,
+    idx: [usize; 3],
+    report: &mut StreamReport,
+) -> Option<TimestampRow<'a>> {
+    let (no, text) = (line.no, line.text);
+    let get = |k: usize| line.fields.get(idx[k]).copied();
+    let (Some(fi), Some(tl), Some(tr)) = (get(0), get(1), get(2)) else {
+        report.drop_record(
+            DropReason::Malformed,
+            no,
+            format!("expected frame_index,t_left_s,t_right_s, got {text:?}"),
+        );
+        return None;
+    };
+    let (Ok(frame_index), Some(t_left), Some(t_right)) =
+        (fi.parse::<u64>(), parse_f64(tl), parse_f64(tr))
+    else {
+        report.drop_record(
+            DropReason::Malformed,
+            no,
+            format!("expected an integer frame_index and two times in seconds, got {text:?}"),
+        );
+        return None;
+    };
+    Some(TimestampRow {
+        frame_index,
+        t_left,
+        t_right,
+        raw: [tl, tr],
+    })
+}
+
+/// Count the image files that no row names, each dropped as having no timestamp.
+fn report_orphans(
+    (left, right): Folders<'_>,
+    named: &BTreeSet<u64>,
+    timestamps: &Path,
+    report: &mut StreamReport,
+) {
+    let orphans: BTreeSet<u64> = left
+        .keys()
+        .chain(right.keys())
+        .filter(|i| !named.contains(i))
+        .copied()
+        .collect();
+    for index in orphans {
+        report.records += 1;
+        let path = left.get(&index).or_else(|| right.get(&index));
+        if let Some(path) = path {
+            report.drop_file(
+                DropReason::NoTimestamp,
+                path,
+                format!(
+                    "frame {index} has image files but no row in {}",
+                    timestamps.display()
+                ),
+            );
+        }
+    }
 }
 
 /// An image read from disk and checked to decode.

@@ -1,12 +1,15 @@
 //! Line-by-line reading shared by the text readers: numbered lines, any number of trailing `\r`
 //! stripped (`\n`, `\r\n` and the Windows `record.py` `\r\r\n`), a cut-off stream reported as
-//! such instead of as an error, and delimiter sniffing for the CSV-like formats.
+//! such instead of as an error, and the CSV layer of the CSV-like formats (header, delimiter
+//! sniffing, rows checked against the header), so every reader words its own errors around
+//! one header loop.
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, ErrorKind, Read};
 use std::path::{Path, PathBuf};
 
 use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_session::{DropReason, StreamReport};
 
 /// Open an input file, turning "not found" into an error that says what was expected there.
 pub(crate) fn open_input(path: &Path, what: &str) -> Result<File> {
@@ -246,33 +249,129 @@ pub(crate) struct CsvHeader {
 }
 
 impl CsvHeader {
+    /// The first non-blank line of `lines`, split by `delim` or, when `None`, the sniffed
+    /// delimiter. `empty` is the message for a file without any such line.
+    fn read<R: BufRead>(
+        lines: &mut LineReader<R>,
+        path: &Path,
+        delim: Option<Delimiter>,
+        empty: &str,
+    ) -> Result<CsvHeader> {
+        loop {
+            match lines.next_line()? {
+                Next::Line(l) if l.is_blank() => continue,
+                Next::Line(l) => {
+                    let text = l
+                        .text()
+                        .map_err(|_| Error::parse(path, l.no, "header is not UTF-8 text"))?;
+                    let delim = delim.unwrap_or_else(|| Delimiter::sniff(text));
+                    let mut fields = Vec::new();
+                    delim.split(text, &mut fields);
+                    return Ok(CsvHeader {
+                        path: path.to_path_buf(),
+                        line: l.no,
+                        columns: fields.iter().map(|s| s.to_string()).collect(),
+                        delim,
+                    });
+                }
+                Next::Eof | Next::Truncated { .. } => return Err(Error::parse(path, 1, empty)),
+            }
+        }
+    }
+
     pub fn find(&self, name: &str) -> Option<usize> {
         self.columns.iter().position(|c| c == name)
     }
 
-    /// The positions of `names`, or an error at the header line naming the missing ones and
-    /// the columns that are there (a file with another delimiter shows up here as one column).
-    pub fn require(&self, names: &[&str], what: &str) -> Result<Vec<usize>> {
+    /// The positions of `names`, or the names that are missing (in the order of `names`):
+    /// each reader words its own error around them.
+    pub fn positions<'n>(
+        &self,
+        names: &[&'n str],
+    ) -> std::result::Result<Vec<usize>, Vec<&'n str>> {
         let missing: Vec<&str> = names
             .iter()
             .copied()
             .filter(|n| self.find(n).is_none())
             .collect();
-        if !missing.is_empty() {
-            return Err(Error::parse(
-                &self.path,
-                self.line,
-                format!(
-                    "missing column{} {} (expected a {what}); {} columns found ({} separated): {}",
-                    if missing.len() > 1 { "s" } else { "" },
-                    missing.join(", "),
-                    self.columns.len(),
-                    self.delim.name(),
-                    list_columns(&self.columns, 12)
-                ),
-            ));
+        if missing.is_empty() {
+            Ok(names.iter().filter_map(|n| self.find(n)).collect())
+        } else {
+            Err(missing)
         }
-        Ok(names.iter().filter_map(|n| self.find(n)).collect())
+    }
+
+    /// An error at the header line.
+    pub fn error(&self, message: impl Into<String>) -> Error {
+        Error::parse(&self.path, self.line, message)
+    }
+
+    /// The first `max` column names quoted, for error messages.
+    pub fn list(&self, max: usize) -> String {
+        list_columns(&self.columns, max)
+    }
+
+    /// The positions of `names`, or an error at the header line naming the missing ones and
+    /// the columns that are there (a file with another delimiter shows up here as one column).
+    pub fn require(&self, names: &[&str], what: &str) -> Result<Vec<usize>> {
+        self.positions(names).map_err(|missing| {
+            self.error(format!(
+                "missing column{} {} (expected a {what}); {} columns found ({} separated): {}",
+                if missing.len() > 1 { "s" } else { "" },
+                missing.join(", "),
+                self.columns.len(),
+                self.delim.name(),
+                self.list(12)
+            ))
+        })
+    }
+}
+
+/// One non-blank data line of a CSV-like file, split by the header's delimiter.
+pub(crate) struct CsvLine<'a> {
+    /// 1-based line number.
+    pub no: u64,
+    pub text: &'a str,
+    pub fields: &'a [&'a str],
+    /// False for a last line that the file ended in the middle of.
+    pub complete: bool,
+}
+
+impl CsvLine<'_> {
+    /// Drop a line without the header's `width` fields (`wrong_width(got)` says so) or
+    /// without its line end (truncated); true when dropped. Every recorder read here ends
+    /// each line, so a last line without its end was cut while being written.
+    pub fn drop_unless_whole(
+        &self,
+        width: usize,
+        report: &mut StreamReport,
+        wrong_width: impl FnOnce(usize) -> String,
+    ) -> bool {
+        let got = self.fields.len();
+        if got != width {
+            if self.complete {
+                report.drop_record(DropReason::Malformed, self.no, wrong_width(got));
+            } else {
+                report.truncated = true;
+                report.drop_record(
+                    DropReason::Truncated,
+                    self.no,
+                    format!("the last line is cut off: {got} of {width} fields and no line end"),
+                );
+            }
+            return true;
+        }
+        if !self.complete {
+            // Its last field may be short ("12" of "120").
+            report.truncated = true;
+            report.drop_record(
+                DropReason::Truncated,
+                self.no,
+                format!("the last line is cut off: no line end after its {width} fields, the last may be incomplete"),
+            );
+            return true;
+        }
+        false
     }
 }
 
@@ -286,34 +385,51 @@ impl CsvFile {
     /// Open `path` and read its header: the first non-blank line, with the delimiter `delim`
     /// or, when `None`, the sniffed one. `what` names the format in errors.
     pub fn open(path: &Path, what: &str, delim: Option<Delimiter>) -> Result<CsvFile> {
+        let empty = format!("empty file: expected a {what}, starting with its header line");
+        CsvFile::open_with(path, what, delim, &empty)
+    }
+
+    /// [`CsvFile::open`] with the reader's own message for a file without a header line.
+    pub fn open_with(
+        path: &Path,
+        what: &str,
+        delim: Option<Delimiter>,
+        empty: &str,
+    ) -> Result<CsvFile> {
         let mut lines = text_lines(path, what)?;
-        loop {
-            match lines.next_line()? {
-                Next::Line(l) if l.is_blank() => continue,
-                Next::Line(l) => {
-                    let text = l
-                        .text()
-                        .map_err(|_| Error::parse(path, l.no, "header is not UTF-8 text"))?;
-                    let delim = delim.unwrap_or_else(|| Delimiter::sniff(text));
-                    let mut fields = Vec::new();
-                    delim.split(text, &mut fields);
-                    let header = CsvHeader {
-                        path: path.to_path_buf(),
-                        line: l.no,
-                        columns: fields.iter().map(|s| s.to_string()).collect(),
-                        delim,
-                    };
-                    return Ok(CsvFile { header, lines });
-                }
-                Next::Eof | Next::Truncated { .. } => {
-                    return Err(Error::parse(
-                        path,
-                        1,
-                        format!("empty file: expected a {what}, starting with its header line"),
-                    ))
-                }
+        let header = CsvHeader::read(&mut lines, path, delim, empty)?;
+        Ok(CsvFile { header, lines })
+    }
+
+    /// Call `line` for every non-blank line after the header. Each is counted in
+    /// `report.records`; one that is not UTF-8 is dropped here. A text file has no truncation
+    /// of its own: a cut last line shows up as a line that is not `complete`.
+    pub fn lines(
+        &mut self,
+        report: &mut StreamReport,
+        mut line: impl FnMut(CsvLine<'_>, &mut StreamReport),
+    ) -> Result<()> {
+        let width = self.header.columns.len();
+        while let Next::Line(raw) = self.lines.next_line()? {
+            if raw.is_blank() {
+                continue;
             }
+            report.records += 1;
+            let Ok(text) = raw.text() else {
+                report.drop_record(DropReason::Malformed, raw.no, "not UTF-8 text");
+                continue;
+            };
+            let mut fields = Vec::with_capacity(width);
+            self.header.delim.split(text, &mut fields);
+            let csv_line = CsvLine {
+                no: raw.no,
+                text,
+                fields: &fields,
+                complete: raw.complete,
+            };
+            line(csv_line, report);
         }
+        Ok(())
     }
 
     /// Call `row(line_no, fields, report)` for every data row that has as many fields as the
@@ -322,60 +438,21 @@ impl CsvFile {
     /// line as truncated).
     pub fn rows(
         &mut self,
-        report: &mut gazeline_session::StreamReport,
-        mut row: impl FnMut(u64, &[&str], &mut gazeline_session::StreamReport),
+        report: &mut StreamReport,
+        mut row: impl FnMut(u64, &[&str], &mut StreamReport),
     ) -> Result<()> {
-        use gazeline_session::DropReason;
-        let width = self.header.columns.len();
-        while let Next::Line(line) = self.lines.next_line()? {
-            let mut fields = Vec::with_capacity(width);
-            if line.is_blank() {
-                continue;
+        let (width, delim) = (self.header.columns.len(), self.header.delim);
+        self.lines(report, |line, report| {
+            let dropped = line.drop_unless_whole(width, report, |got| {
+                format!(
+                    "expected {width} {}-separated fields like the header, got {got}",
+                    delim.name()
+                )
+            });
+            if !dropped {
+                row(line.no, line.fields, report);
             }
-            report.records += 1;
-            let Ok(text) = line.text() else {
-                report.drop_record(DropReason::Malformed, line.no, "not UTF-8 text");
-                continue;
-            };
-            self.header.delim.split(text, &mut fields);
-            if fields.len() != width {
-                if line.complete {
-                    report.drop_record(
-                        DropReason::Malformed,
-                        line.no,
-                        format!(
-                            "expected {width} {}-separated fields like the header, got {}",
-                            self.header.delim.name(),
-                            fields.len()
-                        ),
-                    );
-                } else {
-                    report.truncated = true;
-                    report.drop_record(
-                        DropReason::Truncated,
-                        line.no,
-                        format!(
-                            "the last line is cut off: {} of {width} fields and no line end",
-                            fields.len()
-                        ),
-                    );
-                }
-                continue;
-            }
-            if !line.complete {
-                // Every recorder read here ends each line; a last line without its end was
-                // cut while being written, so its last field may be short ("12" of "120").
-                report.truncated = true;
-                report.drop_record(
-                    DropReason::Truncated,
-                    line.no,
-                    format!("the last line is cut off: no line end after its {width} fields, the last may be incomplete"),
-                );
-                continue;
-            }
-            row(line.no, &fields, report);
-        }
-        Ok(())
+        })
     }
 }
 
@@ -498,5 +575,85 @@ mod tests {
         assert_eq!(parse_f64("1e-05"), Some(1e-5));
         assert_eq!(parse_f64("15327.456000000002"), Some(15327.456000000002));
         assert!(parse_f64("nan").unwrap().is_nan());
+    }
+
+    fn csv_file(text: &[u8]) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.csv");
+        std::fs::write(&path, text).unwrap();
+        (dir, path)
+    }
+
+    #[test]
+    fn header_is_the_first_non_blank_line() {
+        let (_dir, path) = csv_file(b"\n  \r\na;b;c\n1;2;3\n");
+        let csv = CsvFile::open(&path, "test CSV", None).unwrap();
+        assert_eq!(
+            (csv.header.line, csv.header.delim),
+            (3, Delimiter::Semicolon)
+        );
+        assert_eq!(csv.header.columns, ["a", "b", "c"]);
+        assert_eq!(csv.header.positions(&["c", "a"]), Ok(vec![2, 0]));
+        assert_eq!(csv.header.positions(&["x", "b", "y"]), Err(vec!["x", "y"]));
+        let err = csv.header.require(&["a", "x"], "test CSV").unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "{}:3: missing column x (expected a test CSV); 3 columns found (semicolon separated): \"a\", \"b\", \"c\"",
+                path.display()
+            )
+        );
+    }
+
+    #[test]
+    fn empty_or_blank_file_uses_the_readers_message() {
+        let (_dir, path) = csv_file(b"\n \n");
+        let err = CsvFile::open_with(&path, "x", None, "empty file: expected x")
+            .map(drop)
+            .unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            format!("{}:1: empty file: expected x", path.display())
+        );
+        let err = CsvFile::open(&path, "test CSV", None)
+            .map(drop)
+            .unwrap_err();
+        assert!(
+            err.to_string()
+                .ends_with(":1: empty file: expected a test CSV, starting with its header line"),
+            "{err}"
+        );
+        let (_dir, path) = csv_file(b"\n\xff\xfe\n");
+        let err = CsvFile::open(&path, "test CSV", None)
+            .map(drop)
+            .unwrap_err();
+        assert!(
+            err.to_string().ends_with(":2: header is not UTF-8 text"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn lines_count_every_non_blank_line_and_rows_drop_bad_widths() {
+        let (_dir, path) = csv_file(b"a,b\n1,2\n\n\xff\n1,2,3\n4,5");
+        let mut csv = CsvFile::open(&path, "test CSV", None).unwrap();
+        let mut report = StreamReport::new(&path);
+        let mut kept = Vec::new();
+        csv.rows(&mut report, |no, fields, _| {
+            kept.push((no, fields.join("|")))
+        })
+        .unwrap();
+        assert_eq!(kept, [(2, "1|2".to_string())]);
+        assert_eq!(report.records, 4);
+        assert_eq!(report.dropped.get(&DropReason::Malformed), Some(&2));
+        assert_eq!(report.dropped.get(&DropReason::Truncated), Some(&1));
+        assert!(report.truncated);
+        assert!(
+            report.warnings.iter().any(
+                |w| w.ends_with(":5: expected 2 comma-separated fields like the header, got 3")
+            ),
+            "{:?}",
+            report.warnings
+        );
     }
 }

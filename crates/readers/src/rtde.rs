@@ -10,10 +10,10 @@
 
 use std::path::Path;
 
+use crate::lines::{parse_f64, CsvFile, CsvHeader};
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{Error, Result};
 use gazeline_base::geometry::ur5_forward_kinematics;
-use crate::lines::{list_columns, parse_f64, text_lines, Delimiter, Next};
 use gazeline_session::config::TcpSource;
 use gazeline_session::{
     DropReason, FkCheck, GripperSample, GripperStream, RobotSample, RobotStream, RobotTime,
@@ -73,84 +73,122 @@ pub fn read_rtde_with(
     gripper_column: Option<&str>,
     opts: &RtdeOptions,
 ) -> Result<RobotStream> {
-    let mut lines = text_lines(path, "robot RTDE CSV (record.py or ur_rtde output)")?;
+    let mut csv = CsvFile::open_with(
+        path,
+        "robot RTDE CSV (record.py or ur_rtde output)",
+        None,
+        "empty file: expected a header of RTDE field names (timestamp actual_TCP_pose_0 ...)",
+    )?;
+    let layout = Layout::of_header(&csv.header, gripper_column, opts)?;
+    let time = match (layout.timestamp, opts.rate_hz) {
+        (Some(_), _) => RobotTime::TimestampColumn,
+        (None, Some(rate_hz)) => RobotTime::FixedRate { rate_hz },
+        (None, None) => RobotTime::RowIndex,
+    };
+    let tcp = if layout.use_fk {
+        TcpFrom::ForwardKinematics
+    } else {
+        TcpFrom::PoseColumns
+    };
+    let mut fk_check = (layout.pose.is_some() && layout.joints.is_some()).then(FkCheck::default);
     let mut report = StreamReport::new(path);
+    let samples = read_samples(&mut csv, &layout, clock, &mut report, &mut fk_check)?;
+    report.kept = samples.len() as u64;
+    Ok(RobotStream {
+        samples,
+        report,
+        columns: csv.header.columns,
+        time,
+        tcp,
+        fk_check,
+    })
+}
 
-    // Header: the first non-blank line.
-    let (header_no, header) = loop {
-        match lines.next_line()? {
-            Next::Line(l) if l.is_blank() => continue,
-            Next::Line(l) => {
-                let text = l
-                    .text()
-                    .map_err(|_| Error::parse(path, l.no, "header is not UTF-8 text"))?;
-                break (l.no, text.to_string());
-            }
-            Next::Eof | Next::Truncated { .. } => {
-                return Err(Error::parse(
-                    path,
-                    1,
-                    "empty file: expected a header of RTDE field names (timestamp actual_TCP_pose_0 ...)",
-                ))
-            }
-        }
-    };
-    let delim = Delimiter::sniff(&header);
-    let mut fields = Vec::new();
-    delim.split(&header, &mut fields);
-    let columns: Vec<String> = fields.iter().map(|s| s.to_string()).collect();
-    if columns.first().and_then(|c| parse_f64(c)).is_some() {
-        return Err(Error::parse(
-            path,
-            header_no,
-            format!(
+impl Layout {
+    /// Find the columns a row is read from, with the checks that make a header unusable.
+    fn of_header(
+        h: &CsvHeader,
+        gripper_column: Option<&str>,
+        opts: &RtdeOptions,
+    ) -> Result<Layout> {
+        if h.columns.first().and_then(|c| parse_f64(c)).is_some() {
+            return Err(h.error(format!(
                 "missing header: expected RTDE field names (timestamp actual_TCP_pose_0 ...), found numbers {}",
-                list_columns(&columns, 4)
-            ),
-        ));
-    }
-    let find = |name: &str| columns.iter().position(|c| c == name);
-    let missing_error = |missing: Vec<String>, why: &str| {
-        Error::parse(
-            path,
-            header_no,
-            format!(
-                "missing required column{} {}{why}; columns found: {}",
-                if missing.len() > 1 { "s" } else { "" },
-                missing.join(", "),
-                list_columns(&columns, 24)
-            ),
-        )
-    };
-    let missing_of = |names: &[String]| -> Vec<String> {
-        names
-            .iter()
-            .filter(|c| find(c).is_none())
-            .cloned()
-            .collect()
-    };
-    let names6 =
-        |prefix: &str| -> Vec<String> { (0..6).map(|j| format!("{prefix}_{j}")).collect() };
-    let idx6 = |prefix: &str| -> Option<[usize; 6]> {
-        let mut out = [0usize; 6];
-        for (j, slot) in out.iter_mut().enumerate() {
-            *slot = find(&format!("{prefix}_{j}"))?;
+                h.list(4)
+            )));
         }
-        Some(out)
-    };
-    let pose = idx6("actual_TCP_pose");
-    let joints = idx6("actual_q");
-    let use_fk = match opts.tcp {
+        let (pose, joints, use_fk) = tcp_columns(h, opts.tcp)?;
+        let (timestamp, dt_s) = row_time(h, opts)?;
+        let gripper = match gripper_column {
+            None => None,
+            Some(name) => Some(h.find(name).ok_or_else(|| {
+                h.error(format!(
+                    "missing gripper column {name:?} (robot.gripper.column in session.toml); columns found: {}",
+                    h.list(24)
+                ))
+            })?),
+        };
+        Ok(Layout {
+            timestamp,
+            dt_s,
+            pose,
+            joints,
+            use_fk,
+            gripper,
+            width: h.columns.len(),
+        })
+    }
+}
+
+/// `prefix_0` .. `prefix_5`: the six columns of an RTDE vector field.
+fn names6(prefix: &str) -> Vec<String> {
+    (0..6).map(|j| format!("{prefix}_{j}")).collect()
+}
+
+/// The positions of the six columns of `prefix`, if all are there.
+fn idx6(h: &CsvHeader, prefix: &str) -> Option<[usize; 6]> {
+    let mut out = [0usize; 6];
+    for (j, slot) in out.iter_mut().enumerate() {
+        *slot = h.find(&format!("{prefix}_{j}"))?;
+    }
+    Some(out)
+}
+
+/// The error naming the columns of `names` that the header lacks; `why` follows the names.
+fn missing_columns(h: &CsvHeader, names: &[String], why: &str) -> Error {
+    let missing: Vec<&str> = names
+        .iter()
+        .map(String::as_str)
+        .filter(|c| h.find(c).is_none())
+        .collect();
+    h.error(format!(
+        "missing required column{} {}{why}; columns found: {}",
+        if missing.len() > 1 { "s" } else { "" },
+        missing.join(", "),
+        h.list(24)
+    ))
+}
+
+/// The pose and joint columns, and whether the TCP comes from the joints (`robot.tcp`).
+fn tcp_columns(
+    h: &CsvHeader,
+    tcp: TcpSource,
+) -> Result<(Option<[usize; 6]>, Option<[usize; 6]>, bool)> {
+    let pose = idx6(h, "actual_TCP_pose");
+    let joints = idx6(h, "actual_q");
+    let no_pose = |why: &str| missing_columns(h, &names6("actual_TCP_pose"), why);
+    let use_fk = match tcp {
         TcpSource::PoseColumns => {
             if pose.is_none() {
-                return Err(missing_error(missing_of(&names6("actual_TCP_pose")), ""));
+                return Err(no_pose(""));
             }
             false
         }
         TcpSource::ForwardKinematics => {
             if joints.is_none() {
-                return Err(missing_error(
-                    missing_of(&names6("actual_q")),
+                return Err(missing_columns(
+                    h,
+                    &names6("actual_q"),
                     " (robot.tcp = \"forward_kinematics\" needs the joint angles)",
                 ));
             }
@@ -158,198 +196,133 @@ pub fn read_rtde_with(
         }
         // Only a recipe without any pose column is joint-only; a partial pose is a broken file.
         TcpSource::Auto => {
-            let any_pose = columns.iter().any(|c| c.starts_with("actual_TCP_pose_"));
+            let any_pose = h.columns.iter().any(|c| c.starts_with("actual_TCP_pose_"));
             match (pose, joints) {
                 (Some(_), _) => false,
                 (None, Some(_)) if !any_pose => true,
-                (None, Some(_)) => {
-                    return Err(missing_error(missing_of(&names6("actual_TCP_pose")), ""))
-                }
+                (None, Some(_)) => return Err(no_pose("")),
                 (None, None) => {
-                    return Err(missing_error(
-                        missing_of(&names6("actual_TCP_pose")),
+                    return Err(no_pose(
                         " (or actual_q_0..5 for the TCP by UR5 forward kinematics)",
                     ))
                 }
             }
         }
     };
-    let timestamp = find("timestamp");
+    Ok((pose, joints, use_fk))
+}
+
+/// The timestamp column, or the time step between rows when there is none (`robot.rate_hz`,
+/// or 1 s for row-index time).
+fn row_time(h: &CsvHeader, opts: &RtdeOptions) -> Result<(Option<usize>, f64)> {
+    let timestamp = h.find("timestamp");
     let dt_s = match (timestamp, opts.rate_hz) {
         (Some(_), _) => 0.0,
         (None, Some(rate)) if rate.is_finite() && rate > 0.0 => 1.0 / rate,
         (None, Some(rate)) => {
             return Err(Error::invalid(
-                path,
+                &h.path,
                 format!("robot.rate_hz = {rate} in session.toml: expected a rate above 0 rows per second"),
             ))
         }
         (None, None) if opts.allow_row_index_time => 1.0,
         (None, None) => {
-            return Err(Error::parse(
-                path,
-                header_no,
-                format!(
-                    "no timestamp column: give the recording rate as robot.rate_hz in session.toml (rows per second, e.g. 125 or 500); columns found: {}",
-                    list_columns(&columns, 24)
-                ),
-            ))
+            return Err(h.error(format!(
+                "no timestamp column: give the recording rate as robot.rate_hz in session.toml (rows per second, e.g. 125 or 500); columns found: {}",
+                h.list(24)
+            )))
         }
     };
-    let gripper = match gripper_column {
-        None => None,
-        Some(name) => Some(find(name).ok_or_else(|| {
-            Error::parse(
-                path,
-                header_no,
-                format!(
-                    "missing gripper column {name:?} (robot.gripper.column in session.toml); columns found: {}",
-                    list_columns(&columns, 24)
-                ),
-            )
-        })?),
-    };
-    let layout = Layout {
-        timestamp,
-        dt_s,
-        pose,
-        joints,
-        use_fk,
-        gripper,
-        width: columns.len(),
-    };
-    let time = match (timestamp, opts.rate_hz) {
-        (Some(_), _) => RobotTime::TimestampColumn,
-        (None, Some(rate_hz)) => RobotTime::FixedRate { rate_hz },
-        (None, None) => RobotTime::RowIndex,
-    };
-    let tcp = if use_fk {
-        TcpFrom::ForwardKinematics
-    } else {
-        TcpFrom::PoseColumns
-    };
-    let mut fk_check = (pose.is_some() && joints.is_some()).then(FkCheck::default);
+    Ok((timestamp, dt_s))
+}
 
+/// Every data row as a robot sample, or dropped and counted in `report`.
+fn read_samples(
+    csv: &mut CsvFile,
+    layout: &Layout,
+    clock: &ClockMap,
+    report: &mut StreamReport,
+    fk_check: &mut Option<FkCheck>,
+) -> Result<Vec<RobotSample>> {
     let mut samples: Vec<RobotSample> = Vec::new();
-    // A text file has no truncation of its own: a cut last line shows up as a bad row.
-    while let Next::Line(line) = lines.next_line()? {
-        let mut fields = Vec::with_capacity(layout.width);
-        if line.is_blank() {
-            continue;
-        }
+    // The closure names columns in messages while `lines` holds the file.
+    let columns = csv.header.columns.clone();
+    csv.lines(report, |line, report| {
         // Without timestamps a row's time is its place among the data rows, bad rows included.
-        let row_index = report.records;
-        report.records += 1;
+        let row_index = report.records - 1;
+        let width = layout.width;
+        if line.drop_unless_whole(width, report, |got| {
+            format!("expected {width} fields like the header, got {got}")
+        }) {
+            return;
+        }
         let no = line.no;
-        let Ok(text) = line.text() else {
-            report.drop_record(DropReason::Malformed, no, "not UTF-8 text");
-            continue;
+        let cell = |col: usize| {
+            (
+                columns.get(col).map_or("?", |s| s.as_str()),
+                line.fields.get(col).copied().unwrap_or(""),
+            )
         };
-        delim.split(text, &mut fields);
-        if fields.len() != layout.width {
-            if line.complete {
-                report.drop_record(
-                    DropReason::Malformed,
-                    no,
-                    format!(
-                        "expected {} fields like the header, got {}",
-                        layout.width,
-                        fields.len()
-                    ),
-                );
-            } else {
-                // The file ends in the middle of its last row (a recorder killed mid-write).
-                report.truncated = true;
-                report.drop_record(
-                    DropReason::Truncated,
-                    no,
-                    format!(
-                        "the last line is cut off: {} of {} fields and no line end",
-                        fields.len(),
-                        layout.width
-                    ),
-                );
-            }
-            continue;
-        }
-        if !line.complete {
-            // record.py and ur_rtde end every row; without its line end the last field of a
-            // cut row may be short ("12" of "120").
-            report.truncated = true;
-            report.drop_record(
-                DropReason::Truncated,
-                no,
-                format!(
-                    "the last line is cut off: no line end after its {} fields, the last may be incomplete",
-                    layout.width
-                ),
-            );
-            continue;
-        }
-        match parse_row(&fields, &layout, row_index) {
+        match parse_row(line.fields, layout, row_index) {
             Err(RowError::NotANumber(col)) => {
+                let (name, value) = cell(col);
                 report.drop_record(
                     DropReason::Malformed,
                     no,
-                    format!(
-                        "column {}: expected a number, got {:?}",
-                        columns.get(col).map_or("?", |s| s.as_str()),
-                        fields.get(col).copied().unwrap_or("")
-                    ),
+                    format!("column {name}: expected a number, got {value:?}"),
                 );
             }
             Err(RowError::NonFinite(col)) => {
+                let (name, value) = cell(col);
                 report.drop_record(
                     DropReason::NonFinite,
                     no,
-                    format!(
-                        "column {} is {}",
-                        columns.get(col).map_or("?", |s| s.as_str()),
-                        fields.get(col).copied().unwrap_or("")
-                    ),
+                    format!("column {name} is {value}"),
                 );
             }
             Ok(row) => {
                 let prev = samples.last().map(|p| (p.t_device_s, p.line));
-                if super::drop_unless_increasing(&mut report, no, row.t, prev) {
-                    continue;
+                if super::drop_unless_increasing(report, no, row.t, prev) {
+                    return;
                 }
-                let (tcp_in_base_m, tcp_rotvec_rad) = match (layout.use_fk, row.joints) {
-                    (true, Some(q)) => {
-                        let (p, rot) = ur5_forward_kinematics(q);
-                        (p, rot.to_rotvec())
-                    }
-                    _ => (
-                        [row.pose[0], row.pose[1], row.pose[2]],
-                        [row.pose[3], row.pose[4], row.pose[5]],
-                    ),
-                };
-                if let (Some(check), Some(q), Some(_)) =
-                    (fk_check.as_mut(), row.joints, layout.pose)
-                {
-                    check.add(&row.pose, q);
-                }
-                samples.push(RobotSample {
-                    line: no,
-                    t_device_s: row.t,
-                    t_session_s: clock.session_from_device(row.t),
-                    tcp_in_base_m,
-                    tcp_rotvec_rad,
-                    joints_rad: row.joints,
-                    gripper_raw: row.gripper,
-                });
+                samples.push(sample_of(&row, no, layout, clock, fk_check));
             }
         }
+    })?;
+    Ok(samples)
+}
+
+/// The robot sample of a parsed row: its TCP from the pose columns or by forward kinematics,
+/// and the two compared when the file has both.
+fn sample_of(
+    row: &Row,
+    no: u64,
+    layout: &Layout,
+    clock: &ClockMap,
+    fk_check: &mut Option<FkCheck>,
+) -> RobotSample {
+    let (tcp_in_base_m, tcp_rotvec_rad) = match (layout.use_fk, row.joints) {
+        (true, Some(q)) => {
+            let (p, rot) = ur5_forward_kinematics(q);
+            (p, rot.to_rotvec())
+        }
+        _ => (
+            [row.pose[0], row.pose[1], row.pose[2]],
+            [row.pose[3], row.pose[4], row.pose[5]],
+        ),
+    };
+    if let (Some(check), Some(q), Some(_)) = (fk_check.as_mut(), row.joints, layout.pose) {
+        check.add(&row.pose, q);
     }
-    report.kept = samples.len() as u64;
-    Ok(RobotStream {
-        samples,
-        report,
-        columns,
-        time,
-        tcp,
-        fk_check,
-    })
+    RobotSample {
+        line: no,
+        t_device_s: row.t,
+        t_session_s: clock.session_from_device(row.t),
+        tcp_in_base_m,
+        tcp_rotvec_rad,
+        joints_rad: row.joints,
+        gripper_raw: row.gripper,
+    }
 }
 
 struct Row {
@@ -366,6 +339,7 @@ enum RowError {
     NonFinite(usize),
 }
 
+/// A row's values by `layout`, or the first column that is not a finite number.
 fn parse_row(
     fields: &[&str],
     layout: &Layout,

@@ -9,11 +9,11 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use gazeline_base::clock::ClockMap;
+use gazeline_base::Error;
 use gazeline_readers::{
     camera, detect, gripper_csv, load_image, load_session, rtde, tobii_g3, DetectedFormat,
 };
 use gazeline_session::{DropReason, ImageEncoding, StreamReport};
-use gazeline_base::Error;
 
 const ID: ClockMap = ClockMap::IDENTITY;
 
@@ -804,4 +804,100 @@ fn detect_by_content() {
     );
     let err = detect(tmp.path()).unwrap_err().to_string();
     assert!(err.contains("unknown folder"), "{err}");
+}
+
+// ---------------------------------------------------------------- CSV headers
+
+/// The message of reading `text` as a CSV with `read`, which must fail.
+fn header_error<T: std::fmt::Debug>(
+    text: &[u8],
+    read: impl Fn(&Path) -> Result<T, Error>,
+) -> (tempfile::TempDir, PathBuf, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("t.csv");
+    std::fs::write(&path, text).unwrap();
+    let err = read(&path).unwrap_err().to_string();
+    (dir, path, err)
+}
+
+#[test]
+fn every_csv_reader_names_its_header_problem() {
+    let gripper = |p: &Path| gripper_csv::read_gripper_csv(p, "gPO", &ID);
+    let (_d, p, err) = header_error(b"\n\n", gripper);
+    assert_eq!(
+        err,
+        format!(
+            "{}:1: empty file: expected a header with timestamp and gPO",
+            p.display()
+        )
+    );
+    let (_d, p, err) = header_error(b"time,pos\n1,2\n", gripper);
+    assert_eq!(
+        err,
+        format!(
+            "{}:1: missing column timestamp, gPO (expected timestamp and the gripper column \"gPO\" from session.toml); columns found: \"time\", \"pos\"",
+            p.display()
+        )
+    );
+
+    let camera = |p: &Path| camera::read_camera_timestamps(p, &ID);
+    let (_d, p, err) = header_error(b"\r\n\nframe_index;t_left_s\n", camera);
+    assert_eq!(
+        err,
+        format!(
+            "{}:3: expected a header with columns frame_index,t_left_s,t_right_s; missing t_right_s; found \"frame_index\", \"t_left_s\"",
+            p.display()
+        )
+    );
+    let (_d, p, err) = header_error(b"\n\xff,t_left_s\n", camera);
+    assert_eq!(err, format!("{}:2: header is not UTF-8 text", p.display()));
+
+    let robot = |p: &Path| rtde::read_rtde(p, &ID, None);
+    let (_d, p, err) = header_error(b"15327.448 0.1 0.2\n", robot);
+    assert_eq!(
+        err,
+        format!(
+            "{}:1: missing header: expected RTDE field names (timestamp actual_TCP_pose_0 ...), found numbers \"15327.448\", \"0.1\", \"0.2\"",
+            p.display()
+        )
+    );
+    let pose_only = b"actual_TCP_pose_0 actual_TCP_pose_1 actual_TCP_pose_2 actual_TCP_pose_3 actual_TCP_pose_4 actual_TCP_pose_5\n";
+    let (_d, p, err) = header_error(pose_only, robot);
+    assert_eq!(
+        err,
+        format!(
+            "{}:1: no timestamp column: give the recording rate as robot.rate_hz in session.toml (rows per second, e.g. 125 or 500); columns found: \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_pose_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\"",
+            p.display()
+        )
+    );
+    let zero_rate = |p: &Path| {
+        let opts = rtde::RtdeOptions {
+            rate_hz: Some(0.0),
+            ..Default::default()
+        };
+        rtde::read_rtde_with(p, &ID, None, &opts)
+    };
+    let (_d, p, err) = header_error(pose_only, zero_rate);
+    assert_eq!(
+        err,
+        format!(
+            "{}: robot.rate_hz = 0 in session.toml: expected a rate above 0 rows per second",
+            p.display()
+        )
+    );
+    let by_fk = |p: &Path| {
+        let opts = rtde::RtdeOptions {
+            tcp: gazeline_session::config::TcpSource::ForwardKinematics,
+            ..Default::default()
+        };
+        rtde::read_rtde_with(p, &ID, None, &opts)
+    };
+    let (_d, p, err) = header_error(b"timestamp,actual_q_0,actual_q_2\n", by_fk);
+    assert_eq!(
+        err,
+        format!(
+            "{}:1: missing required columns actual_q_1, actual_q_3, actual_q_4, actual_q_5 (robot.tcp = \"forward_kinematics\" needs the joint angles); columns found: \"timestamp\", \"actual_q_0\", \"actual_q_2\"",
+            p.display()
+        )
+    );
 }

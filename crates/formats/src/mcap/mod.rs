@@ -23,6 +23,7 @@
 //!
 //! The file is byte-for-byte reproducible: single-threaded zstd, no wall-clock times, sorted maps.
 
+pub mod check;
 pub mod records;
 
 use std::collections::BTreeMap;
@@ -34,17 +35,17 @@ use mcap::{Attachment, Compression, WriteOptions};
 use serde::Serialize;
 use tracing::warn;
 
-use gazeline_session::episode::{Episode, STATE_NAMES};
-use gazeline_base::error::{Error, IoContext, Result};
-use gazeline_base::fsutil::write_atomic;
-use gazeline_base::geometry::Quat;
 use crate::mcap::records::{for_each_record, Visit};
 use crate::ros2::msgs::{
     CircleAnnotation, Color, CompressedImage, Float64MultiArray, Header, ImageAnnotations,
     JointState, Point, Point2, PointStamped, Pose, PoseStamped, Quaternion, StringMsg, Time,
 };
 use crate::ros2::{RosMessage, MESSAGE_ENCODING, SCHEMA_ENCODING};
+use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_base::fsutil::write_atomic;
+use gazeline_base::geometry::Quat;
 use gazeline_session::config::DisplayedImage;
+use gazeline_session::episode::{Episode, STATE_NAMES};
 use gazeline_session::{ImageEncoding, Session};
 
 pub const TOPIC_IMAGE_LEFT: &str = "/camera/left/image/compressed";
@@ -341,8 +342,9 @@ struct Plan<'a> {
 impl<'a> Plan<'a> {
     fn new(session: &'a Session, episode: &'a Episode) -> Result<Plan<'a>> {
         let camera_clock = session.config.camera.clock;
-        let t_right =
-            |f: &gazeline_session::CameraFrame| camera_clock.session_from_device(f.t_right_device_s);
+        let t_right = |f: &gazeline_session::CameraFrame| {
+            camera_clock.session_from_device(f.t_right_device_s)
+        };
         let mut times: Vec<(f64, &'static str)> = Vec::new();
         for f in &session.camera.frames {
             times.push((f.t_session_s, "camera frame"));
@@ -521,27 +523,7 @@ impl<'a> Plan<'a> {
         let s = self.session;
         let e = self.episode;
         Ok(match item.kind {
-            Kind::ImageLeft | Kind::ImageRight => {
-                let f = planned(&s.camera.frames, i);
-                let (path, frame_id, eye) = if item.kind == Kind::ImageLeft {
-                    (&f.left_path, FRAME_CAMERA_LEFT, DisplayedImage::Left)
-                } else {
-                    (&f.right_path, FRAME_CAMERA_RIGHT, DisplayedImage::Right)
-                };
-                let data = std::fs::read(path).at(path)?;
-                // The raw log keeps the bytes as recorded, even a frame that is not an image
-                // (the frame table drops its tick; the sync report names it).
-                let format = ImageEncoding::sniff(&data).map_or("unknown", |f| f.as_str());
-                if eye == self.gaze_eye {
-                    *overlay_dims = Some((item.idx, image_dims(path, &data, e)));
-                }
-                CompressedImage {
-                    header: self.header(item, frame_id),
-                    format: format.to_string(),
-                    data,
-                }
-                .encode()
-            }
+            Kind::ImageLeft | Kind::ImageRight => self.image(item, overlay_dims)?.encode(),
             Kind::Overlay => {
                 let dims = match overlay_dims {
                     Some((idx, dims)) if *idx == item.idx => *dims,
@@ -549,82 +531,16 @@ impl<'a> Plan<'a> {
                 };
                 self.overlay(item, dims).encode()
             }
-            Kind::JointStates => {
-                let r = planned(&s.robot.samples, i);
-                let mut name: Vec<String> = Vec::new();
-                let mut position = Vec::new();
-                if let Some(q) = r.joints_rad {
-                    name.extend(UR_JOINT_NAMES.iter().map(|n| n.to_string()));
-                    position.extend_from_slice(&q);
-                }
-                if let Some(closure) = self.gripper_closure_at(r.gripper_raw, r.t_session_s) {
-                    name.push(GRIPPER_JOINT_NAME.to_string());
-                    position.push(closure);
-                }
-                JointState {
-                    header: self.header(item, FRAME_BASE),
-                    name,
-                    position,
-                    velocity: vec![],
-                    effort: vec![],
-                }
-                .encode()
-            }
-            Kind::TcpPose => {
-                let r = planned(&s.robot.samples, i);
-                let [x, y, z] = r.tcp_in_base_m;
-                let [qx, qy, qz, qw] = Quat::from_rotvec(r.tcp_rotvec_rad).0;
-                PoseStamped {
-                    header: self.header(item, FRAME_BASE),
-                    pose: Pose {
-                        position: Point { x, y, z },
-                        orientation: Quaternion {
-                            x: qx,
-                            y: qy,
-                            z: qz,
-                            w: qw,
-                        },
-                    },
-                }
-                .encode()
-            }
+            Kind::JointStates => self.joint_states(item).encode(),
+            Kind::TcpPose => self.tcp_pose(item).encode(),
             Kind::GripperRaw => {
                 let g = planned(&s.gripper.samples, i);
                 let closure = s.config.robot.gripper.closure(g.raw);
                 Float64MultiArray::vector("gripper_raw,gripper_closure", vec![g.raw, closure])
                     .encode()
             }
-            Kind::GazeRaw => {
-                let g = planned(&s.gaze.samples, i);
-                let [x, y] = match g.point {
-                    Some(p) => [
-                        p.in_norm[0] * e.width_px as f64,
-                        p.in_norm[1] * e.height_px as f64,
-                    ],
-                    None => [f64::NAN, f64::NAN],
-                };
-                PointStamped {
-                    header: self.header(item, self.gaze_frame_id()),
-                    point: Point { x, y, z: 0.0 },
-                }
-                .encode()
-            }
-            Kind::State | Kind::Action => {
-                let f = planned(&e.frames, i);
-                let v = if item.kind == Kind::State {
-                    &f.state
-                } else {
-                    &f.action
-                };
-                JointState {
-                    header: self.header(item, FRAME_BASE),
-                    name: STATE_NAMES.iter().map(|n| n.to_string()).collect(),
-                    position: v.iter().map(|x| *x as f64).collect(),
-                    velocity: vec![],
-                    effort: vec![],
-                }
-                .encode()
-            }
+            Kind::GazeRaw => self.gaze_raw(item).encode(),
+            Kind::State | Kind::Action => self.state_or_action(item).encode(),
             Kind::EpisodeGaze => {
                 let f = planned(&e.frames, i);
                 let [x, y] = f
@@ -645,6 +561,107 @@ impl<'a> Plan<'a> {
                 .encode()
             }
         })
+    }
+
+    /// A camera image as recorded; for the gaze's eye its pixel size goes to the overlay.
+    fn image(
+        &self,
+        item: &Item,
+        overlay_dims: &mut Option<(u32, [u32; 2])>,
+    ) -> Result<CompressedImage> {
+        let f = planned(&self.session.camera.frames, item.idx as usize);
+        let (path, frame_id, eye) = if item.kind == Kind::ImageLeft {
+            (&f.left_path, FRAME_CAMERA_LEFT, DisplayedImage::Left)
+        } else {
+            (&f.right_path, FRAME_CAMERA_RIGHT, DisplayedImage::Right)
+        };
+        let data = std::fs::read(path).at(path)?;
+        // The raw log keeps the bytes as recorded, even a frame that is not an image
+        // (the frame table drops its tick; the sync report names it).
+        let format = ImageEncoding::sniff(&data).map_or("unknown", |f| f.as_str());
+        if eye == self.gaze_eye {
+            *overlay_dims = Some((item.idx, image_dims(path, &data, self.episode)));
+        }
+        Ok(CompressedImage {
+            header: self.header(item, frame_id),
+            format: format.to_string(),
+            data,
+        })
+    }
+
+    /// A robot row's joints (when the file has them) and gripper closure (when known).
+    fn joint_states(&self, item: &Item) -> JointState {
+        let r = planned(&self.session.robot.samples, item.idx as usize);
+        let mut name: Vec<String> = Vec::new();
+        let mut position = Vec::new();
+        if let Some(q) = r.joints_rad {
+            name.extend(UR_JOINT_NAMES.iter().map(|n| n.to_string()));
+            position.extend_from_slice(&q);
+        }
+        if let Some(closure) = self.gripper_closure_at(r.gripper_raw, r.t_session_s) {
+            name.push(GRIPPER_JOINT_NAME.to_string());
+            position.push(closure);
+        }
+        JointState {
+            header: self.header(item, FRAME_BASE),
+            name,
+            position,
+            velocity: vec![],
+            effort: vec![],
+        }
+    }
+
+    /// A robot row's TCP pose in the base frame, rotation as a quaternion.
+    fn tcp_pose(&self, item: &Item) -> PoseStamped {
+        let r = planned(&self.session.robot.samples, item.idx as usize);
+        let [x, y, z] = r.tcp_in_base_m;
+        let [qx, qy, qz, qw] = Quat::from_rotvec(r.tcp_rotvec_rad).0;
+        PoseStamped {
+            header: self.header(item, FRAME_BASE),
+            pose: Pose {
+                position: Point { x, y, z },
+                orientation: Quaternion {
+                    x: qx,
+                    y: qy,
+                    z: qz,
+                    w: qw,
+                },
+            },
+        }
+    }
+
+    /// An eye-tracker sample in pixels of the stored image (NaN for a lost sample).
+    fn gaze_raw(&self, item: &Item) -> PointStamped {
+        let e = self.episode;
+        let g = planned(&self.session.gaze.samples, item.idx as usize);
+        let [x, y] = match g.point {
+            Some(p) => [
+                p.in_norm[0] * e.width_px as f64,
+                p.in_norm[1] * e.height_px as f64,
+            ],
+            None => [f64::NAN, f64::NAN],
+        };
+        PointStamped {
+            header: self.header(item, self.gaze_frame_id()),
+            point: Point { x, y, z: 0.0 },
+        }
+    }
+
+    /// An episode frame's state or action vector, named like the frame table's.
+    fn state_or_action(&self, item: &Item) -> JointState {
+        let f = planned(&self.episode.frames, item.idx as usize);
+        let v = if item.kind == Kind::State {
+            &f.state
+        } else {
+            &f.action
+        };
+        JointState {
+            header: self.header(item, FRAME_BASE),
+            name: STATE_NAMES.iter().map(|n| n.to_string()).collect(),
+            position: v.iter().map(|x| *x as f64).collect(),
+            velocity: vec![],
+            effort: vec![],
+        }
     }
 
     /// Closure in [0, 1]: the robot row's own gripper column, else the last gripper row at or
@@ -895,16 +912,21 @@ pub fn relabel(
 
     let mut stats = McapWriteStats::default();
     write_atomic(path, |out| {
-        let mcap_err = |e: mcap::McapError| Error::invalid(path, format!("relabelling MCAP: {e}"));
         // The writer starts at the header record and takes the output with it.
         let mut out = Some(out);
         let mut writer = None;
-        let mut topics: BTreeMap<u16, String> = BTreeMap::new();
-        let mut subtask_messages = 0usize;
-        let mut episode_records = 0usize;
-        let mut in_summary = false;
+        let mut copy = RelabelCopy {
+            path,
+            episode,
+            split,
+            topics: BTreeMap::new(),
+            subtask_messages: 0,
+            episode_records: 0,
+            in_summary: false,
+            stats: &mut stats,
+        };
         for_each_record(path, |record| {
-            if in_summary {
+            if copy.in_summary {
                 // Repeated schemas and channels, statistics, indexes: the writer makes its own.
                 return Ok(());
             }
@@ -915,123 +937,185 @@ pub fn relabel(
                 writer = Some(
                     write_options(&h.profile, &h.library)
                         .create(out)
-                        .map_err(mcap_err)?,
+                        .map_err(|e| relabel_error(path, e))?,
                 );
                 return Ok(());
             }
             let Some(w) = writer.as_mut() else {
                 return Err(Error::invalid(path, "records before the MCAP header"));
             };
-            match record {
-                Record::Metadata(mut m) => {
-                    if m.name == METADATA_EPISODE {
-                        episode_records += 1;
-                        check_same_episode(path, &m.metadata, episode)?;
-                        put_labels(&mut m.metadata, episode, split);
-                        if let Some(t) = m.metadata.get("t_origin_s") {
-                            stats.t_origin_s = t.parse().unwrap_or(0.0);
-                        }
-                    }
-                    w.write_metadata(&m).map_err(mcap_err)?;
-                }
-                Record::Attachment { header, data, .. } => {
-                    w.attach(&Attachment {
-                        log_time: header.log_time,
-                        create_time: header.create_time,
-                        name: header.name,
-                        media_type: header.media_type,
-                        data,
-                    })
-                    .map_err(mcap_err)?;
-                }
-                Record::Schema { header, data } => {
-                    w.add_schema_with_id(header.id, &header.name, &header.encoding, &data)
-                        .map_err(mcap_err)?;
-                }
-                Record::Channel(c) => {
-                    w.add_channel_with_id(
-                        c.id,
-                        c.schema_id,
-                        &c.topic,
-                        &c.message_encoding,
-                        &c.metadata,
-                    )
-                    .map_err(mcap_err)?;
-                    stats.messages_per_topic.entry(c.topic.clone()).or_insert(0);
-                    topics.insert(c.id, c.topic);
-                }
-                Record::Message { header, data } => {
-                    let topic = topics.get(&header.channel_id).ok_or_else(|| {
-                        Error::invalid(
-                            path,
-                            format!(
-                                "message {} refers to unknown channel {}",
-                                header.sequence, header.channel_id
-                            ),
-                        )
-                    })?;
-                    if topic == TOPIC_SUBTASK {
-                        let frame = episode.frames.get(header.sequence as usize).ok_or_else(|| {
-                            Error::invalid(
-                                path,
-                                format!(
-                                    "{TOPIC_SUBTASK} message {} has no frame in episode {:?} ({} frames)",
-                                    header.sequence,
-                                    episode.id,
-                                    episode.frames.len()
-                                ),
-                            )
-                        })?;
-                        let payload = StringMsg {
-                            data: subtask_name(episode, frame.subtask_index),
-                        }
-                        .encode();
-                        w.write_to_known_channel(&header, &payload)
-                            .map_err(mcap_err)?;
-                        subtask_messages += 1;
-                    } else {
-                        w.write_to_known_channel(&header, &data).map_err(mcap_err)?;
-                    }
-                    *stats.messages_per_topic.entry(topic.clone()).or_insert(0) += 1;
-                    stats.messages += 1;
-                    let t = header.log_time;
-                    stats.log_time_range_ns = Some(match stats.log_time_range_ns {
-                        None => (t, t),
-                        Some((a, b)) => (a.min(t), b.max(t)),
-                    });
-                }
-                Record::DataEnd(_) => in_summary = true,
-                // Chunk framing, message indexes: the writer makes its own.
-                _ => {}
-            }
-            Ok(())
+            copy.record(w, record)
         })?;
-        if episode_records != 1 {
+        copy.check_counts()?;
+        let Some(mut w) = writer else {
+            return Err(Error::invalid(path, "no MCAP header record"));
+        };
+        w.finish().map_err(|e| relabel_error(path, e))?;
+        Ok(())
+    })?;
+    stats.file_bytes = std::fs::metadata(path).at(path)?.len();
+    Ok(stats)
+}
+
+/// A writer error while relabelling, naming the file.
+fn relabel_error(path: &Path, e: mcap::McapError) -> Error {
+    Error::invalid(path, format!("relabelling MCAP: {e}"))
+}
+
+/// What [`relabel`] keeps while the records after the header stream through its writer.
+struct RelabelCopy<'a> {
+    path: &'a Path,
+    episode: &'a Episode,
+    split: Option<gazeline_session::Split>,
+    /// Channel id to topic, for the messages.
+    topics: BTreeMap<u16, String>,
+    subtask_messages: usize,
+    episode_records: usize,
+    /// Past the data end: the rest is the summary, which the writer makes itself.
+    in_summary: bool,
+    stats: &'a mut McapWriteStats,
+}
+
+impl RelabelCopy<'_> {
+    /// Copy one record to `w`: the `episode` metadata with the new labels, every other
+    /// record as it is (the writer makes its own chunk framing and indexes).
+    fn record<W: std::io::Write + std::io::Seek>(
+        &mut self,
+        w: &mut mcap::Writer<W>,
+        record: mcap::records::Record<'_>,
+    ) -> Result<()> {
+        use mcap::records::Record;
+        let path = self.path;
+        let mcap_err = |e| relabel_error(path, e);
+        match record {
+            Record::Metadata(mut m) => {
+                if m.name == METADATA_EPISODE {
+                    self.episode_records += 1;
+                    check_same_episode(path, &m.metadata, self.episode)?;
+                    put_labels(&mut m.metadata, self.episode, self.split);
+                    if let Some(t) = m.metadata.get("t_origin_s") {
+                        self.stats.t_origin_s = t.parse().unwrap_or(0.0);
+                    }
+                }
+                w.write_metadata(&m).map_err(mcap_err)?;
+            }
+            Record::Attachment { header, data, .. } => {
+                w.attach(&Attachment {
+                    log_time: header.log_time,
+                    create_time: header.create_time,
+                    name: header.name,
+                    media_type: header.media_type,
+                    data,
+                })
+                .map_err(mcap_err)?;
+            }
+            Record::Schema { header, data } => {
+                w.add_schema_with_id(header.id, &header.name, &header.encoding, &data)
+                    .map_err(mcap_err)?;
+            }
+            Record::Channel(c) => {
+                w.add_channel_with_id(
+                    c.id,
+                    c.schema_id,
+                    &c.topic,
+                    &c.message_encoding,
+                    &c.metadata,
+                )
+                .map_err(mcap_err)?;
+                self.stats
+                    .messages_per_topic
+                    .entry(c.topic.clone())
+                    .or_insert(0);
+                self.topics.insert(c.id, c.topic);
+            }
+            Record::Message { header, data } => self.message(w, &header, &data)?,
+            Record::DataEnd(_) => self.in_summary = true,
+            // Chunk framing, message indexes: the writer makes its own.
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// Copy one message: a subtask message gets the label of the frame its sequence number
+    /// names, every other message keeps its bytes.
+    fn message<W: std::io::Write + std::io::Seek>(
+        &mut self,
+        w: &mut mcap::Writer<W>,
+        header: &MessageHeader,
+        data: &[u8],
+    ) -> Result<()> {
+        let (path, episode) = (self.path, self.episode);
+        let mcap_err = |e| relabel_error(path, e);
+        let topic = self.topics.get(&header.channel_id).ok_or_else(|| {
+            Error::invalid(
+                path,
+                format!(
+                    "message {} refers to unknown channel {}",
+                    header.sequence, header.channel_id
+                ),
+            )
+        })?;
+        if topic == TOPIC_SUBTASK {
+            let frame = episode
+                .frames
+                .get(header.sequence as usize)
+                .ok_or_else(|| {
+                    Error::invalid(
+                        path,
+                        format!(
+                            "{TOPIC_SUBTASK} message {} has no frame in episode {:?} ({} frames)",
+                            header.sequence,
+                            episode.id,
+                            episode.frames.len()
+                        ),
+                    )
+                })?;
+            let payload = StringMsg {
+                data: subtask_name(episode, frame.subtask_index),
+            }
+            .encode();
+            w.write_to_known_channel(header, &payload)
+                .map_err(mcap_err)?;
+            self.subtask_messages += 1;
+        } else {
+            w.write_to_known_channel(header, data).map_err(mcap_err)?;
+        }
+        let stats = &mut *self.stats;
+        *stats.messages_per_topic.entry(topic.clone()).or_insert(0) += 1;
+        stats.messages += 1;
+        let t = header.log_time;
+        stats.log_time_range_ns = Some(match stats.log_time_range_ns {
+            None => (t, t),
+            Some((a, b)) => (a.min(t), b.max(t)),
+        });
+        Ok(())
+    }
+
+    /// The file held exactly one `episode` record and one subtask message per frame.
+    fn check_counts(&self) -> Result<()> {
+        let (path, episode) = (self.path, self.episode);
+        if self.episode_records != 1 {
             return Err(Error::invalid(
                 path,
                 format!(
-                    "expected one `{METADATA_EPISODE}` metadata record, found {episode_records}"
+                    "expected one `{METADATA_EPISODE}` metadata record, found {}",
+                    self.episode_records
                 ),
             ));
         }
-        if subtask_messages != episode.frames.len() {
+        if self.subtask_messages != episode.frames.len() {
             return Err(Error::invalid(
                 path,
                 format!(
-                    "{subtask_messages} {TOPIC_SUBTASK} messages for the {} frames of episode {:?}",
+                    "{} {TOPIC_SUBTASK} messages for the {} frames of episode {:?}",
+                    self.subtask_messages,
                     episode.frames.len(),
                     episode.id
                 ),
             ));
         }
-        let Some(mut w) = writer else {
-            return Err(Error::invalid(path, "no MCAP header record"));
-        };
-        w.finish().map_err(mcap_err)?;
         Ok(())
-    })?;
-    stats.file_bytes = std::fs::metadata(path).at(path)?.len();
-    Ok(stats)
+    }
 }
 
 /// The `episode` record must describe `episode` (a relabel with another episode's frames
