@@ -258,20 +258,7 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
             Ok(InspectReport::Session(inspect_session(&session)))
         }
         DetectedFormat::CameraTimestamps => {
-            let dir = path.parent().unwrap_or(Path::new("."));
-            let (left, right) = (dir.join("left"), dir.join("right"));
-            let checked = left.is_dir() && right.is_dir();
-            let stream = if checked {
-                camera::read_camera(path, &left, &right, &id)?
-            } else {
-                camera::read_camera_timestamps(path, &id)?
-            };
-            let mut s = camera_inspect(&stream, format.clone(), checked, false);
-            if !checked {
-                s.problems
-                    .push("image folders not checked (no left/ and right/ next to the CSV)".into());
-            }
-            Ok(InspectReport::Stream(s))
+            Ok(InspectReport::Stream(inspect_camera_file(path, &format)?))
         }
         DetectedFormat::TobiiG3 { .. } => {
             let stream = tobii_g3::read_gazedata(path, &id)?;
@@ -297,27 +284,7 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
         | DetectedFormat::PupilCore
         | DetectedFormat::SranipalCsv
         | DetectedFormat::PlainGazeCsv => {
-            let stream = match &format {
-                DetectedFormat::TobiiProCsv { .. } => {
-                    gaze_csv::read_tobii_pro_csv(path, &id, gaze_csv::TOBII_PRO_DEFAULT_TIME)?
-                }
-                DetectedFormat::PupilCore => {
-                    gaze_csv::read_pupil_core(path, &id, gaze_csv::PUPIL_DEFAULT_MIN_CONFIDENCE)?
-                }
-                DetectedFormat::SranipalCsv => gaze_csv::read_sranipal_csv(
-                    path,
-                    &id,
-                    gaze_csv::SRANIPAL_DEFAULT_TIME,
-                    &LONE_FILE_INTRINSICS,
-                )?,
-                _ => gaze_csv::read_plain_csv(
-                    path,
-                    &id,
-                    gaze_csv::PLAIN_DEFAULT_COLUMNS,
-                    Default::default(),
-                    [1, 1],
-                )?,
-            };
+            let stream = read_gaze_csv(path, &format)?;
             Ok(InspectReport::Stream(gaze_inspect(
                 &stream,
                 format.clone(),
@@ -344,36 +311,7 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
             }))
         }
         DetectedFormat::Mcap => Ok(InspectReport::Mcap(outputs::inspect_mcap(path)?)),
-        DetectedFormat::Hdf5 => {
-            let summary = gazeline_readers::hdf5_episode::summary(path)?;
-            let id = ClockMap::IDENTITY;
-            let rate = gazeline_readers::hdf5_episode::DEFAULT_RATE_HZ;
-            let mut streams = vec![gaze_inspect(
-                &gazeline_readers::hdf5_episode::read_gaze(
-                    path,
-                    gazeline_session::config::DisplayedImage::Left,
-                    gazeline_readers::hdf5_episode::GAZE_IMAGE_SIZE_PX,
-                    rate,
-                    &id,
-                )?,
-                format.clone(),
-                false,
-            )];
-            for arm in [
-                gazeline_session::config::Arm::Left,
-                gazeline_session::config::Arm::Right,
-            ] {
-                if let Ok((robot, _)) = gazeline_readers::hdf5_episode::read_robot(path, arm, rate, &id) {
-                    streams.push(robot_inspect(&robot, format.clone(), false));
-                }
-            }
-            Ok(InspectReport::Hdf5(Hdf5Inspect {
-                path: path.to_path_buf(),
-                summary,
-                rate_hz: rate,
-                streams,
-            }))
-        }
+        DetectedFormat::Hdf5 => Ok(InspectReport::Hdf5(inspect_hdf5(path, &format)?)),
         DetectedFormat::Ros2Bag { .. } => {
             let files = gazeline_readers::ros2_bag::bag_files(path)?;
             let topics = gazeline_readers::ros2_bag::bag_topics(&files)?
@@ -391,6 +329,85 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
             Ok(InspectReport::Export(export::inspect_export(path)?))
         }
     }
+}
+
+/// A lone camera `timestamps.csv`; its images are checked when `left/` and `right/` are
+/// beside it.
+fn inspect_camera_file(path: &Path, format: &DetectedFormat) -> Result<StreamInspect> {
+    let id = ClockMap::IDENTITY;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let (left, right) = (dir.join("left"), dir.join("right"));
+    let checked = left.is_dir() && right.is_dir();
+    let stream = if checked {
+        camera::read_camera(path, &left, &right, &id)?
+    } else {
+        camera::read_camera_timestamps(path, &id)?
+    };
+    let mut s = camera_inspect(&stream, format.clone(), checked, false);
+    if !checked {
+        s.problems
+            .push("image folders not checked (no left/ and right/ next to the CSV)".into());
+    }
+    Ok(s)
+}
+
+/// A lone gaze CSV of the Tobii Pro, Pupil Core, SRanipal or plain layout, with each
+/// reader's defaults.
+fn read_gaze_csv(path: &Path, format: &DetectedFormat) -> Result<GazeStream> {
+    let id = ClockMap::IDENTITY;
+    match format {
+        DetectedFormat::TobiiProCsv { .. } => {
+            gaze_csv::read_tobii_pro_csv(path, &id, gaze_csv::TOBII_PRO_DEFAULT_TIME)
+        }
+        DetectedFormat::PupilCore => {
+            gaze_csv::read_pupil_core(path, &id, gaze_csv::PUPIL_DEFAULT_MIN_CONFIDENCE)
+        }
+        DetectedFormat::SranipalCsv => gaze_csv::read_sranipal_csv(
+            path,
+            &id,
+            gaze_csv::SRANIPAL_DEFAULT_TIME,
+            &LONE_FILE_INTRINSICS,
+        ),
+        _ => gaze_csv::read_plain_csv(
+            path,
+            &id,
+            gaze_csv::PLAIN_DEFAULT_COLUMNS,
+            Default::default(),
+            [1, 1],
+        ),
+    }
+}
+
+/// An HDF5 episode: its datasets, the left-eye gaze and each arm that is there.
+fn inspect_hdf5(path: &Path, format: &DetectedFormat) -> Result<Hdf5Inspect> {
+    let summary = gazeline_readers::hdf5_episode::summary(path)?;
+    let id = ClockMap::IDENTITY;
+    let rate = gazeline_readers::hdf5_episode::DEFAULT_RATE_HZ;
+    let mut streams = vec![gaze_inspect(
+        &gazeline_readers::hdf5_episode::read_gaze(
+            path,
+            gazeline_session::config::DisplayedImage::Left,
+            gazeline_readers::hdf5_episode::GAZE_IMAGE_SIZE_PX,
+            rate,
+            &id,
+        )?,
+        format.clone(),
+        false,
+    )];
+    for arm in [
+        gazeline_session::config::Arm::Left,
+        gazeline_session::config::Arm::Right,
+    ] {
+        if let Ok((robot, _)) = gazeline_readers::hdf5_episode::read_robot(path, arm, rate, &id) {
+            streams.push(robot_inspect(&robot, format.clone(), false));
+        }
+    }
+    Ok(Hdf5Inspect {
+        path: path.to_path_buf(),
+        summary,
+        rate_hz: rate,
+        streams,
+    })
 }
 
 /// Summarize a loaded session.

@@ -1,7 +1,7 @@
 //! Writes a small hand-built episode as a frame table, to check that other tools read it:
 //!
 //! ```text
-//! cargo run --example frame_table_sample -- /tmp/sample.parquet
+//! cargo run -p gazeline-formats --example frame_table_sample -- /tmp/sample.parquet
 //! python3 -c "import pandas as pd; print(pd.read_parquet('/tmp/sample.parquet'))"
 //! ```
 

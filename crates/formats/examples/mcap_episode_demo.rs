@@ -3,7 +3,7 @@
 //! Python `mcap` reader:
 //!
 //! ```text
-//! cargo run --example mcap_episode_demo -- /tmp/demo.mcap
+//! cargo run -p gazeline-formats --example mcap_episode_demo -- /tmp/demo.mcap
 //! rerun mcap convert /tmp/demo.mcap -o /tmp/demo.rrd
 //! ```
 

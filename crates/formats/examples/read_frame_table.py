@@ -1,6 +1,6 @@
 # Reads a gazeline frame table with pyarrow, pandas, DuckDB and Polars (see frame_table_sample.rs):
-#   cargo run --example frame_table_sample -- /tmp/sample.parquet
-#   pip install pandas pyarrow duckdb polars && python3 examples/read_frame_table.py /tmp/sample.parquet
+#   cargo run -p gazeline-formats --example frame_table_sample -- /tmp/sample.parquet
+#   pip install pandas pyarrow duckdb polars && python3 crates/formats/examples/read_frame_table.py /tmp/sample.parquet
 import sys, json
 path = sys.argv[1]
 import pyarrow.parquet as pq, pyarrow as pa

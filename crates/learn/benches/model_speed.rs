@@ -3,8 +3,10 @@
 //! state), and training steps per second (batch of 8 episodes of 70 steps, forward + backward +
 //! AdamW). Default paper sizes (`docs/model.md`), random weights, random images.
 //!
-//!   cargo bench --bench model_speed            # figures go to docs/PERFORMANCE.md by hand
-//!   GAZELINE_BENCH_QUICK=1 cargo bench --bench model_speed   # lengths 64 and 256 only
+//!   cargo bench -p gazeline-learn --bench model_speed
+//!   GAZELINE_BENCH_QUICK=1 cargo bench -p gazeline-learn --bench model_speed   # 64 and 256 only
+//!
+//! The figures go to docs/PERFORMANCE.md by hand.
 
 use std::time::Instant;
 

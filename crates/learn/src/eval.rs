@@ -1,5 +1,5 @@
 //! Running a gaze predictor over recorded episodes and the paper's Table I metrics
-//! (`reference/model.md`, "Gaze metrics"): Euclidean distance to the human gaze in pixels of
+//! (`docs/model.md`, "Gaze metrics"): Euclidean distance to the human gaze in pixels of
 //! the stored left frame, and the successful-gaze rate in red_place.
 
 use candle_core::{Device, Tensor};
@@ -81,7 +81,7 @@ fn dist(a: [f32; 2], b: [f64; 2]) -> f64 {
 /// Which red_place frame the successful-gaze check judges.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CheckFrame {
-    /// t*: the frame where the human gaze is nearest the green apple's plate (`reference/model.md`).
+    /// t*: the frame where the human gaze is nearest the green apple's plate (`docs/model.md`).
     Nearest,
     /// The first frame where the human gaze is nearer that plate than any other source plate:
     /// the first look there, before the arm has carried the red apple far. A stricter test of

@@ -1,5 +1,5 @@
-//! Rust side of the convolution benchmark (see bench/bench_conv.py, which runs this and the
-//! PyTorch side on the same shapes and prints the ratios).
+//! Rust side of the convolution benchmark (see crates/nn/benches/conv/bench_conv.py, which runs
+//! this and the PyTorch side on the same shapes and prints the ratios).
 //!
 //! Usage: bench_conv [--impl fast|candle] [--batch N] [--reps R] [--what encoder|layers|all]
 //!

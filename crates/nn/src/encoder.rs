@@ -22,7 +22,7 @@ pub struct ConvStackConfig {
 }
 
 impl ConvStackConfig {
-    /// The gaze predictor's global encoder of `reference/model.md` (16 keypoints).
+    /// The gaze predictor's global encoder of `docs/model.md` (16 keypoints).
     pub fn global_default() -> Self {
         ConvStackConfig {
             conv_channels: vec![16, 32, 32, 32, 16],

@@ -1,6 +1,6 @@
 //! The gaze predictor (`net: "gaze"`): both eyes' 64x64 global images → conv encoder with
 //! spatial-softmax keypoints → `embed` → positional encoding → `temporal` → `mdn` (a mixture of
-//! bivariate Gaussians over the gaze). Names and layout are `reference/model.md`'s.
+//! bivariate Gaussians over the gaze). Names and layout are `docs/model.md`'s (PyTorch's).
 
 use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;

@@ -1,8 +1,8 @@
 //! Small layers with PyTorch's tensor names, written from differentiable candle primitives.
 //!
 //! candle-nn's `LayerNorm` calls a fast kernel without a backward whenever its input is
-//! contiguous, and gradients then stop without an error (`reference/model.md`, candle notes);
-//! the layer norm here is made of primitives so training reaches every parameter.
+//! contiguous (candle 0.11 applies it with `apply_op*_no_bwd`), and gradients then stop without
+//! an error; the layer norm here is made of primitives so training reaches every parameter.
 
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{Init, VarBuilder};

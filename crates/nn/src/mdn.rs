@@ -1,7 +1,7 @@
 //! The gaze predictor's mixture density head: a bivariate Gaussian mixture over the gaze in
 //! normalized image coordinates ([-1, 1], x right, y down).
 //!
-//! Raw layout per step (6K numbers, `reference/model.md`): `[0, K)` mixture logits, `[K, 3K)`
+//! Raw layout per step (6K numbers, `docs/model.md`): `[0, K)` mixture logits, `[K, 3K)`
 //! means as (x_0, y_0, x_1, y_1, ...), `[3K, 5K)` log standard deviations in the same order,
 //! `[5K, 6K)` raw correlations (rho = tanh(raw)).
 

@@ -1,7 +1,8 @@
 //! Ingest throughput: frames per second end to end (1 and 2 jobs) beside the bound set by
 //! decoding (and re-encoding) the same camera frames alone.
 //!
-//! Run: `cargo bench --bench ingest_throughput -- [SESSIONS] [SEED]` (defaults 8, 1).
+//! Run: `cargo bench -p gazeline-pipeline --bench ingest_throughput -- [SESSIONS] [SEED]`
+//! (defaults 8, 1).
 //! Figures go to docs/PERFORMANCE.md by hand, with the machine they came from.
 
 use std::path::{Path, PathBuf};

@@ -3,7 +3,7 @@
 //! truncations of the target's corpus files, each input run under `catch_unwind`. Not coverage
 //! guided, so weaker than `cargo fuzz run`; it finds the panics that blind mutation reaches.
 //!
-//!   cargo run --release --example fuzz_mutate -- TARGET SECONDS [SEED]
+//!   cargo run --release -p gazeline-pipeline --example fuzz_mutate -- TARGET SECONDS [SEED]
 //! Prints executions and every panicking input (saved to fuzz/artifacts/<target>/mutate-*).
 
 use std::path::Path;
@@ -20,7 +20,12 @@ fn main() {
     let secs: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(30);
     let seed: u64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(1);
     let target = Target::from_name(name).unwrap_or_else(|| panic!("no target {name}"));
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz");
+    // The fuzz/ folder of the workspace root (this crate is crates/pipeline).
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .ancestors()
+        .nth(2)
+        .expect("crates/pipeline is two folders below the workspace root")
+        .join("fuzz");
     let mut corpus: Vec<Vec<u8>> = Vec::new();
     for kind in ["corpus", "regressions"] {
         if let Ok(rd) = std::fs::read_dir(root.join(kind).join(target.name())) {

@@ -5,9 +5,14 @@
 //! arrived); unassigned episodes fill the validation side up to `round(val * N)` in key order.
 //! With a stratum key (Replace: the plate that held the green apple), the validation count is
 //! spread over the strata by largest remainder, so each stratum is represented in proportion.
+//!
+//! [`assign`] (over [`SplitItem`]s) and [`assign_sides`] (over episode entries) are pure;
+//! [`run`] is the command: it reads the dataset folder and rewrites the files that change.
 
 use std::collections::BTreeMap;
+use std::path::Path;
 
+use gazeline_formats::dataset::{self, EpisodeEntry};
 use sha2::{Digest, Sha256};
 
 /// The side of an episode (`dataset::Split`, named here for the split's own code).
@@ -88,14 +93,48 @@ pub fn assign(items: &[SplitItem], val_fraction: f64, seed: u64) -> BTreeMap<Str
 /// The stratum key each episode entry records (from the session's `annotations.toml`).
 pub const STRATUM_GREEN_PLATE: &str = "green_plate";
 
+/// The sides of a dataset's episode entries: pure, no file is read or written. `stratify` is
+/// the stratum key (`run` accepts only [`STRATUM_GREEN_PLATE`], the one entries record);
+/// without it the entries' strata are ignored. Sides already in the entries are kept.
+pub fn assign_sides(
+    entries: &[EpisodeEntry],
+    val_fraction: f64,
+    seed: u64,
+    stratify: Option<&str>,
+) -> BTreeMap<String, Side> {
+    let items: Vec<SplitItem> = entries
+        .iter()
+        .map(|e| SplitItem {
+            id: e.id.clone(),
+            stratum: stratify.and(e.stratum.clone()),
+            current: e.split,
+        })
+        .collect();
+    assign(&items, val_fraction, seed)
+}
+
 /// `gazeline split`: assign sides to the dataset's episodes (keeping those they have), write
 /// them into the episode entries and rebuild `dataset.json`. Returns id -> side.
 pub fn run(
-    dataset_dir: &std::path::Path,
+    dataset_dir: &Path,
     val_fraction: f64,
     seed: u64,
     stratify: Option<&str>,
 ) -> gazeline_base::Result<BTreeMap<String, Side>> {
+    check_args(val_fraction, stratify)?;
+    let mut entries = dataset::load_episode_entries(dataset_dir)?;
+    let sides = assign_sides(&entries, val_fraction, seed, stratify);
+    let settings = dataset::SplitSettings {
+        seed,
+        val_fraction,
+        stratify: stratify.map(str::to_string),
+    };
+    rewrite_dataset(dataset_dir, &mut entries, &sides, &settings)?;
+    Ok(sides)
+}
+
+/// The command's arguments, refused before any file is read.
+fn check_args(val_fraction: f64, stratify: Option<&str>) -> gazeline_base::Result<()> {
     if !(0.0..=1.0).contains(&val_fraction) {
         return Err(gazeline_base::Error::Usage(format!(
             "--val must be a fraction in [0, 1], got {val_fraction}"
@@ -107,21 +146,22 @@ pub fn run(
              that held the green apple, from annotations.toml)"
         )));
     }
-    let mut entries = gazeline_formats::dataset::load_episode_entries(dataset_dir)?;
-    let items: Vec<SplitItem> = entries
-        .iter()
-        .map(|e| SplitItem {
-            id: e.id.clone(),
-            stratum: stratify.and(e.stratum.clone()),
-            current: e.split,
-        })
-        .collect();
-    let sides = assign(&items, val_fraction, seed);
-    for e in &mut entries {
+    Ok(())
+}
+
+/// Writes `sides` into the dataset folder: the entries whose side changed, the MCAP files
+/// whose recorded side differs, and `dataset.json` with `settings`.
+fn rewrite_dataset(
+    dataset_dir: &Path,
+    entries: &mut [EpisodeEntry],
+    sides: &BTreeMap<String, Side>,
+    settings: &dataset::SplitSettings,
+) -> gazeline_base::Result<()> {
+    for e in entries.iter_mut() {
         let side = sides.get(&e.id).copied();
         if e.split != side {
             e.split = side;
-            gazeline_formats::dataset::write_episode_entry(dataset_dir, e)?;
+            dataset::write_episode_entry(dataset_dir, e)?;
         }
     }
     // The MCAP records the side too: relabel those that say otherwise (compared with the file
@@ -134,14 +174,7 @@ pub fn run(
             .map(|e| relabel_split(dataset_dir, e))
             .collect()
     };
-    gazeline_formats::dataset::rebuild_manifest(
-        dataset_dir,
-        &gazeline_formats::dataset::SplitSettings {
-            seed,
-            val_fraction,
-            stratify: stratify.map(str::to_string),
-        },
-    )?;
+    dataset::rebuild_manifest(dataset_dir, settings)?;
     let mut failures = relabelled.into_iter().filter_map(|r| r.err());
     if let Some(first) = failures.next() {
         for other in failures {
@@ -149,15 +182,12 @@ pub fn run(
         }
         return Err(first);
     }
-    Ok(sides)
+    Ok(())
 }
 
 /// Make the `episode` metadata `split` of an episode MCAP say `entry.split` (a no-op when it
 /// does; the subtask labels come from the episode's Parquet, read without images).
-fn relabel_split(
-    dataset_dir: &std::path::Path,
-    entry: &gazeline_formats::dataset::EpisodeEntry,
-) -> gazeline_base::Result<()> {
+fn relabel_split(dataset_dir: &Path, entry: &EpisodeEntry) -> gazeline_base::Result<()> {
     use gazeline_formats::{frame_table, mcap};
     let mcap_path = dataset_dir.join(&entry.mcap);
     let side = entry.split.map(|s| s.as_str()).unwrap_or("");
@@ -165,9 +195,11 @@ fn relabel_split(
     if recorded.get("split").map(String::as_str) == Some(side) {
         return Ok(());
     }
-    let episode =
-        frame_table::read_episode_with(&dataset_dir.join(&entry.parquet), frame_table::Images::Skip)?
-            .into_episode();
+    let episode = frame_table::read_episode_with(
+        &dataset_dir.join(&entry.parquet),
+        frame_table::Images::Skip,
+    )?
+    .into_episode();
     mcap::relabel(&mcap_path, &episode, entry.split)?;
     Ok(())
 }
@@ -225,5 +257,176 @@ mod tests {
             assert_eq!(second[id], *side, "{id} changed side");
         }
         assert_eq!(count(&second, Side::Val), 4);
+    }
+
+    fn entry(id: &str, stratum: Option<&str>, split: Option<Side>) -> EpisodeEntry {
+        EpisodeEntry {
+            id: id.to_string(),
+            session_id: id.to_string(),
+            frames: 10,
+            duration_s: 2.0,
+            split,
+            stratum: stratum.map(str::to_string),
+            subtasks: Vec::new(),
+            source_files: Vec::new(),
+            mcap: format!("episodes/{id}.mcap"),
+            parquet: format!("episodes/{id}.parquet"),
+            report: format!("reports/{id}.json"),
+        }
+    }
+
+    fn val_in_stratum(items: &[SplitItem], a: &BTreeMap<String, Side>, stratum: &str) -> usize {
+        items
+            .iter()
+            .filter(|it| it.stratum.as_deref() == Some(stratum) && a[&it.id] == Side::Val)
+            .count()
+    }
+
+    /// Sides are part of a dataset's identity: the rank key must not change between versions.
+    #[test]
+    fn rank_key_is_pinned() {
+        // The first 8 bytes, big-endian, of sha256(7u64 LE || id) (Python's hashlib agrees).
+        assert_eq!(rank_key(7, "replace_s7_0000"), 0xfa27_8d3d_074d_f511);
+        assert_eq!(rank_key(0, "ep_0000"), 0xdee4_f446_e288_e104);
+    }
+
+    #[test]
+    fn order_of_the_items_does_not_matter() {
+        let forward = items(30, 3);
+        let mut backward = forward.clone();
+        backward.reverse();
+        assert_eq!(assign(&forward, 0.2, 5), assign(&backward, 0.2, 5));
+    }
+
+    #[test]
+    fn unequal_strata_get_proportional_shares() {
+        // 30 of s0 and 10 of s1 at 10 %: 3 and 1 validation episodes.
+        let its: Vec<SplitItem> = (0..40)
+            .map(|i| SplitItem {
+                id: format!("ep_{i:04}"),
+                stratum: Some(if i < 30 { "s0" } else { "s1" }.to_string()),
+                current: None,
+            })
+            .collect();
+        for seed in 0..10 {
+            let a = assign(&its, 0.1, seed);
+            assert_eq!(count(&a, Side::Val), 4, "seed {seed}");
+            assert_eq!(val_in_stratum(&its, &a, "s0"), 3, "seed {seed}");
+            assert_eq!(val_in_stratum(&its, &a, "s1"), 1, "seed {seed}");
+        }
+    }
+
+    #[test]
+    fn largest_remainder_breaks_ties_by_stratum_name() {
+        // Three strata of 5 at 10 %: 1.5 rounds to 2; each share is 0.5, so s0 and s1 get one.
+        let its = items(15, 3);
+        let a = assign(&its, 0.1, 0);
+        assert_eq!(count(&a, Side::Val), 2);
+        assert_eq!(val_in_stratum(&its, &a, "s0"), 1);
+        assert_eq!(val_in_stratum(&its, &a, "s1"), 1);
+        assert_eq!(val_in_stratum(&its, &a, "s2"), 0);
+    }
+
+    #[test]
+    fn kept_sides_count_against_the_quota() {
+        // Two episodes already in val: the new ones fill up to the quota of 4, not 4 more.
+        let mut its = items(40, 0);
+        its[0].current = Some(Side::Val);
+        its[1].current = Some(Side::Val);
+        its[2].current = Some(Side::Train);
+        let a = assign(&its, 0.1, 0);
+        assert_eq!(count(&a, Side::Val), 4);
+        assert_eq!(a["ep_0000"], Side::Val);
+        assert_eq!(a["ep_0001"], Side::Val);
+        assert_eq!(a["ep_0002"], Side::Train);
+        // More kept val episodes than the quota stay where they are.
+        for it in its.iter_mut().take(6) {
+            it.current = Some(Side::Val);
+        }
+        assert_eq!(count(&assign(&its, 0.1, 0), Side::Val), 6);
+    }
+
+    #[test]
+    fn stratified_sides_stable_when_episodes_arrive() {
+        for seed in 0..5 {
+            let first = assign(&items(20, 2), 0.2, seed);
+            let mut more = items(40, 2);
+            for it in &mut more {
+                it.current = first.get(&it.id).copied();
+            }
+            let second = assign(&more, 0.2, seed);
+            for (id, side) in &first {
+                assert_eq!(second[id], *side, "seed {seed}: {id} changed side");
+            }
+            assert_eq!(count(&second, Side::Val), 8, "seed {seed}");
+            assert_eq!(val_in_stratum(&more, &second, "s0"), 4, "seed {seed}");
+            assert_eq!(val_in_stratum(&more, &second, "s1"), 4, "seed {seed}");
+        }
+    }
+
+    #[test]
+    fn one_more_episode_moves_no_other() {
+        let base: Vec<EpisodeEntry> = (0..9)
+            .map(|i| entry(&format!("ep_{i:04}"), None, None))
+            .collect();
+        let first = assign_sides(&base, 0.1, 2, None);
+        let mut grown: Vec<EpisodeEntry> = base
+            .iter()
+            .map(|e| entry(&e.id, None, first.get(&e.id).copied()))
+            .collect();
+        grown.push(entry("ep_0009", None, None));
+        let second = assign_sides(&grown, 0.1, 2, None);
+        assert_eq!(second.len(), 10);
+        for (id, side) in &first {
+            assert_eq!(second[id], *side, "{id} changed side");
+        }
+        // Nine at 10 % round to one val episode and ten still need one: the new one trains.
+        assert_eq!(count(&second, Side::Val), 1);
+    }
+
+    #[test]
+    fn assign_sides_uses_the_entries_strata_only_when_stratifying() {
+        let entries: Vec<EpisodeEntry> = (0..20)
+            .map(|i| {
+                let plate = if i < 10 { "A" } else { "B" };
+                entry(&format!("ep_{i:04}"), Some(plate), None)
+            })
+            .collect();
+        let its = |stratify: bool| -> Vec<SplitItem> {
+            entries
+                .iter()
+                .map(|e| SplitItem {
+                    id: e.id.clone(),
+                    stratum: e.stratum.clone().filter(|_| stratify),
+                    current: None,
+                })
+                .collect()
+        };
+        let plain = assign_sides(&entries, 0.2, 4, None);
+        assert_eq!(plain, assign(&its(false), 0.2, 4));
+        let stratified = assign_sides(&entries, 0.2, 4, Some(STRATUM_GREEN_PLATE));
+        assert_eq!(stratified, assign(&its(true), 0.2, 4));
+        assert_eq!(val_in_stratum(&its(true), &stratified, "A"), 2);
+        assert_eq!(val_in_stratum(&its(true), &stratified, "B"), 2);
+    }
+
+    #[test]
+    fn assign_sides_keeps_the_entries_sides() {
+        let mut entries: Vec<EpisodeEntry> = (0..10)
+            .map(|i| entry(&format!("ep_{i:04}"), None, None))
+            .collect();
+        entries[3].split = Some(Side::Val);
+        let sides = assign_sides(&entries, 0.1, 0, None);
+        assert_eq!(sides["ep_0003"], Side::Val);
+        assert_eq!(count(&sides, Side::Val), 1);
+    }
+
+    #[test]
+    fn bad_arguments_are_refused() {
+        assert!(check_args(1.5, None).is_err());
+        assert!(check_args(-0.1, None).is_err());
+        assert!(check_args(0.1, Some("colour")).is_err());
+        assert!(check_args(0.1, Some(STRATUM_GREEN_PLATE)).is_ok());
+        assert!(check_args(0.0, None).is_ok());
     }
 }

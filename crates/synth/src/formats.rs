@@ -1,4 +1,4 @@
-//! Byte-exact writers of the device formats a real rig produces (`reference/inputs.md`):
+//! Byte-exact writers of the device formats a real rig produces (`docs/formats.md`):
 //! the RTDE `record.py` CSV, Tobii Pro Glasses 3 gaze JSON lines, and the camera timestamp CSV.
 //! Number formatting follows the producing software (Python `repr`, C `%.17g`), because readers
 //! must cope with exactly those strings.

@@ -1,5 +1,5 @@
 //! The paper's appendix: the sequential attention map M and the subtask-averaged attention S
-//! (`reference/model.md`, "Attention analysis").
+//! (`docs/analysis.md`; A is one encoder layer's head-averaged attention, `docs/model.md`).
 
 use serde::Serialize;
 

@@ -15,12 +15,12 @@ use std::path::{Path, PathBuf};
 use candle_core::Device;
 use serde::Serialize;
 
-use gazeline_base::error::{Error, Result};
 use crate::eval::{self, EpisodePrediction, GazeMetrics, SplitFilter, SuccessCheck};
-use gazeline_nn::io::{self, Model};
-use gazeline_nn::{Arch, GazePredictor};
 use crate::train::data::{self, LoadOptions, TrainEpisode};
 use attention::SubtaskAttention;
+use gazeline_base::error::{Error, Result};
+use gazeline_nn::io::{self, Model};
+use gazeline_nn::{Arch, GazePredictor};
 
 /// What to analyze and where the outputs go.
 #[derive(Debug, Clone)]
@@ -165,19 +165,7 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
         ));
     }
     let dev = opts.device.open()?;
-    let mut models = vec![load_gaze(&opts.model, &dev)?];
-    for b in &opts.baselines {
-        models.push(load_gaze(b, &dev)?);
-    }
-    // Two baselines of one arch get their folder names to stay apart.
-    for i in 0..models.len() {
-        if models.iter().filter(|m| m.name == models[i].name).count() > 1 {
-            models[i].name = models[i]
-                .path
-                .file_name()
-                .map_or(models[i].name.clone(), |f| f.to_string_lossy().into_owned());
-        }
-    }
+    let models = load_models(opts, &dev)?;
     let episodes = data::load_dataset(
         dataset,
         LoadOptions {
@@ -186,6 +174,45 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
         },
         opts.episodes.as_deref(),
     )?;
+    let selected = select_episodes(dataset, opts, &episodes)?;
+    let layer = attention_layer(opts, &models[0].model)?;
+
+    let pb = gazeline_base::progress::bar(selected.len() as u64, "analyze", opts.show_progress);
+    let mut analyses = Vec::with_capacity(selected.len());
+    for ep in &selected {
+        analyses.push(analyze_episode(ep, &models, layer, &dev)?);
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+
+    let mut report = summarize(dataset, opts, layer, &models, &selected, &analyses);
+    write_outputs(opts, &models, &analyses, &mut report)?;
+    Ok(report)
+}
+
+/// The model, then the baselines; two of one arch are named by their folders to stay apart.
+fn load_models(opts: &AnalyzeOptions, dev: &Device) -> Result<Vec<NamedModel>> {
+    let mut models = vec![load_gaze(&opts.model, dev)?];
+    for b in &opts.baselines {
+        models.push(load_gaze(b, dev)?);
+    }
+    for i in 0..models.len() {
+        if models.iter().filter(|m| m.name == models[i].name).count() > 1 {
+            models[i].name = models[i]
+                .path
+                .file_name()
+                .map_or(models[i].name.clone(), |f| f.to_string_lossy().into_owned());
+        }
+    }
+    Ok(models)
+}
+
+/// The non-empty episodes of the split (or all those `--episodes` names); at least one.
+fn select_episodes<'a>(
+    dataset: &Path,
+    opts: &AnalyzeOptions,
+    episodes: &'a [TrainEpisode],
+) -> Result<Vec<&'a TrainEpisode>> {
     let selected: Vec<&TrainEpisode> = episodes
         .iter()
         .filter(|e| opts.episodes.is_some() || opts.split.keeps(e.split))
@@ -200,90 +227,103 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
             ),
         ));
     }
-    let main = &models[0].model;
+    Ok(selected)
+}
+
+/// The encoder layer whose attention is analyzed: `--layer` or the last; `None` for a model
+/// without attention.
+fn attention_layer(opts: &AnalyzeOptions, main: &GazePredictor) -> Result<Option<usize>> {
     let n_layers = if main.config().arch == Arch::Transformer {
         main.config().n_layers
     } else {
         0
     };
-    let layer = match (opts.layer, n_layers) {
+    match (opts.layer, n_layers) {
         (_, 0) => {
             tracing::warn!(
                 "{}: a {} model has no attention; M and S are left out",
                 opts.model.display(),
                 main.config().arch.as_str()
             );
-            None
+            Ok(None)
         }
-        (Some(l), n) if l >= n => {
-            return Err(Error::Usage(format!(
-                "--layer {l}: the model has {n} layers (0..{})",
-                n - 1
-            )))
-        }
-        (Some(l), _) => Some(l),
-        (None, n) => Some(n - 1),
-    };
-
-    let pb = gazeline_base::progress::bar(selected.len() as u64, "analyze", opts.show_progress);
-    let mut analyses = Vec::with_capacity(selected.len());
-    for ep in &selected {
-        let mut predictions = Vec::with_capacity(models.len());
-        for m in &models {
-            let p = eval::predict(&m.model, ep, &dev).map_err(|e| {
-                Error::invalid(&m.path, format!("running on episode {}: {e}", ep.id))
-            })?;
-            predictions.push(p);
-        }
-        let map = layer
-            .and_then(|l| predictions[0].attention.get(l))
-            .map(|a| attention::sequential_map(a));
-        let segs = task_segments(ep);
-        let subtask_attention = match (&map, &segs) {
-            (Some(m), Some((_, s))) => Some(attention::subtask_average(m, s)),
-            _ => None,
-        };
-        let report = EpisodeReport {
-            id: ep.id.clone(),
-            frames: ep.len(),
-            subtask_starts: segs.as_ref().map(|(s, _)| s.clone()),
-            subtask_attention,
-            most_attended: map
-                .as_ref()
-                .map(|m| attention::most_attended(m))
-                .unwrap_or_default(),
-            models: models
-                .iter()
-                .zip(&predictions)
-                .map(|(m, p)| {
-                    let d: Vec<f64> = eval::distances(ep, &p.gaze_px)
-                        .into_iter()
-                        .flatten()
-                        .collect();
-                    ModelEpisode {
-                        model: m.name.clone(),
-                        distance_mean_px: d.iter().sum::<f64>() / d.len().max(1) as f64,
-                        success: eval::success_check(ep, &p.gaze_px),
-                        first_look: eval::success_check_at(
-                            ep,
-                            &p.gaze_px,
-                            eval::CheckFrame::FirstLook,
-                        ),
-                    }
-                })
-                .collect(),
-        };
-        analyses.push(EpisodeAnalysis {
-            episode: ep,
-            predictions,
-            map,
-            segments: segs.map(|(_, s)| s),
-            report,
-        });
-        pb.inc(1);
+        (Some(l), n) if l >= n => Err(Error::Usage(format!(
+            "--layer {l}: the model has {n} layers (0..{})",
+            n - 1
+        ))),
+        (Some(l), _) => Ok(Some(l)),
+        (None, n) => Ok(Some(n - 1)),
     }
-    pb.finish_and_clear();
+}
 
+/// Every model over one episode: predictions, the main model's M and S, the per-model metrics.
+fn analyze_episode<'a>(
+    ep: &'a TrainEpisode,
+    models: &[NamedModel],
+    layer: Option<usize>,
+    dev: &Device,
+) -> Result<EpisodeAnalysis<'a>> {
+    let mut predictions = Vec::with_capacity(models.len());
+    for m in models {
+        let p = eval::predict(&m.model, ep, dev)
+            .map_err(|e| Error::invalid(&m.path, format!("running on episode {}: {e}", ep.id)))?;
+        predictions.push(p);
+    }
+    let map = layer
+        .and_then(|l| predictions[0].attention.get(l))
+        .map(|a| attention::sequential_map(a));
+    let segs = task_segments(ep);
+    let subtask_attention = match (&map, &segs) {
+        (Some(m), Some((_, s))) => Some(attention::subtask_average(m, s)),
+        _ => None,
+    };
+    let report = EpisodeReport {
+        id: ep.id.clone(),
+        frames: ep.len(),
+        subtask_starts: segs.as_ref().map(|(s, _)| s.clone()),
+        subtask_attention,
+        most_attended: map
+            .as_ref()
+            .map(|m| attention::most_attended(m))
+            .unwrap_or_default(),
+        models: models
+            .iter()
+            .zip(&predictions)
+            .map(|(m, p)| model_episode(&m.name, ep, p))
+            .collect(),
+    };
+    Ok(EpisodeAnalysis {
+        episode: ep,
+        predictions,
+        map,
+        segments: segs.map(|(_, s)| s),
+        report,
+    })
+}
+
+/// One model's gaze on one episode: mean pixel distance and the successful-gaze checks.
+fn model_episode(name: &str, ep: &TrainEpisode, p: &EpisodePrediction) -> ModelEpisode {
+    let d: Vec<f64> = eval::distances(ep, &p.gaze_px)
+        .into_iter()
+        .flatten()
+        .collect();
+    ModelEpisode {
+        model: name.to_string(),
+        distance_mean_px: d.iter().sum::<f64>() / d.len().max(1) as f64,
+        success: eval::success_check(ep, &p.gaze_px),
+        first_look: eval::success_check_at(ep, &p.gaze_px, eval::CheckFrame::FirstLook),
+    }
+}
+
+/// The report over all episodes: Table I per model and the dataset-level S; no outputs yet.
+fn summarize(
+    dataset: &Path,
+    opts: &AnalyzeOptions,
+    layer: Option<usize>,
+    models: &[NamedModel],
+    selected: &[&TrainEpisode],
+    analyses: &[EpisodeAnalysis<'_>],
+) -> AnalysisReport {
     let table_i: Vec<ModelSummary> = models
         .iter()
         .enumerate()
@@ -296,7 +336,7 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
                 name: m.name.clone(),
                 path: m.path.display().to_string(),
                 arch: m.model.config().arch.as_str().to_string(),
-                metrics: eval::gaze_metrics(&selected, &preds),
+                metrics: eval::gaze_metrics(selected, &preds),
             }
         })
         .collect();
@@ -307,8 +347,7 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
         .collect();
     let subtask_attention = (!per_episode.is_empty())
         .then(|| attention::mean_subtask_attention(&subtasks, &per_episode));
-
-    let mut report = AnalysisReport {
+    AnalysisReport {
         format: "gazeline-analysis/1".into(),
         dataset: dataset.display().to_string(),
         split: if opts.episodes.is_some() {
@@ -322,9 +361,19 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
         subtask_attention,
         episodes: analyses.iter().map(|a| a.report.clone()).collect(),
         outputs: Vec::new(),
-    };
+    }
+}
+
+/// Figures, the Rerun recording and `report.json`, as `opts` asks; each listed in `outputs`
+/// (the JSON report lists those before it).
+fn write_outputs(
+    opts: &AnalyzeOptions,
+    models: &[NamedModel],
+    analyses: &[EpisodeAnalysis<'_>],
+    report: &mut AnalysisReport,
+) -> Result<()> {
     if let Some(dir) = &opts.figures {
-        let n = write_figures(dir, &analyses, &report)?;
+        let n = write_figures(dir, analyses, report)?;
         report
             .outputs
             .push(format!("{} ({n} PNG files)", dir.display()));
@@ -335,8 +384,8 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
         rrd::write(
             opts.rrd.as_deref(),
             opts.connect.as_deref(),
-            &analyses,
-            &report,
+            analyses,
+            report,
             &names,
             models[0].model.config().mdn_components,
         )?;
@@ -344,14 +393,16 @@ pub fn run(dataset: &Path, opts: &AnalyzeOptions) -> Result<AnalysisReport> {
             report.outputs.push(p.display().to_string());
         }
     }
+    #[cfg(not(feature = "rerun"))]
+    let _ = models;
     if let Some(path) = &opts.report {
-        let mut text = serde_json::to_string_pretty(&report)
+        let mut text = serde_json::to_string_pretty(&*report)
             .map_err(|e| Error::invalid(path, e.to_string()))?;
         text.push('\n');
         gazeline_base::fsutil::write_bytes_atomic(path, text.as_bytes())?;
         report.outputs.push(path.display().to_string());
     }
-    Ok(report)
+    Ok(())
 }
 
 fn decode(ep: &TrainEpisode, t: usize) -> Result<image::RgbImage> {

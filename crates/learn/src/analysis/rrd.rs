@@ -25,6 +25,7 @@ use rerun::{
 
 use super::figures::{BASELINE, HUMAN, MODEL};
 use super::{AnalysisReport, EpisodeAnalysis};
+use crate::train::data::TrainEpisode;
 use gazeline_base::error::{Error, Result};
 use gazeline_nn::mdn::norm_to_px;
 
@@ -147,10 +148,39 @@ fn log_episode(
     k: usize,
 ) -> Result<()> {
     let ep = a.episode;
-    let [w, h] = ep.frame_size;
     rec.set_log_time_enabled(false);
+    log_static(rec, a, report, names)?;
+    // Pixel errors per model, computed once by the same code as Table I.
+    let errors: Vec<Vec<Option<f64>>> = a
+        .predictions
+        .iter()
+        .map(|p| crate::eval::distances(ep, &p.gaze_px))
+        .collect();
+    for t in 0..ep.len() {
+        rec.set_time_sequence("frame", t as i64);
+        rec.set_duration_secs("time", t as f64 / ep.fps as f64);
+        log_cameras(rec, ep, t)?;
+        log_gaze(rec, a, names, &errors, k, t)?;
+        if let Some(m) = &a.map {
+            log_attention_row(rec, a, m, t)?;
+        }
+        let current = ep.subtask_name(t).unwrap_or("(unsegmented)");
+        rec.log(
+            "subtask",
+            &TextDocument::new(format!("{current}  (frame {t} of {})", ep.len())),
+        )
+        .map_err(rerr("subtask"))?;
+    }
+    Ok(())
+}
 
-    // Static: the episode's M and S, the dataset summary, series styles.
+/// Static: the episode's M and S, the dataset summary, series styles.
+fn log_static(
+    rec: &RecordingStream,
+    a: &EpisodeAnalysis<'_>,
+    report: &AnalysisReport,
+    names: &[String],
+) -> Result<()> {
     if let Some(m) = &a.map {
         let l = m.len() as u64;
         let flat: Vec<f32> = m.iter().flatten().copied().collect();
@@ -189,105 +219,112 @@ fn log_episode(
         )
         .map_err(rerr("metrics"))?;
     }
+    Ok(())
+}
 
-    // Pixel errors per model, computed once by the same code as Table I.
-    let errors: Vec<Vec<Option<f64>>> = a
-        .predictions
-        .iter()
-        .map(|p| crate::eval::distances(ep, &p.gaze_px))
-        .collect();
-    for t in 0..ep.len() {
-        rec.set_time_sequence("frame", t as i64);
-        rec.set_duration_secs("time", t as f64 / ep.fps as f64);
-        let enc = ep
-            .encoded
-            .get(t)
-            .ok_or_else(|| Error::Usage(format!("episode {} frame {t}: no image", ep.id)))?;
+/// Frame `t` of both eyes, the stored JPEG bytes as they are.
+fn log_cameras(rec: &RecordingStream, ep: &TrainEpisode, t: usize) -> Result<()> {
+    let enc = ep
+        .encoded
+        .get(t)
+        .ok_or_else(|| Error::Usage(format!("episode {} frame {t}: no image", ep.id)))?;
+    rec.log(
+        "camera/left",
+        &EncodedImage::from_file_contents(enc[0].clone()),
+    )
+    .map_err(rerr("camera/left"))?;
+    rec.log(
+        "camera/right",
+        &EncodedImage::from_file_contents(enc[1].clone()),
+    )
+    .map_err(rerr("camera/right"))
+}
+
+/// Frame `t`'s gaze points (human, each model, the model's mixture) and pixel errors.
+fn log_gaze(
+    rec: &RecordingStream,
+    a: &EpisodeAnalysis<'_>,
+    names: &[String],
+    errors: &[Vec<Option<f64>>],
+    k: usize,
+    t: usize,
+) -> Result<()> {
+    let ep = a.episode;
+    let [w, h] = ep.frame_size;
+    let human: Vec<[f32; 2]> = ep.gaze_px[t].into_iter().collect();
+    rec.log(
+        "camera/left/gaze/human",
+        &Points2D::new(human)
+            .with_colors([Color::from_rgb(HUMAN[0], HUMAN[1], HUMAN[2])])
+            .with_radii([6.0]),
+    )
+    .map_err(rerr("gaze"))?;
+    for (i, (n, p)) in names.iter().zip(&a.predictions).enumerate() {
+        let (path, c) = if i == 0 {
+            ("camera/left/gaze/model".to_string(), MODEL)
+        } else {
+            (format!("camera/left/gaze/baseline/{n}"), BASELINE)
+        };
         rec.log(
-            "camera/left",
-            &EncodedImage::from_file_contents(enc[0].clone()),
-        )
-        .map_err(rerr("camera/left"))?;
-        rec.log(
-            "camera/right",
-            &EncodedImage::from_file_contents(enc[1].clone()),
-        )
-        .map_err(rerr("camera/right"))?;
-        let human: Vec<[f32; 2]> = ep.gaze_px[t].into_iter().collect();
-        rec.log(
-            "camera/left/gaze/human",
-            &Points2D::new(human)
-                .with_colors([Color::from_rgb(HUMAN[0], HUMAN[1], HUMAN[2])])
-                .with_radii([6.0]),
+            path.as_str(),
+            &Points2D::new([p.gaze_px[t]])
+                .with_colors([Color::from_rgb(c[0], c[1], c[2])])
+                .with_radii([4.0])
+                .with_labels([n.clone()]),
         )
         .map_err(rerr("gaze"))?;
-        for (i, (n, p)) in names.iter().zip(&a.predictions).enumerate() {
-            let (path, c) = if i == 0 {
-                ("camera/left/gaze/model".to_string(), MODEL)
-            } else {
-                (format!("camera/left/gaze/baseline/{n}"), BASELINE)
-            };
-            rec.log(
-                path.as_str(),
-                &Points2D::new([p.gaze_px[t]])
-                    .with_colors([Color::from_rgb(c[0], c[1], c[2])])
-                    .with_radii([4.0])
-                    .with_labels([n.clone()]),
-            )
-            .map_err(rerr("gaze"))?;
-            if let Some(e) = errors[i][t] {
-                rec.log(format!("metrics/gaze_error/{n}"), &Scalars::single(e))
-                    .map_err(rerr("metrics"))?;
-            }
+        if let Some(e) = errors[i][t] {
+            rec.log(format!("metrics/gaze_error/{n}"), &Scalars::single(e))
+                .map_err(rerr("metrics"))?;
         }
-        // The model's mixture: component means, radius by weight.
-        let mix = a.predictions[0].mixture(t, k);
-        let means: Vec<[f32; 2]> = mix.means.iter().map(|m| norm_to_px(*m, w, h)).collect();
-        let radii: Vec<f32> = mix.weights.iter().map(|wt| 1.0 + 12.0 * wt).collect();
-        rec.log(
-            "camera/left/gaze/mixture",
-            &Points2D::new(means)
-                .with_radii(radii)
-                .with_colors([Color::from_unmultiplied_rgba(
-                    MODEL[0], MODEL[1], MODEL[2], 110,
-                )]),
-        )
-        .map_err(rerr("mixture"))?;
-
-        if let Some(m) = &a.map {
-            let row = m[t].clone();
-            rec.log(
-                "attention/row",
-                &BarChart::new(TensorData::new(
-                    vec![row.len() as u64],
-                    TensorBuffer::F32(row.into()),
-                )),
-            )
-            .map_err(rerr("attention/row"))?;
-            let s = a.report.most_attended[t];
-            rec.log(
-                "attention/source",
-                &EncodedImage::from_file_contents(ep.encoded[s][0].clone()),
-            )
-            .map_err(rerr("attention/source"))?;
-            rec.log(
-                "attention/source_info",
-                &TextDocument::from_markdown(format!(
-                    "frame **{t}** ({}) attends most to frame **{s}** ({})",
-                    ep.subtask_name(t).unwrap_or("-"),
-                    ep.subtask_name(s).unwrap_or("-")
-                )),
-            )
-            .map_err(rerr("attention/source_info"))?;
-        }
-        let current = ep.subtask_name(t).unwrap_or("(unsegmented)");
-        rec.log(
-            "subtask",
-            &TextDocument::new(format!("{current}  (frame {t} of {})", ep.len())),
-        )
-        .map_err(rerr("subtask"))?;
     }
-    Ok(())
+    // The model's mixture: component means, radius by weight.
+    let mix = a.predictions[0].mixture(t, k);
+    let means: Vec<[f32; 2]> = mix.means.iter().map(|m| norm_to_px(*m, w, h)).collect();
+    let radii: Vec<f32> = mix.weights.iter().map(|wt| 1.0 + 12.0 * wt).collect();
+    rec.log(
+        "camera/left/gaze/mixture",
+        &Points2D::new(means)
+            .with_radii(radii)
+            .with_colors([Color::from_unmultiplied_rgba(
+                MODEL[0], MODEL[1], MODEL[2], 110,
+            )]),
+    )
+    .map_err(rerr("mixture"))
+}
+
+/// Row `t` of M, its most-attended source frame and what both frames belong to.
+fn log_attention_row(
+    rec: &RecordingStream,
+    a: &EpisodeAnalysis<'_>,
+    m: &[Vec<f32>],
+    t: usize,
+) -> Result<()> {
+    let ep = a.episode;
+    let row = m[t].clone();
+    rec.log(
+        "attention/row",
+        &BarChart::new(TensorData::new(
+            vec![row.len() as u64],
+            TensorBuffer::F32(row.into()),
+        )),
+    )
+    .map_err(rerr("attention/row"))?;
+    let s = a.report.most_attended[t];
+    rec.log(
+        "attention/source",
+        &EncodedImage::from_file_contents(ep.encoded[s][0].clone()),
+    )
+    .map_err(rerr("attention/source"))?;
+    rec.log(
+        "attention/source_info",
+        &TextDocument::from_markdown(format!(
+            "frame **{t}** ({}) attends most to frame **{s}** ({})",
+            ep.subtask_name(t).unwrap_or("-"),
+            ep.subtask_name(s).unwrap_or("-")
+        )),
+    )
+    .map_err(rerr("attention/source_info"))
 }
 
 /// Writes the recording to `path` (one recording per episode, one stream) or streams it to

@@ -18,8 +18,11 @@ use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use gazeline_formats::dataset::Split;
+use batch::Batch;
+use data::{LoadOptions, Source, TrainEpisode};
 use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_base::rng::{mix64, Rng};
+use gazeline_formats::dataset::Split;
 use gazeline_nn::config::{
     ModelConfig, Normalization, TrainingInfo, CONFIG_FILE, METRICS_FILE, WEIGHTS_FILE,
 };
@@ -27,13 +30,13 @@ use gazeline_nn::io::{build, Model};
 use gazeline_nn::layers::Dropout;
 use gazeline_nn::DeviceSpec;
 use gazeline_nn::{Arch, Net};
-use gazeline_base::rng::{mix64, Rng};
-use batch::Batch;
-use data::{LoadOptions, Source, TrainEpisode};
 use init::{seeded_var_builder, Params};
 use optim::AdamW;
 
 const CHECKPOINT_DIR: &str = "checkpoint";
+/// In the checkpoint folder, beside the weights.
+const STATE_FILE: &str = "state.json";
+const OPTIMIZER_FILE: &str = "optimizer.safetensors";
 
 /// Everything `train` needs besides the input and output folders.
 #[derive(Debug, Clone)]
@@ -204,14 +207,58 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
     let dev = opts.device.open()?;
     tracing::info!("training on {}", opts.device);
     let source = Source::detect(input)?;
-    let net = opts.model.net;
     let episodes = data::load(
         &source,
         LoadOptions {
-            fovea: net == Net::Policy,
+            fovea: opts.model.net == Net::Policy,
             encoded: false,
         },
     )?;
+    let (train_eps, val_eps) = split_episodes(input, &episodes)?;
+    let cfg = model_config(input, opts, &episodes, &train_eps)?;
+
+    let params = Params::default();
+    let mut trainer = Trainer::new(input, opts, cfg, &params, &dev)?;
+    let ckpt_dir = out.join(CHECKPOINT_DIR);
+    let mut resumed_from_epoch = None;
+    if opts.resume && ckpt_dir.join(STATE_FILE).is_file() {
+        trainer.resume(&ckpt_dir, &params)?;
+        resumed_from_epoch = Some(trainer.epochs_done);
+    }
+    let stopped = trainer.run_epochs(&train_eps, &val_eps, &ckpt_dir)?;
+
+    let Trainer {
+        mut cfg,
+        vars,
+        metrics,
+        steps,
+        ..
+    } = trainer;
+    cfg.training = Some(training_info(
+        &source,
+        opts,
+        &train_eps,
+        val_eps.len(),
+        &metrics,
+        steps,
+    ));
+    if stopped {
+        tracing::info!("stopped after {steps} steps (--max-steps)");
+    }
+    write_model(out, &cfg, &vars, &metrics)?;
+    Ok(TrainSummary {
+        out: out.to_path_buf(),
+        config: cfg,
+        metrics,
+        resumed_from_epoch,
+    })
+}
+
+/// The non-empty episodes as (train, val) by their split; an episode without a side trains.
+fn split_episodes<'a>(
+    input: &Path,
+    episodes: &'a [TrainEpisode],
+) -> Result<(Vec<&'a TrainEpisode>, Vec<&'a TrainEpisode>)> {
     let (train_eps, val_eps): (Vec<&TrainEpisode>, Vec<&TrainEpisode>) = episodes
         .iter()
         .filter(|e| !e.is_empty())
@@ -222,6 +269,17 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
             "no training episodes (every episode is in the val split)",
         ));
     }
+    Ok((train_eps, val_eps))
+}
+
+/// `opts.model` with the data's frame size (one for every episode) and the training split's
+/// normalization, validated.
+fn model_config(
+    input: &Path,
+    opts: &TrainOptions,
+    episodes: &[TrainEpisode],
+    train_eps: &[&TrainEpisode],
+) -> Result<ModelConfig> {
     let frame_size = train_eps[0].frame_size;
     if let Some(e) = episodes.iter().find(|e| e.frame_size != frame_size) {
         return Err(Error::invalid(
@@ -232,150 +290,29 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
             ),
         ));
     }
-
     let mut cfg = opts.model.clone();
     cfg.frame_size = frame_size;
-    cfg.normalization = normalization(&train_eps);
+    cfg.normalization = normalization(train_eps);
     cfg.validate()
         .map_err(|e| Error::invalid(input, format!("model config: {e}")))?;
+    Ok(cfg)
+}
 
-    let params = Params::default();
-    let model = build(&cfg, seeded_var_builder(&params, opts.seed, &dev)).map_err(cerr(input))?;
-    let vars = params.sorted();
-    let mut optimizer =
-        AdamW::new(&vars, opts.learning_rate, opts.weight_decay).map_err(cerr(input))?;
-
-    let ckpt_dir = out.join(CHECKPOINT_DIR);
-    let mut metrics = TrainMetrics::default();
-    let mut start_epoch = 0;
-    let mut steps = 0;
-    let mut resumed_from_epoch = None;
-    if opts.resume && ckpt_dir.join("state.json").is_file() {
-        let state_path = ckpt_dir.join("state.json");
-        let text = std::fs::read_to_string(&state_path).at(&state_path)?;
-        let state: CheckpointState =
-            serde_json::from_str(&text).map_err(|e| Error::invalid(&state_path, e.to_string()))?;
-        if state.config != cfg {
-            return Err(Error::invalid(
-                &state_path,
-                "the checkpoint was made with another model config or dataset; remove it or train into another folder",
-            ));
-        }
-        let wpath = ckpt_dir.join(WEIGHTS_FILE);
-        let weights = candle_core::safetensors::load(&wpath, &dev)
-            .map_err(|e| Error::invalid(&wpath, e.to_string()))?;
-        params.set_from(&weights).map_err(cerr(&wpath))?;
-        let opath = ckpt_dir.join("optimizer.safetensors");
-        let moments = candle_core::safetensors::load(&opath, &dev)
-            .map_err(|e| Error::invalid(&opath, e.to_string()))?;
-        optimizer
-            .load_state(&moments, state.optimizer_t)
-            .map_err(cerr(&opath))?;
-        start_epoch = state.epochs_done;
-        steps = state.steps;
-        metrics = state.metrics;
-        resumed_from_epoch = Some(start_epoch);
-        tracing::info!(
-            "resuming from {} after epoch {start_epoch}",
-            ckpt_dir.display()
-        );
-    }
-
-    let batches_per_epoch = train_eps.len().div_ceil(opts.batch_size.max(1));
-    let total = (opts.epochs * batches_per_epoch) as u64;
-    let pb = gazeline_base::progress::bar(total, "train", opts.show_progress);
-    pb.set_position(steps as u64);
-    let [w_lo, w_hi] = cfg.pe_base_train_range;
-    let mut stopped = false;
-    for epoch in start_epoch..opts.epochs {
-        if opts.max_steps.is_some_and(|m| steps >= m) {
-            stopped = true;
-            break;
-        }
-        let t0 = std::time::Instant::now();
-        let mut rng = Rng::new(mix64(opts.seed ^ mix64(epoch as u64 + 1)));
-        let mut order: Vec<usize> = (0..train_eps.len()).collect();
-        for i in (1..order.len()).rev() {
-            order.swap(i, rng.below(i as u64 + 1) as usize);
-        }
-        let (mut sum, mut sum_a, mut sum_t, mut n) = (0.0, 0.0, 0.0, 0usize);
-        for chunk in order.chunks(opts.batch_size.max(1)) {
-            if opts.max_steps.is_some_and(|m| steps >= m) {
-                break;
-            }
-            let eps: Vec<&TrainEpisode> = chunk.iter().map(|&i| train_eps[i]).collect();
-            let b = Batch::new(&eps, &cfg, &dev).map_err(cerr(input))?;
-            let pe_base = rng.uniform(w_lo, w_hi);
-            let mut dropout = Some(Dropout {
-                p: cfg.dropout,
-                rng: &mut rng,
-            });
-            let (loss, parts) =
-                batch_loss(&model, &b, pe_base, &mut dropout).map_err(cerr(input))?;
-            let value = loss.to_scalar::<f32>().map_err(cerr(input))? as f64;
-            if !value.is_finite() {
-                return Err(Error::invalid(
-                    input,
-                    format!("loss became {value} at step {steps}; lower --lr or check the data"),
-                ));
-            }
-            let grads = loss.backward().map_err(cerr(input))?;
-            optimizer
-                .step(&vars, &grads, opts.grad_clip)
-                .map_err(cerr(input))?;
-            steps += 1;
-            sum += value;
-            if let Some((a, t)) = parts {
-                sum_a += a;
-                sum_t += t;
-            }
-            n += 1;
-            metrics.step_loss.push(value);
-            pb.inc(1);
-            pb.set_message(format!("epoch {} loss {value:.4}", epoch + 1));
-        }
-        let val_loss = evaluate(&model, &val_eps, &cfg, &dev).map_err(cerr(input))?;
-        let nf = n.max(1) as f64;
-        let policy = net == Net::Policy;
-        metrics.epochs.push(EpochMetrics {
-            epoch: epoch + 1,
-            steps,
-            train_loss: sum / nf,
-            train_action_loss: policy.then_some(sum_a / nf),
-            train_transition_loss: policy.then_some(sum_t / nf),
-            val_loss,
-        });
-        // Seconds go to the log, not metrics.json: outputs stay byte-identical across runs.
-        tracing::info!(
-            "epoch {}: train loss {:.4}, val loss {} ({:.1} s)",
-            epoch + 1,
-            sum / nf,
-            val_loss.map_or("-".to_string(), |v| format!("{v:.4}")),
-            t0.elapsed().as_secs_f64()
-        );
-        if n > 0 {
-            save_checkpoint(
-                &ckpt_dir,
-                &vars,
-                &optimizer,
-                &CheckpointState {
-                    epochs_done: epoch + 1,
-                    steps,
-                    optimizer_t: optimizer.t(),
-                    metrics: metrics.clone(),
-                    config: cfg.clone(),
-                },
-            )?;
-        }
-    }
-    pb.finish_and_clear();
-
+/// Provenance for `config.json`: the data, the schedule and the final losses.
+fn training_info(
+    source: &Source,
+    opts: &TrainOptions,
+    train_eps: &[&TrainEpisode],
+    val_episodes: usize,
+    metrics: &TrainMetrics,
+    steps: usize,
+) -> TrainingInfo {
     let last = metrics.epochs.last();
-    cfg.training = Some(TrainingInfo {
+    TrainingInfo {
         dataset: source.path().display().to_string(),
-        dataset_sha256: dataset_hash(&train_eps),
+        dataset_sha256: dataset_hash(train_eps),
         train_episodes: train_eps.len(),
-        val_episodes: val_eps.len(),
+        val_episodes,
         seed: opts.seed,
         epochs: metrics.epochs.len(),
         steps,
@@ -389,17 +326,251 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
         final_train_loss: last.map(|e| e.train_loss),
         final_val_loss: last.and_then(|e| e.val_loss),
         command: opts.command.clone(),
-    });
-    if stopped {
-        tracing::info!("stopped after {steps} steps (--max-steps)");
     }
-    write_model(out, &cfg, &vars, &metrics)?;
-    Ok(TrainSummary {
-        out: out.to_path_buf(),
-        config: cfg,
-        metrics,
-        resumed_from_epoch,
-    })
+}
+
+/// Loss sums over the minibatches of one epoch.
+#[derive(Default)]
+struct EpochSums {
+    loss: f64,
+    action: f64,
+    transition: f64,
+    batches: usize,
+}
+
+impl EpochSums {
+    fn add(&mut self, loss: f64, parts: Option<(f64, f64)>) {
+        self.loss += loss;
+        if let Some((a, t)) = parts {
+            self.action += a;
+            self.transition += t;
+        }
+        self.batches += 1;
+    }
+
+    /// The epoch's means (the policy's two parts only for a policy).
+    fn metrics(
+        &self,
+        epoch: usize,
+        steps: usize,
+        policy: bool,
+        val_loss: Option<f64>,
+    ) -> EpochMetrics {
+        let nf = self.batches.max(1) as f64;
+        EpochMetrics {
+            epoch,
+            steps,
+            train_loss: self.loss / nf,
+            train_action_loss: policy.then_some(self.action / nf),
+            train_transition_loss: policy.then_some(self.transition / nf),
+            val_loss,
+        }
+    }
+}
+
+/// A model being trained, its optimizer and how far it got.
+struct Trainer<'a> {
+    /// Named in the errors.
+    input: &'a Path,
+    opts: &'a TrainOptions,
+    dev: &'a Device,
+    cfg: ModelConfig,
+    model: Model,
+    vars: Vec<(String, candle_core::Var)>,
+    optimizer: AdamW,
+    metrics: TrainMetrics,
+    epochs_done: usize,
+    steps: usize,
+}
+
+impl<'a> Trainer<'a> {
+    /// The network of `cfg` with seeded initial weights (registered in `params`).
+    fn new(
+        input: &'a Path,
+        opts: &'a TrainOptions,
+        cfg: ModelConfig,
+        params: &Params,
+        dev: &'a Device,
+    ) -> Result<Trainer<'a>> {
+        let model = build(&cfg, seeded_var_builder(params, opts.seed, dev)).map_err(cerr(input))?;
+        let vars = params.sorted();
+        let optimizer =
+            AdamW::new(&vars, opts.learning_rate, opts.weight_decay).map_err(cerr(input))?;
+        Ok(Trainer {
+            input,
+            opts,
+            dev,
+            cfg,
+            model,
+            vars,
+            optimizer,
+            metrics: TrainMetrics::default(),
+            epochs_done: 0,
+            steps: 0,
+        })
+    }
+
+    /// Weights, optimizer moments, metrics and position from the checkpoint in `ckpt_dir`,
+    /// which must have been made with this config.
+    fn resume(&mut self, ckpt_dir: &Path, params: &Params) -> Result<()> {
+        let state_path = ckpt_dir.join(STATE_FILE);
+        let text = std::fs::read_to_string(&state_path).at(&state_path)?;
+        let state: CheckpointState =
+            serde_json::from_str(&text).map_err(|e| Error::invalid(&state_path, e.to_string()))?;
+        if state.config != self.cfg {
+            return Err(Error::invalid(
+                &state_path,
+                "the checkpoint was made with another model config or dataset; remove it or train into another folder",
+            ));
+        }
+        let wpath = ckpt_dir.join(WEIGHTS_FILE);
+        let weights = candle_core::safetensors::load(&wpath, self.dev)
+            .map_err(|e| Error::invalid(&wpath, e.to_string()))?;
+        params.set_from(&weights).map_err(cerr(&wpath))?;
+        let opath = ckpt_dir.join(OPTIMIZER_FILE);
+        let moments = candle_core::safetensors::load(&opath, self.dev)
+            .map_err(|e| Error::invalid(&opath, e.to_string()))?;
+        self.optimizer
+            .load_state(&moments, state.optimizer_t)
+            .map_err(cerr(&opath))?;
+        self.epochs_done = state.epochs_done;
+        self.steps = state.steps;
+        self.metrics = state.metrics;
+        tracing::info!(
+            "resuming from {} after epoch {}",
+            ckpt_dir.display(),
+            self.epochs_done
+        );
+        Ok(())
+    }
+
+    fn step_limit_reached(&self) -> bool {
+        self.opts.max_steps.is_some_and(|m| self.steps >= m)
+    }
+
+    /// The remaining epochs, each validated and checkpointed. Returns whether `--max-steps`
+    /// stopped the run before the last epoch.
+    fn run_epochs(
+        &mut self,
+        train_eps: &[&TrainEpisode],
+        val_eps: &[&TrainEpisode],
+        ckpt_dir: &Path,
+    ) -> Result<bool> {
+        let opts = self.opts;
+        let batches_per_epoch = train_eps.len().div_ceil(opts.batch_size.max(1));
+        let total = (opts.epochs * batches_per_epoch) as u64;
+        let pb = gazeline_base::progress::bar(total, "train", opts.show_progress);
+        pb.set_position(self.steps as u64);
+        let mut stopped = false;
+        for epoch in self.epochs_done..opts.epochs {
+            if self.step_limit_reached() {
+                stopped = true;
+                break;
+            }
+            let t0 = std::time::Instant::now();
+            let sums = self.epoch(train_eps, epoch, |loss| {
+                pb.inc(1);
+                pb.set_message(format!("epoch {} loss {loss:.4}", epoch + 1));
+            })?;
+            let val_loss =
+                evaluate(&self.model, val_eps, &self.cfg, self.dev).map_err(cerr(self.input))?;
+            let policy = self.cfg.net == Net::Policy;
+            let m = sums.metrics(epoch + 1, self.steps, policy, val_loss);
+            // Seconds go to the log, not metrics.json: outputs stay byte-identical across runs.
+            tracing::info!(
+                "epoch {}: train loss {:.4}, val loss {} ({:.1} s)",
+                epoch + 1,
+                m.train_loss,
+                val_loss.map_or("-".to_string(), |v| format!("{v:.4}")),
+                t0.elapsed().as_secs_f64()
+            );
+            self.metrics.epochs.push(m);
+            if sums.batches > 0 {
+                self.epochs_done = epoch + 1;
+                self.checkpoint(ckpt_dir)?;
+            }
+        }
+        pb.finish_and_clear();
+        Ok(stopped)
+    }
+
+    /// One pass over the training episodes in the epoch's seeded order, up to `--max-steps`;
+    /// `on_step` gets each minibatch's loss.
+    fn epoch(
+        &mut self,
+        train_eps: &[&TrainEpisode],
+        epoch: usize,
+        mut on_step: impl FnMut(f64),
+    ) -> Result<EpochSums> {
+        let opts = self.opts;
+        let [w_lo, w_hi] = self.cfg.pe_base_train_range;
+        let mut rng = Rng::new(mix64(opts.seed ^ mix64(epoch as u64 + 1)));
+        let mut order: Vec<usize> = (0..train_eps.len()).collect();
+        for i in (1..order.len()).rev() {
+            order.swap(i, rng.below(i as u64 + 1) as usize);
+        }
+        let mut sums = EpochSums::default();
+        for chunk in order.chunks(opts.batch_size.max(1)) {
+            if self.step_limit_reached() {
+                break;
+            }
+            let eps: Vec<&TrainEpisode> = chunk.iter().map(|&i| train_eps[i]).collect();
+            let b = Batch::new(&eps, &self.cfg, self.dev).map_err(cerr(self.input))?;
+            let pe_base = rng.uniform(w_lo, w_hi);
+            let mut dropout = Some(Dropout {
+                p: self.cfg.dropout,
+                rng: &mut rng,
+            });
+            let (loss, parts) = self.step(&b, pe_base, &mut dropout)?;
+            sums.add(loss, parts);
+            self.metrics.step_loss.push(loss);
+            on_step(loss);
+        }
+        Ok(sums)
+    }
+
+    /// One optimizer step on a minibatch; returns its loss (and the policy's two parts).
+    fn step(
+        &mut self,
+        b: &Batch,
+        pe_base: f64,
+        dropout: &mut Option<Dropout<'_>>,
+    ) -> Result<(f64, Option<(f64, f64)>)> {
+        let input = self.input;
+        let (loss, parts) = batch_loss(&self.model, b, pe_base, dropout).map_err(cerr(input))?;
+        let value = loss.to_scalar::<f32>().map_err(cerr(input))? as f64;
+        if !value.is_finite() {
+            return Err(Error::invalid(
+                input,
+                format!(
+                    "loss became {value} at step {}; lower --lr or check the data",
+                    self.steps
+                ),
+            ));
+        }
+        let grads = loss.backward().map_err(cerr(input))?;
+        self.optimizer
+            .step(&self.vars, &grads, self.opts.grad_clip)
+            .map_err(cerr(input))?;
+        self.steps += 1;
+        Ok((value, parts))
+    }
+
+    /// Writes the checkpoint after `epochs_done` epochs.
+    fn checkpoint(&self, ckpt_dir: &Path) -> Result<()> {
+        save_checkpoint(
+            ckpt_dir,
+            &self.vars,
+            &self.optimizer,
+            &CheckpointState {
+                epochs_done: self.epochs_done,
+                steps: self.steps,
+                optimizer_t: self.optimizer.t(),
+                metrics: self.metrics.clone(),
+                config: self.cfg.clone(),
+            },
+        )
+    }
 }
 
 /// Mean loss over the validation episodes (W = the inference base, no dropout).
@@ -453,13 +624,13 @@ fn save_checkpoint(
         &w,
         &safetensors_bytes(&weights_map(vars)).map_err(cerr(&w))?,
     )?;
-    let o = dir.join("optimizer.safetensors");
+    let o = dir.join(OPTIMIZER_FILE);
     gazeline_base::fsutil::write_bytes_atomic(
         &o,
         &safetensors_bytes(&optimizer.state()).map_err(cerr(&o))?,
     )?;
     // Written last: a checkpoint counts once its state names the epoch.
-    write_json(&dir.join("state.json"), state)
+    write_json(&dir.join(STATE_FILE), state)
 }
 
 fn write_model(

@@ -6,9 +6,9 @@ Runs ROUNDS rounds; in each round the Rust binary and the PyTorch script run bac
 (order alternating), each timing the median of REPS runs after a warm-up. Reports, for each
 row, the median over rounds and the ratio gazeline / PyTorch (below 1: gazeline faster).
 
-Usage: python benches/conv/bench_conv.py [--rounds 3] [--reps 3] [--batch 1120] [--threads 2]
-                                  [--candle] [--bin target/release/examples/bench_conv]
-                                  [--torch-python PYTHON] [--markdown out.md]
+Usage: python crates/nn/benches/conv/bench_conv.py [--rounds 3] [--reps 3] [--batch 1120]
+           [--threads 2] [--candle] [--bin target/release/examples/bench_conv]
+           [--torch-python PYTHON] [--markdown out.md]
 """
 import argparse
 import json
@@ -20,7 +20,8 @@ import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(os.path.dirname(HERE))
+# The workspace root (HERE is crates/nn/benches/conv); its target/ holds every crate's examples.
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(HERE))))
 
 
 def loadavg():

@@ -1,0 +1,106 @@
+//! `gazeline train`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::builder::{PossibleValuesParser, TypedValueParser};
+
+use gazeline_learn::train::TrainOptions;
+use gazeline_nn::{Arch, Net};
+
+/// Train a gaze or policy predictor (candle; CPU, or CUDA with `--features cuda`) on a dataset or training shards.
+#[derive(clap::Args)]
+#[command(
+    after_help = "Examples:\n  gazeline train /tmp/ds --net gaze --arch transformer --out /tmp/models/gaze_transformer\n  gazeline train /tmp/shards --net policy --arch transformer --epochs 20 --out /tmp/models/policy\n  gazeline train /tmp/ds --arch lstm --out /tmp/models/gaze_lstm --resume   # continue after a stop"
+)]
+pub struct Args {
+    /// A dataset folder (`gazeline ingest`) or training shards (`gazeline export --format shards`).
+    input: PathBuf,
+    #[arg(long, default_value = "gaze", value_parser = net_parser())]
+    net: Net,
+    #[arg(long, default_value = "transformer", value_parser = arch_parser())]
+    arch: Arch,
+    /// Model folder to write (model.safetensors, config.json, metrics.json, checkpoint/).
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value_t = 30)]
+    epochs: usize,
+    /// Episodes per minibatch.
+    #[arg(long, default_value_t = 8)]
+    batch_size: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    #[arg(long, default_value_t = 1e-4)]
+    weight_decay: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Stop after this many optimizer steps (smoke runs).
+    #[arg(long)]
+    max_steps: Option<usize>,
+    /// Continue from OUT/checkpoint when it exists.
+    #[arg(long)]
+    resume: bool,
+    /// Width of the embedding and temporal block (default 64).
+    #[arg(long)]
+    d_model: Option<usize>,
+    /// Transformer encoder layers (default 2).
+    #[arg(long)]
+    layers: Option<usize>,
+    /// Attention heads (default 4).
+    #[arg(long)]
+    heads: Option<usize>,
+    /// Dropout (default 0.1).
+    #[arg(long)]
+    dropout: Option<f64>,
+    /// cpu, or cuda / cuda:N in a build with `--features cuda`.
+    #[arg(long, default_value = "cpu")]
+    device: gazeline_nn::DeviceSpec,
+}
+
+// gazeline-nn knows no clap: the possible values are its names, listed here.
+fn net_parser() -> impl TypedValueParser<Value = Net> {
+    PossibleValuesParser::new(Net::ALL.map(Net::as_str)).try_map(|s| s.parse::<Net>())
+}
+
+fn arch_parser() -> impl TypedValueParser<Value = Arch> {
+    PossibleValuesParser::new(Arch::ALL.map(Arch::as_str)).try_map(|s| s.parse::<Arch>())
+}
+
+pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
+    let _lock = super::lock(&args.out, "train")?;
+    let opts = options(&args, progress);
+    let summary = gazeline_learn::train::train(&args.input, &args.out, &opts)
+        .with_context(|| format!("training on {}", args.input.display()))?;
+    out!("{}", gazeline_learn::train::render_summary(&summary));
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The paper's model and schedule, with what the command line overrides.
+fn options(args: &Args, progress: bool) -> TrainOptions {
+    let mut opts = TrainOptions::new(args.net, args.arch);
+    let m = &mut opts.model;
+    m.d_model = args.d_model.unwrap_or(m.d_model);
+    m.n_layers = args.layers.unwrap_or(m.n_layers);
+    m.n_heads = args.heads.unwrap_or(m.n_heads);
+    m.dropout = args.dropout.unwrap_or(m.dropout);
+    opts.epochs = args.epochs;
+    opts.batch_size = args.batch_size;
+    opts.learning_rate = args.lr;
+    opts.weight_decay = args.weight_decay;
+    opts.seed = args.seed;
+    opts.max_steps = args.max_steps;
+    opts.resume = args.resume;
+    opts.show_progress = progress;
+    opts.device = args.device;
+    opts.command = command_line();
+    opts
+}
+
+/// The command line as typed, for provenance (`training.command` in config.json).
+fn command_line() -> String {
+    let args: Vec<String> = std::env::args().collect();
+    let mut parts = vec!["gazeline".to_string()];
+    parts.extend(args.into_iter().skip(1));
+    parts.join(" ")
+}
