@@ -10,11 +10,12 @@ set -euo pipefail
 bin=$(realpath "$1")
 out=$2
 repo=${REPO:-$(cd "$(dirname "$0")/.." && pwd)}
-models=$repo/sample_logs/models
 rm -rf "$out"
 mkdir -p "$out"
 cd "$out"
 run() { "$bin" -q "$@"; }
+# The models by a relative path: reports name the model folders they ran.
+cp -r "$repo/sample_logs/models" models
 
 # The demo: ingest, split, segment, export, analyze on sample_logs/.
 (cd "$repo" && "$bin" -q demo --out "$out/demo" >/dev/null)
@@ -25,9 +26,9 @@ run ingest synth --out ds --jobs 2
 run split ds --val 0.1 --seed 0 --stratify green_plate
 run segment ds
 for f in shards lerobot-v3 lerobot-v2.1; do run export ds --format "$f" --out "export-$f"; done
-run analyze ds --model "$models/gaze_transformer" --baseline "$models/gaze_lstm" \
-    --baseline "$models/gaze_nonseq" --rrd analysis.rrd --figures figures --report report.json
-run evaluate ds --model "$models/gaze_transformer" --model "$models/gaze_lstm" > evaluate.txt
+run analyze ds --model "models/gaze_transformer" --baseline "models/gaze_lstm" \
+    --baseline "models/gaze_nonseq" --rrd analysis.rrd --figures figures --report report.json
+run evaluate ds --model "models/gaze_transformer" --model "models/gaze_lstm" > evaluate.txt
 for d in ds export-shards export-lerobot-v3 export-lerobot-v2.1 demo/dataset; do
     run verify "$d" --json > "verify-$(echo "$d" | tr / _).json"
 done

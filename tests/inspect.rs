@@ -347,3 +347,35 @@ fn a_truncated_mcap_is_an_error_naming_the_file() {
     let err = inspect(&mcap).unwrap_err().to_string();
     assert!(err.starts_with(&mcap.display().to_string()), "{err}");
 }
+
+/// Each export format of a small synthetic dataset is recognised by `inspect` as that format,
+/// with every episode and no problem (moved here from the pipeline's export tests, since
+/// `inspect` sits on top of every crate).
+#[test]
+fn exports_inspect_as_their_format_with_no_problems() {
+    use gazeline_formats::export::{self, ExportFormat, ExportOptions};
+    use gazeline_pipeline::ingest::{self, IngestOptions};
+    let root = tempfile::tempdir().unwrap();
+    let sessions = root.path().join("sessions");
+    gazeline_synth::generate(&sessions, 3, 21).unwrap();
+    let ds = root.path().join("ds");
+    let opts = IngestOptions {
+        val_fraction: 0.34,
+        ..IngestOptions::default()
+    };
+    let s = ingest::run(&[sessions], &ds, &opts).unwrap();
+    assert!(s.failures.is_empty());
+    for format in [
+        ExportFormat::Shards,
+        ExportFormat::LerobotV21,
+        ExportFormat::LerobotV3,
+    ] {
+        let out = root.path().join(format.to_string());
+        export::run(&ds, &out, &ExportOptions::new(format)).unwrap();
+        let InspectReport::Export(e) = inspect(&out).unwrap() else {
+            panic!("{format}: not detected as an export")
+        };
+        assert_eq!(e.format, format);
+        assert_eq!((e.episodes, e.problems.clone()), (3, Vec::<String>::new()));
+    }
+}

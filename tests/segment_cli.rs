@@ -1,4 +1,4 @@
-//! `gazeline segment`, `writers::mcap::relabel` and the split's relabelling, on real bytes: two
+//! `gazeline segment`, `gazeline_formats::mcap::relabel` and the split's relabelling, on real bytes: two
 //! synthetic sessions ingested once, then each test works on its own copy of the dataset.
 
 use crate::common::files_under;

@@ -1,5 +1,7 @@
 //! `gazeline export`: the written files' layout, schemas and metadata, checked with arrow
-//! against the rules of `reference/lerobot-and-datasets.md`; determinism (`inspect` on exports is tested with the binary's own tests).
+//! against LeRobot's rules as `docs/export.md` states them (v3.0 and v2.1 layouts, `info.json`
+//! features, per-episode stats); determinism. `inspect` on exports is tested in the binary's
+//! tests (`tests/inspect.rs`).
 //! (The real-lerobot load is `scripts/check_lerobot_export.py`, see docs/export.md.)
 
 use crate::common::files_under;

@@ -83,7 +83,7 @@ fn the_generated_mcap_seed_is_valid_and_indexed() {
     }
 }
 
-/// `GAZELINE_WRITE_FUZZ_SEEDS=1 cargo test --test fuzz_regressions` writes the generated seeds
+/// `GAZELINE_WRITE_FUZZ_SEEDS=1 cargo test -p gazeline-pipeline --test pipeline fuzz_regressions` writes the generated seeds
 /// into `fuzz/corpus/` (to start a fuzzing campaign from them).
 #[test]
 fn write_generated_seeds_when_asked() {
