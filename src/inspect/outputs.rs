@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use gazeline_formats::dataset::{self, Split};
 use gazeline_base::error::Result;
-use gazeline_formats::mcap::records::{self, McapSummary};
+use gazeline_formats::dataset::{self, Split};
 use gazeline_formats::mcap as mcap_writer;
+use gazeline_formats::mcap::records::{self, McapSummary};
 
 /// An MCAP file: channels with their counts and rates, metadata, attachments, problems.
 #[derive(Debug, Clone, Serialize)]
@@ -50,7 +50,7 @@ pub fn inspect_mcap(path: &Path) -> Result<McapInspect> {
             }
         }
     }
-    if summary.metadata("episode").is_some() {
+    if summary.metadata(mcap_writer::METADATA_EPISODE).is_some() {
         for topic in [
             mcap_writer::TOPIC_IMAGE_LEFT,
             mcap_writer::TOPIC_JOINT_STATES,
@@ -105,7 +105,7 @@ impl fmt::Display for McapInspect {
         for a in &s.attachments {
             writeln!(f, "  attachment {} ({})", a.name, a.media_type)?;
         }
-        if let Some(ep) = s.metadata("episode") {
+        if let Some(ep) = s.metadata(mcap_writer::METADATA_EPISODE) {
             for key in ["id", "split", "fps", "frames", "subtasks"] {
                 if let Some(v) = ep.get(key) {
                     writeln!(f, "  episode {key}: {v}")?;

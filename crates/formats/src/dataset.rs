@@ -13,17 +13,17 @@ use std::path::{Component, Path};
 
 use serde::{Deserialize, Serialize};
 
-use gazeline_session::episode::{Episode, SubtaskBoundary, STATE_NAMES};
-use gazeline_base::error::{Error, IoContext, Result};
-use gazeline_base::fsutil::write_bytes_atomic;
-use gazeline_base::geometry::EULER_CONVENTION;
-use gazeline_session::ImageEncoding;
-pub use gazeline_session::{SourceFile, Split};
-pub use gazeline_base::fsutil::sha256_file;
-use gazeline_base::stats::{FeatureStats, StatsAccumulator};
 use crate::frame_table::{
     self as frame_table, col, frame_schema, image_encoding_serde, FrameTableMeta, Images, STATE_DIM,
 };
+use gazeline_base::error::{Error, IoContext, Result};
+pub use gazeline_base::fsutil::sha256_file;
+use gazeline_base::fsutil::write_bytes_atomic;
+use gazeline_base::geometry::EULER_CONVENTION;
+use gazeline_base::stats::{FeatureStats, StatsAccumulator};
+use gazeline_session::episode::{Episode, SubtaskBoundary, STATE_NAMES};
+use gazeline_session::ImageEncoding;
+pub use gazeline_session::{SourceFile, Split};
 
 /// The `format` value of `dataset.json`.
 pub const DATASET_FORMAT: &str = "gazeline-dataset/1";
@@ -31,6 +31,14 @@ pub const DATASET_FORMAT: &str = "gazeline-dataset/1";
 pub const MANIFEST_FILE: &str = "dataset.json";
 /// The folder of per-episode files (`<id>.json`, `<id>.parquet`, `<id>.mcap`).
 pub const EPISODES_DIR: &str = "episodes";
+/// The folder of the ingest reports (`<id>.json`). Not under [`EPISODES_DIR`], where every
+/// `.json` is an entry.
+pub const REPORTS_DIR: &str = "reports";
+
+/// Where episode `id`'s entry is, relative to the dataset folder: `episodes/<id>.json`.
+pub fn entry_rel_path(id: &str) -> String {
+    format!("{EPISODES_DIR}/{id}.json")
+}
 
 /// `DATASET/dataset.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -134,18 +142,14 @@ impl EpisodeEntry {
             source_files,
             mcap: format!("{EPISODES_DIR}/{id}.mcap"),
             parquet: format!("{EPISODES_DIR}/{id}.parquet"),
-            // Not under episodes/: every episodes/*.json is an entry.
-            report: format!("reports/{id}.json"),
+            report: format!("{REPORTS_DIR}/{id}.json"),
         }
     }
 }
 
-
 /// Write `DATASET/episodes/<id>.json` atomically.
 pub fn write_episode_entry(dataset_dir: &Path, entry: &EpisodeEntry) -> Result<()> {
-    let path = dataset_dir
-        .join(EPISODES_DIR)
-        .join(format!("{}.json", entry.id));
+    let path = dataset_dir.join(entry_rel_path(&entry.id));
     check_entry(&path, "", entry, None)?;
     write_bytes_atomic(&path, to_json(&path, entry)?.as_bytes())
 }
@@ -216,7 +220,7 @@ pub fn load_episode_entries(dataset_dir: &Path) -> Result<Vec<EpisodeEntry>> {
 
 /// The entry of episode `id`, if the dataset has one.
 pub fn load_episode_entry(dataset_dir: &Path, id: &str) -> Result<EpisodeEntry> {
-    read_episode_entry(&dataset_dir.join(EPISODES_DIR).join(format!("{id}.json")))
+    read_episode_entry(&dataset_dir.join(entry_rel_path(id)))
 }
 
 /// Make `dataset.json` from `episodes/*.json` and the Parquet files they name: the header from

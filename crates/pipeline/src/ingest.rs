@@ -8,15 +8,15 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-use gazeline_formats::dataset::{self, EpisodeEntry, SourceFile};
-use gazeline_base::error::{Error, IoContext, Result};
 use crate::segment::{self, Segmentation, TaskDef};
-use gazeline_session::{Session, StreamReport, SESSION_FILE};
 use crate::split::Side;
 use crate::sync::{self, SyncOptions, SyncReport};
+use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_formats::dataset::{self, EpisodeEntry, SourceFile};
 use gazeline_formats::{frame_table, mcap};
+use gazeline_session::{Session, StreamReport, SESSION_FILE};
 
 /// A deterministic share of the sessions: `--shard K/N` (1-based K).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -84,7 +84,7 @@ impl Default for IngestOptions {
 
 /// Per-stream accounting in the episode report: every raw record is kept or dropped by the
 /// reader (with a reason); every kept one is written to the MCAP; some are used by frames.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StreamAccount {
     #[serde(flatten)]
     pub reader: StreamReport,
@@ -92,8 +92,11 @@ pub struct StreamAccount {
     pub used_by_frames: u64,
 }
 
-/// `DATASET/reports/<episode>.json`.
-#[derive(Debug, Clone, Serialize)]
+/// `DATASET/reports/<episode>.json`, written by ingest, read back by `verify` (the session
+/// folder) and rewritten by `segment` (the segmentation). Unknown keys are refused: a rewrite
+/// through this type would drop them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EpisodeReport {
     pub episode: String,
     pub session_dir: PathBuf,
@@ -101,6 +104,29 @@ pub struct EpisodeReport {
     pub sync: SyncReport,
     pub segmentation: Segmentation,
     pub mcap_messages: BTreeMap<String, u64>,
+}
+
+impl EpisodeReport {
+    /// Read a report (the path of the file).
+    pub fn read(path: &Path) -> Result<EpisodeReport> {
+        let text = std::fs::read_to_string(path).at(path)?;
+        serde_json::from_str(&text).map_err(|e| {
+            let message = match e.classify() {
+                serde_json::error::Category::Data => {
+                    format!("expected an ingest report of this gazeline: {e}")
+                }
+                _ => format!("not a JSON report: {e}"),
+            };
+            Error::parse(path, e.line() as u64, message)
+        })
+    }
+
+    /// Write the report to `path` atomically: pretty JSON and a final newline.
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| Error::invalid(path, format!("report does not serialize: {e}")))?;
+        gazeline_base::fsutil::write_bytes_atomic(path, (text + "\n").as_bytes())
+    }
 }
 
 /// The result of one ingest run.
@@ -160,8 +186,8 @@ pub fn discover_sessions(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
 /// Run ingest over `inputs` into `out`.
 pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<IngestSummary> {
     let sessions = discover_sessions(inputs)?;
-    std::fs::create_dir_all(out.join("episodes")).at(out)?;
-    std::fs::create_dir_all(out.join("reports")).at(out)?;
+    std::fs::create_dir_all(out.join(dataset::EPISODES_DIR)).at(out)?;
+    std::fs::create_dir_all(out.join(dataset::REPORTS_DIR)).at(out)?;
 
     // Read configs first: ids for the shard and split, strata from the annotations.
     let mut selected = Vec::new();
@@ -310,23 +336,85 @@ fn ingest_session(
     }
     let session = gazeline_readers::load_session(dir)?;
     let (mut episode, sync_report) = sync::synchronize(&session, &opts.sync)?;
-    let task = match TaskDef::builtin(&session.config.task) {
-        Some(t) => t,
-        None => {
-            let path = dir.join(format!("{}.task.toml", session.config.task));
-            if !path.is_file() {
-                return Err(Error::invalid(
-                    dir.join(SESSION_FILE),
-                    format!(
-                        "task {:?} is not built in (built in: replace) and {} does not exist: add that task file or fix `task`",
-                        session.config.task,
-                        path.display()
-                    ),
-                ));
-            }
-            TaskDef::load(&path)?
-        }
+    let task = session_task(dir, &session)?;
+    let seg = segment_session(&session, &mut episode, &task);
+    if let Some(w) = &seg.warning {
+        tracing::warn!("{}: {w}", episode.id);
+    }
+
+    let id = episode.id.clone();
+    let source_files = source_files(&session)?;
+    let mut entry = EpisodeEntry::for_episode(&episode, source_files.clone());
+    entry.split = split;
+    entry.stratum = session
+        .annotations
+        .as_ref()
+        .and_then(|a| a.scene.as_ref())
+        .map(|s| s.green_plate.clone());
+
+    frame_table::write_episode(&out.join(&entry.parquet), &episode)?;
+    let session_toml_path = dir.join(SESSION_FILE);
+    let meta = mcap::EpisodeMeta::new(
+        split,
+        source_files,
+        std::fs::read_to_string(&session_toml_path).at(&session_toml_path)?,
+    )
+    .with_annotations(annotations_text(&session)?);
+    let mcap_stats = mcap::write_episode(&out.join(&entry.mcap), &session, &episode, &meta)?;
+
+    let report = EpisodeReport {
+        episode: id.clone(),
+        session_dir: dir.to_path_buf(),
+        streams: stream_accounts(&session, &sync_report, &mcap_stats.messages_per_topic),
+        sync: sync_report.clone(),
+        segmentation: seg.clone(),
+        mcap_messages: mcap_stats.messages_per_topic.clone(),
     };
+    report.write(&out.join(&entry.report))?;
+    dataset::write_episode_entry(out, &entry)?;
+
+    let reports = [
+        &session.camera.report,
+        &session.gaze.report,
+        &session.robot.report,
+    ];
+    Ok(EpisodeSummary {
+        id,
+        frames: episode.frames.len() as u64,
+        split,
+        raw_records: reports.iter().map(|r| r.records).sum(),
+        raw_dropped: reports.iter().map(|r| r.dropped_total()).sum(),
+        ticks_dropped: sync_report.ticks_dropped.values().sum(),
+        segmentation_warning: seg.warning,
+    })
+}
+
+/// The session's task: built in, or `<task>.task.toml` in the session folder.
+fn session_task(dir: &Path, session: &Session) -> Result<TaskDef> {
+    if let Some(t) = TaskDef::builtin(&session.config.task) {
+        return Ok(t);
+    }
+    let path = dir.join(TaskDef::file_name(&session.config.task));
+    if !path.is_file() {
+        return Err(Error::invalid(
+            dir.join(SESSION_FILE),
+            format!(
+                "task {:?} is not built in (built in: replace) and {} does not exist: add that task file or fix `task`",
+                session.config.task,
+                path.display()
+            ),
+        ));
+    }
+    TaskDef::load(&path)
+}
+
+/// Segment the episode by the session's gripper signal, or by the manual starts of its
+/// annotations when it has some.
+fn segment_session(
+    session: &Session,
+    episode: &mut gazeline_session::episode::Episode,
+    task: &TaskDef,
+) -> Segmentation {
     let manual = session.annotations.as_ref().and_then(|a| {
         (!a.subtask_start_s.is_empty()).then(|| segment::ManualStarts {
             start_s: a.subtask_start_s.clone(),
@@ -339,107 +427,47 @@ fn ingest_session(
         .iter()
         .map(|s| (s.t_session_s, session.config.robot.gripper.closure(s.raw)))
         .collect();
-    let seg = segment::segment_episode(&mut episode, &task, &closure, manual.as_ref());
-    if let Some(w) = &seg.warning {
-        tracing::warn!("{}: {w}", episode.id);
-    }
+    segment::segment_episode(episode, task, &closure, manual.as_ref())
+}
 
-    let id = episode.id.clone();
-    let ep_dir = out.join("episodes");
-    let parquet_path = ep_dir.join(format!("{id}.parquet"));
-    let mcap_path = ep_dir.join(format!("{id}.mcap"));
-    let source_files = source_files(&session)?;
-    let stratum = session
-        .annotations
-        .as_ref()
-        .and_then(|a| a.scene.as_ref())
-        .map(|s| s.green_plate.clone());
-
-    frame_table::write_episode(&parquet_path, &episode)?;
-    let session_toml_path = dir.join(SESSION_FILE);
-    let meta = mcap::EpisodeMeta::new(
-        split,
-        source_files.clone(),
-        std::fs::read_to_string(&session_toml_path).at(&session_toml_path)?,
-    )
-    .with_annotations(annotations_text(&session)?);
-    let mcap_stats = mcap::write_episode(&mcap_path, &session, &episode, &meta)?;
-
-    let account = |r: &StreamReport, written: u64, used: u64| StreamAccount {
+/// The report's `streams`: each stream's reader report with what reached the MCAP and the
+/// frames.
+fn stream_accounts(
+    session: &Session,
+    sync_report: &SyncReport,
+    mcap_messages: &BTreeMap<String, u64>,
+) -> BTreeMap<String, StreamAccount> {
+    let account = |r: &StreamReport, topic: &str, used: u64| StreamAccount {
         reader: r.clone(),
-        written_to_mcap: written,
+        written_to_mcap: mcap_messages.get(topic).copied().unwrap_or(0),
         used_by_frames: used,
     };
-    let topic = |t: &str| mcap_stats.messages_per_topic.get(t).copied().unwrap_or(0);
-    let mut streams = BTreeMap::new();
-    streams.insert(
-        "camera".to_string(),
-        account(
-            &session.camera.report,
-            topic(mcap::TOPIC_IMAGE_LEFT),
-            sync_report.camera_frames_used,
+    BTreeMap::from([
+        (
+            "camera".to_string(),
+            account(
+                &session.camera.report,
+                mcap::TOPIC_IMAGE_LEFT,
+                sync_report.camera_frames_used,
+            ),
         ),
-    );
-    streams.insert(
-        "gaze".to_string(),
-        account(
-            &session.gaze.report,
-            topic(mcap::TOPIC_GAZE_RAW),
-            sync_report.gaze_samples_used,
+        (
+            "gaze".to_string(),
+            account(
+                &session.gaze.report,
+                mcap::TOPIC_GAZE_RAW,
+                sync_report.gaze_samples_used,
+            ),
         ),
-    );
-    streams.insert(
-        "robot".to_string(),
-        account(
-            &session.robot.report,
-            topic(mcap::TOPIC_JOINT_STATES),
-            sync_report.robot_samples_used,
+        (
+            "robot".to_string(),
+            account(
+                &session.robot.report,
+                mcap::TOPIC_JOINT_STATES,
+                sync_report.robot_samples_used,
+            ),
         ),
-    );
-    let report = EpisodeReport {
-        episode: id.clone(),
-        session_dir: dir.to_path_buf(),
-        streams,
-        sync: sync_report.clone(),
-        segmentation: seg.clone(),
-        mcap_messages: mcap_stats.messages_per_topic.clone(),
-    };
-    let report_path = out.join("reports").join(format!("{id}.json"));
-    gazeline_base::fsutil::write_bytes_atomic(
-        &report_path,
-        (serde_json::to_string_pretty(&report).expect("report serializes") + "\n").as_bytes(),
-    )?;
-
-    let mut entry = EpisodeEntry::for_episode(&episode, source_files);
-    entry.split = split;
-    entry.stratum = stratum;
-    dataset::write_episode_entry(out, &entry)?;
-
-    let raw_records = [
-        &session.camera.report,
-        &session.gaze.report,
-        &session.robot.report,
-    ]
-    .iter()
-    .map(|r| r.records)
-    .sum();
-    let raw_dropped = [
-        &session.camera.report,
-        &session.gaze.report,
-        &session.robot.report,
-    ]
-    .iter()
-    .map(|r| r.dropped_total())
-    .sum();
-    Ok(EpisodeSummary {
-        id,
-        frames: episode.frames.len() as u64,
-        split,
-        raw_records,
-        raw_dropped,
-        ticks_dropped: sync_report.ticks_dropped.values().sum(),
-        segmentation_warning: seg.warning,
-    })
+    ])
 }
 
 /// The verbatim text of the session's annotations file, if it has one (the MCAP attaches it).
@@ -549,4 +577,92 @@ pub fn render_summary(s: &IngestSummary) -> String {
         let _ = writeln!(o, "FAILED   {}: {err}", dir.display());
     }
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::segment::{Event, EventKind};
+    use crate::sync::TickDrop;
+    use gazeline_session::episode::{BoundarySource, SubtaskBoundary};
+    use gazeline_session::DropReason;
+
+    fn sample_report() -> EpisodeReport {
+        let mut camera = StreamReport::new("camera/timestamps.csv");
+        camera.records = 12;
+        camera.kept = 11;
+        camera.drop_record(
+            DropReason::UndecodableImage,
+            7,
+            "image does not decode: \"é\"\t",
+        );
+        let account = |reader: StreamReport| StreamAccount {
+            reader,
+            written_to_mcap: 11,
+            used_by_frames: 9,
+        };
+        let mut sync = SyncReport {
+            ticks: 10,
+            frames: 9,
+            t_start_session_s: 0.1 + 0.2,
+            t_end_session_s: 1.0 / 3.0,
+            warnings: vec!["robot log ends early".into()],
+            ..Default::default()
+        };
+        sync.ticks_dropped.insert(TickDrop::NoCameraFrame, 1);
+        EpisodeReport {
+            episode: "ep_1".into(),
+            session_dir: PathBuf::from("/data/sessions/ep_1"),
+            streams: BTreeMap::from([
+                ("camera".to_string(), account(camera)),
+                ("gaze".to_string(), account(StreamReport::new("gaze.csv"))),
+            ]),
+            sync,
+            segmentation: Segmentation {
+                boundaries: vec![SubtaskBoundary {
+                    subtask: "pick".into(),
+                    start_frame: 0,
+                    source: BoundarySource::Events,
+                }],
+                events: vec![Event {
+                    kind: EventKind::Grasp,
+                    t_session_s: 2.0 / 7.0,
+                }],
+                warning: None,
+            },
+            mcap_messages: BTreeMap::from([("/gaze/raw".to_string(), 40)]),
+        }
+    }
+
+    #[test]
+    fn a_report_reads_back_and_rewrites_to_the_same_bytes() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("ep_1.json");
+        let report = sample_report();
+        report.write(&path).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let back = EpisodeReport::read(&path).unwrap();
+        assert_eq!(back, report);
+        back.write(&path).unwrap();
+        assert!(std::fs::read(&path).unwrap() == bytes);
+    }
+
+    #[test]
+    fn a_malformed_report_names_the_file() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("ep_1.json");
+        std::fs::write(&path, "{\n  \"episode\": \"ep_1\"\n}\n").unwrap();
+        let err = EpisodeReport::read(&path).unwrap_err().to_string();
+        assert!(err.starts_with(&format!("{}:", path.display())), "{err}");
+        assert!(err.contains("missing field `session_dir`"), "{err}");
+        std::fs::write(&path, "{\"episode\": ").unwrap();
+        let err = EpisodeReport::read(&path).unwrap_err().to_string();
+        assert!(err.contains("not a JSON report"), "{err}");
+        // A key this gazeline does not write is refused, not dropped by a rewrite.
+        let mut text = serde_json::to_string_pretty(&sample_report()).unwrap();
+        text.insert_str(1, "\n  \"note\": \"by hand\",");
+        std::fs::write(&path, text).unwrap();
+        let err = EpisodeReport::read(&path).unwrap_err().to_string();
+        assert!(err.contains("unknown field `note`"), "{err}");
+    }
 }

@@ -11,9 +11,10 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use gazeline_session::episode::{BoundarySource, Episode, SubtaskBoundary};
+use crate::ingest::EpisodeReport;
 use gazeline_base::error::{Error, IoContext, Result};
 use gazeline_session::config::toml_error;
+use gazeline_session::episode::{BoundarySource, Episode, SubtaskBoundary};
 
 /// A gripper event kind.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -128,13 +129,19 @@ impl TaskDef {
         (name == "replace").then(TaskDef::replace)
     }
 
+    /// The file a task that is not built in is read from, in the session folder:
+    /// `<task>.task.toml`.
+    pub fn file_name(task: &str) -> String {
+        format!("{task}.task.toml")
+    }
+
     pub fn names(&self) -> Vec<String> {
         self.subtasks.iter().map(|s| s.name.clone()).collect()
     }
 }
 
 /// A gripper event found in the signal.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Event {
     pub kind: EventKind,
     pub t_session_s: f64,
@@ -236,8 +243,8 @@ fn onset(signal: &[(f64, f64)], at: usize, kind: EventKind) -> f64 {
         .unwrap_or(t_cross)
 }
 
-/// Outcome of segmenting one episode.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// Outcome of segmenting one episode (the `segmentation` of the ingest report).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Segmentation {
     pub boundaries: Vec<SubtaskBoundary>,
     pub events: Vec<Event>,
@@ -611,10 +618,10 @@ pub fn render_summary(s: &SegmentSummary) -> String {
 /// stream (`/robot/gripper_raw`, `[raw, closure]`) when the session had a gripper file, else the
 /// `gripper` joint of `/robot/joint_states`; the same samples ingest segmented from.
 pub fn closure_signal_from_mcap(mcap_path: &Path) -> Result<Vec<(f64, f64)>> {
-    use gazeline_formats::ros2::msgs::{Float64MultiArray, JointState};
     use gazeline_formats::mcap::{
         read_episode_metadata, GRIPPER_JOINT_NAME, TOPIC_GRIPPER_RAW, TOPIC_JOINT_STATES,
     };
+    use gazeline_formats::ros2::msgs::{Float64MultiArray, JointState};
     let meta = read_episode_metadata(mcap_path)?;
     let t_origin_s: f64 = meta
         .get("t_origin_s")
@@ -626,8 +633,10 @@ pub fn closure_signal_from_mcap(mcap_path: &Path) -> Result<Vec<(f64, f64)>> {
             )
         })?;
     let t_session = |log_time_ns: u64| log_time_ns as f64 * 1e-9 + t_origin_s;
-    let messages =
-        gazeline_formats::mcap::records::read_messages(mcap_path, &[TOPIC_GRIPPER_RAW, TOPIC_JOINT_STATES])?;
+    let messages = gazeline_formats::mcap::records::read_messages(
+        mcap_path,
+        &[TOPIC_GRIPPER_RAW, TOPIC_JOINT_STATES],
+    )?;
     let own_file = messages.iter().any(|m| m.topic == TOPIC_GRIPPER_RAW);
     let mut signal = Vec::new();
     for m in &messages {
@@ -665,20 +674,15 @@ fn default_task(
     if let Some(t) = TaskDef::builtin(task) {
         return Ok(t);
     }
-    let report_path = dataset_dir.join(&entry.report);
-    let session_dir = std::fs::read_to_string(&report_path)
+    let session_dir = EpisodeReport::read(&dataset_dir.join(&entry.report))
         .ok()
-        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
-        .and_then(|v| {
-            v.get("session_dir")
-                .and_then(|d| d.as_str())
-                .map(std::path::PathBuf::from)
-        });
-    match session_dir.map(|d| d.join(format!("{task}.task.toml"))) {
+        .map(|r| r.session_dir);
+    match session_dir.map(|d| d.join(TaskDef::file_name(task))) {
         Some(path) if path.is_file() => TaskDef::load(&path),
         _ => Err(Error::Usage(format!(
-            "episode {:?}: task {task:?} is not built in and its session's {task}.task.toml is not at hand; pass --task FILE",
-            entry.id
+            "episode {:?}: task {task:?} is not built in and its session's {} is not at hand; pass --task FILE",
+            entry.id,
+            TaskDef::file_name(task)
         ))),
     }
 }
@@ -689,30 +693,19 @@ fn resegment_episode(
     task: Option<&TaskDef>,
     overrides: Option<&ManualStarts>,
 ) -> Result<EpisodeSegmentOutcome> {
-    use gazeline_formats::{frame_table, mcap as mcap_writer};
+    use gazeline_formats::frame_table;
 
     let parquet_path = dataset_dir.join(&entry.parquet);
     let mcap_path = dataset_dir.join(&entry.mcap);
     let report_path = dataset_dir.join(&entry.report);
     // The labels only, first: an unchanged episode never loads its images.
-    let old = frame_table::read_episode_with(&parquet_path, frame_table::Images::Skip)?.into_episode();
+    let old =
+        frame_table::read_episode_with(&parquet_path, frame_table::Images::Skip)?.into_episode();
     let task = match task {
         Some(t) => t.clone(),
         None => default_task(dataset_dir, entry, &old.task)?,
     };
-    let kept_manual: Option<ManualStarts> = old
-        .subtasks
-        .iter()
-        .any(|b| b.source == BoundarySource::Manual)
-        .then(|| ManualStarts {
-            start_s: BTreeMap::new(),
-            start_frame: old
-                .subtasks
-                .iter()
-                .filter(|b| b.source == BoundarySource::Manual)
-                .map(|b| (b.subtask.clone(), b.start_frame))
-                .collect(),
-        });
+    let kept_manual = kept_manual_starts(&old);
     let overrides = overrides.filter(|m| !m.start_s.is_empty() || !m.start_frame.is_empty());
     let (manual, starts_from) = match (overrides, &kept_manual) {
         (Some(m), _) => (Some(m), StartsFrom::Overrides),
@@ -726,27 +719,12 @@ fn resegment_episode(
         tracing::warn!("{}: {w}", old.id);
     }
 
-    let report_text = match std::fs::read_to_string(&report_path) {
-        Ok(t) => Some(t),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
-        Err(e) => return Err(Error::io(&report_path, e)),
+    let report = match EpisodeReport::read(&report_path) {
+        Ok(r) => Some(r),
+        Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(e),
     };
-    let old_warning = match &report_text {
-        Some(text) => {
-            let v: serde_json::Value = serde_json::from_str(text).map_err(|e| {
-                Error::parse(
-                    &report_path,
-                    e.line() as u64,
-                    format!("not a JSON report: {e}"),
-                )
-            })?;
-            v.get("segmentation")
-                .and_then(|s| s.get("warning"))
-                .and_then(|w| w.as_str())
-                .map(str::to_string)
-        }
-        None => None,
-    };
+    let old_warning = report.as_ref().and_then(|r| r.segmentation.warning.clone());
     let labels = |e: &Episode| {
         (
             e.subtask_names.clone(),
@@ -758,46 +736,25 @@ fn resegment_episode(
 
     let mut rewritten = Vec::new();
     if changed {
-        // Now the whole frame table, images included, to write it again.
-        let mut full = frame_table::read_episode(&parquet_path)?.into_episode();
-        apply_boundaries(&mut full, &relabelled.subtasks);
-        full.subtask_names = relabelled.subtask_names.clone();
-        frame_table::write_episode(&parquet_path, &full)?;
+        rewrite_frame_table(&parquet_path, &relabelled)?;
         rewritten.push(entry.parquet.clone());
     }
     // The MCAP also follows when only it is behind (an interrupted earlier run).
-    let mcap_meta = mcap_writer::read_episode_metadata(&mcap_path)?;
-    let mcap_behind = mcap_meta.get("subtasks").map(String::as_str)
-        != Some(json_text(&relabelled.subtasks).as_str())
-        || mcap_meta.get("subtask_names").map(String::as_str)
-            != Some(json_text(&relabelled.subtask_names).as_str())
-        || mcap_meta.get("split").map(String::as_str)
-            != Some(entry.split.map(|s| s.as_str()).unwrap_or(""));
-    if changed || mcap_behind {
-        mcap_writer::relabel(&mcap_path, &relabelled, entry.split)?;
+    let behind = mcap_behind(&mcap_path, &relabelled, entry)?;
+    if changed || behind {
+        gazeline_formats::mcap::relabel(&mcap_path, &relabelled, entry.split)?;
         rewritten.push(entry.mcap.clone());
     }
     if entry.subtasks != relabelled.subtasks {
         let mut e = entry.clone();
         e.subtasks = relabelled.subtasks.clone();
         gazeline_formats::dataset::write_episode_entry(dataset_dir, &e)?;
-        rewritten.push(format!("{}/{}.json", gazeline_formats::dataset::EPISODES_DIR, e.id));
+        rewritten.push(gazeline_formats::dataset::entry_rel_path(&e.id));
     }
-    if let (true, Some(text)) = (changed, &report_text) {
-        let seg_json = serde_json::to_string_pretty(&seg).map_err(|e| {
-            Error::invalid(
-                &report_path,
-                format!("segmentation does not serialize: {e}"),
-            )
-        })?;
-        let new_text =
-            replace_top_level_member(text, "segmentation", &seg_json).ok_or_else(|| {
-                Error::invalid(
-                    &report_path,
-                    "expected a JSON object with a top-level `segmentation` member",
-                )
-            })?;
-        gazeline_base::fsutil::write_bytes_atomic(&report_path, new_text.as_bytes())?;
+    if let (true, Some(mut report)) = (changed, report) {
+        // Only the segmentation changes; the rest is written back as it was read.
+        report.segmentation = seg.clone();
+        report.write(&report_path)?;
         rewritten.push(entry.report.clone());
     }
     Ok(EpisodeSegmentOutcome {
@@ -810,68 +767,51 @@ fn resegment_episode(
     })
 }
 
+/// The episode's manual boundaries as starts by frame, when it has some (they are kept).
+fn kept_manual_starts(episode: &Episode) -> Option<ManualStarts> {
+    let manual = || {
+        episode
+            .subtasks
+            .iter()
+            .filter(|b| b.source == BoundarySource::Manual)
+    };
+    manual().next().is_some().then(|| ManualStarts {
+        start_s: BTreeMap::new(),
+        start_frame: manual()
+            .map(|b| (b.subtask.clone(), b.start_frame))
+            .collect(),
+    })
+}
+
+/// Write the frame table again, images included, with the relabelled subtasks.
+fn rewrite_frame_table(parquet_path: &Path, relabelled: &Episode) -> Result<()> {
+    use gazeline_formats::frame_table;
+    let mut full = frame_table::read_episode(parquet_path)?.into_episode();
+    apply_boundaries(&mut full, &relabelled.subtasks);
+    full.subtask_names = relabelled.subtask_names.clone();
+    frame_table::write_episode(parquet_path, &full).map(drop)
+}
+
+/// The MCAP's `episode` metadata differs from the relabelled episode (subtasks, names) or the
+/// entry's split.
+fn mcap_behind(
+    mcap_path: &Path,
+    relabelled: &Episode,
+    entry: &gazeline_formats::dataset::EpisodeEntry,
+) -> Result<bool> {
+    let meta = gazeline_formats::mcap::read_episode_metadata(mcap_path)?;
+    Ok(
+        meta.get("subtasks").map(String::as_str) != Some(json_text(&relabelled.subtasks).as_str())
+            || meta.get("subtask_names").map(String::as_str)
+                != Some(json_text(&relabelled.subtask_names).as_str())
+            || meta.get("split").map(String::as_str)
+                != Some(entry.split.map(|s| s.as_str()).unwrap_or("")),
+    )
+}
+
 /// A metadata value as the MCAP writer spells it (compact JSON).
 fn json_text<T: Serialize + ?Sized>(v: &T) -> String {
     serde_json::to_string(v).unwrap_or_default()
-}
-
-/// Replace the value of the top-level member `key` of the JSON object `text` by `value_pretty`
-/// (a pretty-printed value, re-indented one level), keeping every other byte as it is: a
-/// report's other parts keep their order and spelling (serde_json's `Value` would sort them).
-fn replace_top_level_member(text: &str, key: &str, value_pretty: &str) -> Option<String> {
-    let b = text.as_bytes();
-    let mut depth = 0usize;
-    let mut i = 0usize;
-    // (start of the value, and whether the string just closed at depth 1 was `key`)
-    let mut last_string: Option<(usize, usize)> = None;
-    let mut value_start: Option<usize> = None;
-    while i < b.len() {
-        match b[i] {
-            b'"' => {
-                let start = i;
-                i += 1;
-                while i < b.len() && b[i] != b'"' {
-                    if b[i] == b'\\' {
-                        i += 1;
-                    }
-                    i += 1;
-                }
-                if depth == 1 && value_start.is_none() {
-                    last_string = Some((start, i + 1));
-                }
-            }
-            b':' if depth == 1 && value_start.is_none() => {
-                if let Some((s, e)) = last_string.take() {
-                    let name: String = serde_json::from_str(text.get(s..e)?).ok()?;
-                    if name == key {
-                        let mut v = i + 1;
-                        while v < b.len() && b[v].is_ascii_whitespace() {
-                            v += 1;
-                        }
-                        value_start = Some(v);
-                    }
-                }
-            }
-            b'{' | b'[' => depth += 1,
-            b'}' | b']' | b',' => {
-                if let (Some(v), 1) = (value_start, depth) {
-                    let mut end = i;
-                    while end > v && b[end - 1].is_ascii_whitespace() {
-                        end -= 1;
-                    }
-                    let indented = value_pretty.replace('\n', "\n  ");
-                    return Some(format!("{}{}{}", &text[..v], indented, &text[end..]));
-                }
-                if b[i] != b',' {
-                    depth = depth.checked_sub(1)?;
-                }
-                last_string = None;
-            }
-            _ => {}
-        }
-        i += 1;
-    }
-    None
 }
 
 #[cfg(test)]

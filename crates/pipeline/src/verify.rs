@@ -10,14 +10,14 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-use mcap::records::Record;
-use mcap::sans_io::{LinearReadEvent, LinearReader};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde::Serialize;
 
-use gazeline_formats::dataset::{self, DatasetManifest, EpisodeEntry, Split};
 use gazeline_base::error::{Error, IoContext, Result};
-use gazeline_formats::export;
+use gazeline_formats::dataset::{self, DatasetManifest, EpisodeEntry, Split};
+use gazeline_formats::export::{self, lerobot, shards};
+/// The MCAP check lives with the format; `verify` and the fuzz target run it.
+pub use gazeline_formats::mcap::check::{check_mcap_bytes, McapCheck};
 
 /// The kinds of check, as named in a failure (`[mcap-crc]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
@@ -250,6 +250,15 @@ fn detail(e: &Error, file: &Path) -> String {
     }
 }
 
+/// Why `file` did not read, in words: "cannot read: ..." when the OS refused, else [`detail`]
+/// (a JSON file's line and what it should have held).
+fn read_failure(e: &Error, file: &Path) -> String {
+    match e {
+        Error::Io { path, source } if path == file => format!("cannot read: {source}"),
+        other => detail(other, file),
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Dataset folders
 
@@ -282,7 +291,7 @@ fn verify_dataset(root: &Path, report: &mut VerifyReport) {
         if !listed.contains(e.id.as_str()) {
             report.fail(
                 Check::Entries,
-                &root.join(dataset::EPISODES_DIR).join(format!("{}.json", e.id)),
+                &root.join(dataset::entry_rel_path(&e.id)),
                 format!(
                     "episode `{}` has an entry but is not in dataset.json; run `gazeline split {}` to rebuild it",
                     e.id,
@@ -296,11 +305,15 @@ fn verify_dataset(root: &Path, report: &mut VerifyReport) {
             None => report.fail(
                 Check::Entries,
                 &manifest_path,
-                format!("episode `{}` is listed but episodes/{}.json is missing", e.id, e.id),
+                format!(
+                    "episode `{}` is listed but {} is missing",
+                    e.id,
+                    dataset::entry_rel_path(&e.id)
+                ),
             ),
             Some(entry) if *entry != e => report.fail(
                 Check::Entries,
-                &root.join(dataset::EPISODES_DIR).join(format!("{}.json", e.id)),
+                &root.join(dataset::entry_rel_path(&e.id)),
                 format!(
                     "differs from episode `{}` in dataset.json (edited by hand?); run `gazeline split {}` to rebuild dataset.json from the entries",
                     e.id,
@@ -427,18 +440,9 @@ fn verify_episode(
 
     let report_path = root.join(&entry.report);
     report.count("report");
-    match std::fs::read_to_string(&report_path) {
-        Err(e) => report.fail(Check::Files, &report_path, format!("cannot read: {e}")),
-        Ok(text) => match serde_json::from_str::<serde_json::Value>(&text) {
-            Err(e) => report.fail(Check::Files, &report_path, format!("not JSON: {e}")),
-            Ok(r) => {
-                let session = r
-                    .get("session_dir")
-                    .and_then(|d| d.as_str())
-                    .map(PathBuf::from);
-                check_source_files(session.as_deref(), entry, report);
-            }
-        },
+    match crate::ingest::EpisodeReport::read(&report_path) {
+        Err(e) => report.fail(Check::Files, &report_path, read_failure(&e, &report_path)),
+        Ok(r) => check_source_files(Some(&r.session_dir), entry, report),
     }
 }
 
@@ -502,287 +506,6 @@ fn check_mcap_labels(
     }
 }
 
-/// What [`check_mcap_bytes`] found beyond CRC-valid records.
-#[derive(Debug, Default)]
-pub struct McapCheck {
-    pub messages: u64,
-    /// Each index that disagrees with the records, in words.
-    pub index_problems: Vec<String>,
-    /// The `episode` metadata record, when the file has one.
-    pub episode_metadata: Option<BTreeMap<String, String>>,
-}
-
-/// Read an MCAP file's bytes linearly with every CRC checked (an error when a record does not
-/// read or a CRC fails), then check its summary section against what the records hold:
-/// statistics, chunk indexes (offset, length, time range, per-channel message indexes),
-/// attachment and metadata indexes.
-pub fn check_mcap_bytes(path: &Path, bytes: &[u8]) -> Result<McapCheck> {
-    let chunks = gazeline_formats::mcap::records::check_chunk_sizes(
-        &mut std::io::Cursor::new(bytes),
-        bytes.len() as u64,
-        path,
-    )?;
-    let mut out = McapCheck::default();
-    let mut per_channel: BTreeMap<u16, u64> = BTreeMap::new();
-    let mut reader =
-        LinearReader::new_with_options(gazeline_formats::mcap::records::reader_options(bytes.len() as u64));
-    let bad = |e: mcap::McapError| Error::invalid(path, format!("not a readable MCAP file: {e}"));
-    let mut rest = bytes;
-    let mut saw_footer = false;
-    while let Some(event) = reader.next_event() {
-        match event.map_err(bad)? {
-            LinearReadEvent::ReadRequest(n) => {
-                // Never past the end: a bad record length can claim exabytes.
-                let k = n.min(rest.len());
-                reader.insert(k).copy_from_slice(&rest[..k]);
-                reader.notify_read(k);
-                rest = &rest[k..];
-            }
-            LinearReadEvent::Record { data, opcode } => {
-                match gazeline_formats::mcap::records::parse_record(path, opcode, data)? {
-                    Record::Message { header, .. } => {
-                        out.messages += 1;
-                        *per_channel.entry(header.channel_id).or_insert(0) += 1;
-                    }
-                    Record::Metadata(m) if m.name == gazeline_formats::mcap::METADATA_EPISODE => {
-                        out.episode_metadata.get_or_insert(m.metadata);
-                    }
-                    Record::Footer(_) => saw_footer = true,
-                    _ => {}
-                }
-            }
-        }
-    }
-    if !saw_footer {
-        return Err(Error::invalid(
-            path,
-            "MCAP file ends before its footer (truncated: the writer did not finish)",
-        ));
-    }
-    check_summary(
-        bytes,
-        &chunks,
-        &per_channel,
-        out.messages,
-        &mut out.index_problems,
-    );
-    Ok(out)
-}
-
-/// `mcap::Summary::read`, but never asking the reader for more bytes than the file has left
-/// (a bad record length in the summary section would make it allocate that much).
-fn read_summary(bytes: &[u8]) -> mcap::McapResult<Option<mcap::Summary>> {
-    use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
-    use std::io::{Read, Seek};
-    let mut cursor = std::io::Cursor::new(bytes);
-    let mut reader = SummaryReader::new_with_options(
-        SummaryReaderOptions::default().with_file_size(bytes.len() as u64),
-    );
-    while let Some(event) = reader.next_event() {
-        match event? {
-            SummaryReadEvent::ReadRequest(n) => {
-                let left = bytes.len().saturating_sub(cursor.position() as usize);
-                let got = cursor.read(reader.insert(n.min(left)))?;
-                reader.notify_read(got);
-            }
-            SummaryReadEvent::SeekRequest(to) => {
-                let pos = cursor.seek(to)?;
-                reader.notify_seeked(pos);
-            }
-        }
-    }
-    Ok(reader.finish())
-}
-
-/// The one record at `offset` spanning `length` bytes (opcode and length field included),
-/// parsed with the checks of [`gazeline_formats::mcap::records::parse_record`].
-fn record_at(bytes: &[u8], offset: u64, length: u64) -> Option<Record<'_>> {
-    let start = usize::try_from(offset).ok()?;
-    let end = usize::try_from(offset.checked_add(length)?).ok()?;
-    let rec = bytes.get(start..end)?;
-    let (&opcode, rest) = rec.split_first()?;
-    let len = u64::from_le_bytes(rest.get(..8)?.try_into().ok()?);
-    let body = rest.get(8..)?;
-    if len != body.len() as u64 {
-        return None;
-    }
-    gazeline_formats::mcap::records::parse_record(Path::new(""), opcode, body).ok()
-}
-
-fn check_summary(
-    bytes: &[u8],
-    chunks: &[(u64, u64)],
-    per_channel: &BTreeMap<u16, u64>,
-    messages: u64,
-    problems: &mut Vec<String>,
-) {
-    let len = bytes.len() as u64;
-    let summary = match read_summary(bytes) {
-        Ok(Some(s)) => s,
-        Ok(None) => {
-            problems.push("no summary section (no indexes): the file was not closed".into());
-            return;
-        }
-        Err(e) => {
-            problems.push(format!("summary section does not read: {e}"));
-            return;
-        }
-    };
-    match &summary.stats {
-        None => problems.push("summary section has no statistics record".into()),
-        Some(st) => {
-            if st.message_count != messages {
-                problems.push(format!(
-                    "statistics say {} messages, the file holds {messages}",
-                    st.message_count
-                ));
-            }
-            let counted: BTreeMap<u16, u64> = st
-                .channel_message_counts
-                .iter()
-                .map(|(k, v)| (*k, *v))
-                .filter(|(_, v)| *v > 0)
-                .collect();
-            let actual: BTreeMap<u16, u64> = per_channel
-                .iter()
-                .map(|(k, v)| (*k, *v))
-                .filter(|(_, v)| *v > 0)
-                .collect();
-            if counted != actual {
-                problems.push(format!(
-                    "statistics' per-channel message counts {counted:?} differ from the file's {actual:?}"
-                ));
-            }
-            if u64::from(st.chunk_count) != summary.chunk_indexes.len() as u64 {
-                problems.push(format!(
-                    "statistics say {} chunks, the summary indexes {}",
-                    st.chunk_count,
-                    summary.chunk_indexes.len()
-                ));
-            }
-        }
-    }
-    let mut indexed_messages = 0u64;
-    for (i, idx) in summary.chunk_indexes.iter().enumerate() {
-        // Only offsets of chunks the record walk found: the mcap crate slices the file and
-        // sizes its buffers from what it finds there.
-        let in_file = chunks.contains(&(idx.chunk_start_offset, idx.chunk_length));
-        if !in_file {
-            problems.push(format!(
-                "chunk index {i}: offset {} length {} is not a chunk record in this {len}-byte file",
-                idx.chunk_start_offset, idx.chunk_length
-            ));
-            continue;
-        }
-        let mut times: BTreeMap<u16, Vec<u64>> = BTreeMap::new();
-        let stream = match summary.stream_chunk(bytes, idx) {
-            Ok(s) => s,
-            Err(e) => {
-                problems.push(format!("chunk index {i}: chunk does not read: {e}"));
-                continue;
-            }
-        };
-        let mut failed = false;
-        for m in stream {
-            match m {
-                Ok(m) => times.entry(m.channel.id).or_default().push(m.log_time),
-                Err(e) => {
-                    problems.push(format!("chunk index {i}: message does not read: {e}"));
-                    failed = true;
-                    break;
-                }
-            }
-        }
-        if failed {
-            continue;
-        }
-        let n: u64 = times.values().map(|v| v.len() as u64).sum();
-        indexed_messages += n;
-        let (lo, hi) = times
-            .values()
-            .flatten()
-            .fold((u64::MAX, 0), |(lo, hi), &t| (lo.min(t), hi.max(t)));
-        if n > 0 && (lo, hi) != (idx.message_start_time, idx.message_end_time) {
-            problems.push(format!(
-                "chunk index {i}: time range {}..{} ns, its messages span {lo}..{hi}",
-                idx.message_start_time, idx.message_end_time
-            ));
-        }
-        let offsets_ok = idx
-            .message_index_offsets
-            .values()
-            .all(|&o| o.checked_add(15).is_some_and(|end| end <= len));
-        if !offsets_ok {
-            problems.push(format!(
-                "chunk index {i}: a message index offset points past the end of the file"
-            ));
-            continue;
-        }
-        // A chunk of only schemas and channels has no message indexes (the crate calls
-        // that a bad index); messages without any are reported.
-        if idx.message_index_offsets.is_empty() {
-            if n > 0 {
-                problems.push(format!(
-                    "chunk index {i}: the chunk holds {n} messages but has no message indexes"
-                ));
-            }
-            continue;
-        }
-        match summary.read_message_indexes(bytes, idx) {
-            Err(e) => problems.push(format!("chunk index {i}: message indexes: {e}")),
-            Ok(indexes) => {
-                let mut got: BTreeMap<u16, Vec<u64>> = BTreeMap::new();
-                for (channel, entries) in indexes {
-                    let mut t: Vec<u64> = entries.iter().map(|e| e.log_time).collect();
-                    t.sort_unstable();
-                    got.insert(channel.id, t);
-                }
-                for v in times.values_mut() {
-                    v.sort_unstable();
-                }
-                got.retain(|_, v| !v.is_empty());
-                if got != times {
-                    problems.push(format!(
-                        "chunk index {i}: message indexes list {} messages, the chunk holds {n} (or their times differ)",
-                        got.values().map(Vec::len).sum::<usize>()
-                    ));
-                }
-            }
-        }
-    }
-    if !summary.chunk_indexes.is_empty() && indexed_messages != messages {
-        problems.push(format!(
-            "chunk indexes reach {indexed_messages} messages, the file holds {messages}"
-        ));
-    }
-    for idx in &summary.attachment_indexes {
-        let ok = idx.offset.checked_add(idx.length).is_some_and(|e| e <= len)
-            && matches!(
-                record_at(bytes, idx.offset, idx.length),
-                Some(Record::Attachment { header, .. }) if header.name == idx.name
-            );
-        if !ok {
-            problems.push(format!(
-                "attachment index `{}` at offset {} does not point at that attachment",
-                idx.name, idx.offset
-            ));
-        }
-    }
-    for idx in &summary.metadata_indexes {
-        let ok = idx.offset.checked_add(idx.length).is_some_and(|e| e <= len)
-            && matches!(
-                record_at(bytes, idx.offset, idx.length),
-                Some(Record::Metadata(m)) if m.name == idx.name
-            );
-        if !ok {
-            problems.push(format!(
-                "metadata index `{}` at offset {} does not point at that metadata record",
-                idx.name, idx.offset
-            ));
-        }
-    }
-}
-
 // ---------------------------------------------------------------------------------------------
 // Export folders
 
@@ -837,161 +560,39 @@ fn read_parquet(
     Ok((rows, batches))
 }
 
-fn read_json_value(path: &Path) -> std::result::Result<serde_json::Value, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read: {e}"))?;
-    serde_json::from_str(&text).map_err(|e| format!("not JSON: {e}"))
-}
-
 fn verify_shards(root: &Path, report: &mut VerifyReport) {
-    use gazeline_formats::export::shards;
     let manifest_path = root.join(shards::MANIFEST_FILE);
     report.count("manifest");
-    let m = match read_json_value(&manifest_path) {
-        Ok(v) => v,
-        Err(e) => return report.fail(Check::Manifest, &manifest_path, e),
-    };
-    let str_list = |v: Option<&serde_json::Value>| -> Vec<String> {
-        v.and_then(|v| v.as_array())
-            .map(|a| {
-                a.iter()
-                    .filter_map(|x| x.as_str().map(String::from))
-                    .collect()
-            })
-            .unwrap_or_default()
-    };
-    let Some(list) = m.get("shards").and_then(|s| s.as_array()) else {
-        return report.fail(Check::Manifest, &manifest_path, "no `shards` list");
+    let m = match shards::read_manifest(&manifest_path) {
+        Ok(m) => m,
+        Err(e) => {
+            let why = read_failure(&e, &manifest_path);
+            return report.fail(Check::Manifest, &manifest_path, why);
+        }
     };
     let schema = shards::shard_schema();
     let mut listed: BTreeSet<PathBuf> = BTreeSet::new();
-    let mut per_split: BTreeMap<String, (Vec<String>, u64, usize)> = BTreeMap::new();
-    for (i, s) in list.iter().enumerate() {
-        let field = |k: &str| s.get(k);
-        let (Some(rel), Some(split), Some(rows), Some(bytes), Some(sha)) = (
-            field("path").and_then(|v| v.as_str()),
-            field("split").and_then(|v| v.as_str()),
-            field("rows").and_then(|v| v.as_u64()),
-            field("bytes").and_then(|v| v.as_u64()),
-            field("sha256").and_then(|v| v.as_str()),
-        ) else {
-            report.fail(
-                Check::Manifest,
-                &manifest_path,
-                format!("shards[{i}]: expected path, split, rows, bytes and sha256"),
-            );
-            continue;
-        };
-        let episodes = str_list(field("episodes"));
-        let path = root.join(rel);
+    let mut per_split: BTreeMap<String, SplitTally> = BTreeMap::new();
+    for (i, s) in m.shards.iter().enumerate() {
+        let path = root.join(&s.path);
         listed.insert(path.clone());
-        let entry = per_split.entry(split.to_string()).or_default();
-        entry.0.extend(episodes.iter().cloned());
-        entry.1 += rows;
-        entry.2 += 1;
-        if !rel.starts_with(&format!("{split}/")) {
+        let tally = per_split.entry(s.split.clone()).or_default();
+        tally.episodes.extend(s.episodes.iter().cloned());
+        tally.rows += s.rows;
+        tally.shards += 1;
+        if !s.path.starts_with(&format!("{}/", s.split)) {
             report.fail(
                 Check::Split,
                 &manifest_path,
-                format!("shards[{i}]: `{rel}` is listed under split `{split}`"),
-            );
-        }
-        report.count("sha256");
-        match dataset::sha256_file(&path) {
-            Err(e) => {
-                report.fail(Check::Files, &path, detail(&e, &path));
-                continue;
-            }
-            Ok((got, n)) => {
-                if got != sha || n != bytes {
-                    report.fail(
-                        Check::Sha256,
-                        &path,
-                        format!(
-                            "sha256 {got} ({n} bytes), manifest.json says {sha} ({bytes} bytes); export again"
-                        ),
-                    );
-                }
-            }
-        }
-        report.count("parquet");
-        match read_parquet(&path, Some(&schema)) {
-            Err(e) => report.fail(Check::Parquet, &path, e),
-            Ok((n, batches)) => {
-                if n != rows {
-                    report.fail(
-                        Check::Counts,
-                        &path,
-                        format!("{n} rows, manifest.json says {rows}"),
-                    );
-                }
-                // Episode ids in row order, each run once.
-                let mut ids: Vec<String> = Vec::new();
-                for b in &batches {
-                    if let Some(col) = b
-                        .column_by_name(shards::col::EPISODE_ID)
-                        .and_then(|c| c.as_any().downcast_ref::<arrow::array::StringArray>())
-                    {
-                        for v in col.iter().flatten() {
-                            if ids.last().map(String::as_str) != Some(v) {
-                                ids.push(v.to_string());
-                            }
-                        }
-                    }
-                }
-                if ids != episodes {
-                    report.fail(
-                        Check::Counts,
-                        &path,
-                        format!(
-                            "holds episodes {ids:?} in row order, manifest.json says {episodes:?}"
-                        ),
-                    );
-                }
-            }
-        }
-    }
-    // The splits section against the shards.
-    let splits = m.get("splits").and_then(|s| s.as_object());
-    let mut seen: BTreeMap<String, String> = BTreeMap::new();
-    for (name, info) in splits.into_iter().flatten() {
-        let episodes = str_list(info.get("episodes"));
-        let frames = info.get("frames").and_then(|v| v.as_u64()).unwrap_or(0);
-        let (in_shards, rows, n_shards) = per_split.remove(name).unwrap_or_default();
-        if in_shards != episodes || rows != frames {
-            report.fail(
-                Check::Counts,
-                &manifest_path,
                 format!(
-                    "split `{name}`: {} episodes / {frames} frames listed, its shards hold {} / {rows}",
-                    episodes.len(),
-                    in_shards.len()
+                    "shards[{i}]: `{}` is listed under split `{}`",
+                    s.path, s.split
                 ),
             );
         }
-        if info.get("shards").and_then(|v| v.as_u64()) != Some(n_shards as u64) {
-            report.fail(
-                Check::Counts,
-                &manifest_path,
-                format!("split `{name}`: shard count differs from the shards listed"),
-            );
-        }
-        for e in episodes {
-            if let Some(other) = seen.insert(e.clone(), name.clone()) {
-                report.fail(
-                    Check::Split,
-                    &manifest_path,
-                    format!("episode `{e}` is in both `{other}` and `{name}`"),
-                );
-            }
-        }
+        verify_shard(&path, s, &schema, report);
     }
-    for name in per_split.keys() {
-        report.fail(
-            Check::Split,
-            &manifest_path,
-            format!("shards of split `{name}` that the `splits` section does not list"),
-        );
-    }
+    check_shard_splits(&manifest_path, &m.splits, per_split, report);
     // Data files that the manifest does not list: leftovers or planted.
     for file in files_below(root).unwrap_or_default() {
         let is_data = file.extension().is_some_and(|e| e == "parquet");
@@ -1005,44 +606,147 @@ fn verify_shards(root: &Path, report: &mut VerifyReport) {
     }
     let stats = root.join(shards::STATS_FILE);
     report.count("stats");
-    if let Err(e) = read_json_value(&stats) {
-        report.fail(Check::Files, &stats, e);
+    if let Err(e) = shards::read_stats(&stats) {
+        report.fail(Check::Files, &stats, read_failure(&e, &stats));
     }
 }
 
-fn verify_lerobot(root: &Path, report: &mut VerifyReport) {
-    let info_path = root.join("meta").join("info.json");
-    report.count("manifest");
-    let info = match read_json_value(&info_path) {
-        Ok(v) => v,
-        Err(e) => return report.fail(Check::Manifest, &info_path, e),
+/// What the shards of one split hold, as the manifest lists them.
+#[derive(Default)]
+struct SplitTally {
+    episodes: Vec<String>,
+    rows: u64,
+    shards: usize,
+}
+
+/// One shard against its manifest entry: hash and size, then read to the end against the
+/// format's schema, its rows and its episodes in row order.
+fn verify_shard(
+    path: &Path,
+    s: &shards::ShardInfo,
+    schema: &arrow::datatypes::Schema,
+    report: &mut VerifyReport,
+) {
+    report.count("sha256");
+    match dataset::sha256_file(path) {
+        Err(e) => return report.fail(Check::Files, path, detail(&e, path)),
+        Ok((got, n)) => {
+            if got != s.sha256 || n != s.bytes {
+                report.fail(
+                    Check::Sha256,
+                    path,
+                    format!(
+                        "sha256 {got} ({n} bytes), manifest.json says {} ({} bytes); export again",
+                        s.sha256, s.bytes
+                    ),
+                );
+            }
+        }
+    }
+    report.count("parquet");
+    let batches = match read_parquet(path, Some(schema)) {
+        Err(e) => return report.fail(Check::Parquet, path, e),
+        Ok((n, batches)) => {
+            if n != s.rows {
+                report.fail(
+                    Check::Counts,
+                    path,
+                    format!("{n} rows, manifest.json says {}", s.rows),
+                );
+            }
+            batches
+        }
     };
-    let total_frames = info.get("total_frames").and_then(|v| v.as_u64());
-    let total_episodes = info.get("total_episodes").and_then(|v| v.as_u64());
-    let data_files: Vec<PathBuf> = files_below(&root.join("data"))
-        .unwrap_or_default()
-        .into_iter()
-        .filter(|p| p.extension().is_some_and(|e| e == "parquet"))
-        .collect();
-    let mut rows = 0u64;
-    let mut episodes: BTreeSet<i64> = BTreeSet::new();
-    for f in &data_files {
-        report.count("parquet");
-        match read_parquet(f, None) {
-            Err(e) => report.fail(Check::Parquet, f, e),
-            Ok((n, batches)) => {
-                rows += n;
-                for b in &batches {
-                    if let Some(col) = b
-                        .column_by_name("episode_index")
-                        .and_then(|c| c.as_any().downcast_ref::<arrow::array::Int64Array>())
-                    {
-                        episodes.extend(col.iter().flatten());
-                    }
+    // Episode ids in row order, each run once.
+    let mut ids: Vec<String> = Vec::new();
+    for b in &batches {
+        if let Some(col) = b
+            .column_by_name(shards::col::EPISODE_ID)
+            .and_then(|c| c.as_any().downcast_ref::<arrow::array::StringArray>())
+        {
+            for v in col.iter().flatten() {
+                if ids.last().map(String::as_str) != Some(v) {
+                    ids.push(v.to_string());
                 }
             }
         }
     }
+    if ids != s.episodes {
+        report.fail(
+            Check::Counts,
+            path,
+            format!(
+                "holds episodes {ids:?} in row order, manifest.json says {:?}",
+                s.episodes
+            ),
+        );
+    }
+}
+
+/// The manifest's `splits` section against the shards listed under each split.
+fn check_shard_splits(
+    manifest_path: &Path,
+    splits: &export::Ordered<shards::SplitInfo>,
+    mut per_split: BTreeMap<String, SplitTally>,
+    report: &mut VerifyReport,
+) {
+    // By name, as the failures name them.
+    let mut splits: Vec<(&str, &shards::SplitInfo)> = splits.iter().collect();
+    splits.sort_by_key(|(name, _)| *name);
+    let mut seen: BTreeMap<&str, &str> = BTreeMap::new();
+    for (name, info) in splits {
+        let tally = per_split.remove(name).unwrap_or_default();
+        if tally.episodes != info.episodes || tally.rows != info.frames {
+            report.fail(
+                Check::Counts,
+                manifest_path,
+                format!(
+                    "split `{name}`: {} episodes / {} frames listed, its shards hold {} / {}",
+                    info.episodes.len(),
+                    info.frames,
+                    tally.episodes.len(),
+                    tally.rows
+                ),
+            );
+        }
+        if info.shards != tally.shards {
+            report.fail(
+                Check::Counts,
+                manifest_path,
+                format!("split `{name}`: shard count differs from the shards listed"),
+            );
+        }
+        for e in &info.episodes {
+            if let Some(other) = seen.insert(e, name) {
+                report.fail(
+                    Check::Split,
+                    manifest_path,
+                    format!("episode `{e}` is in both `{other}` and `{name}`"),
+                );
+            }
+        }
+    }
+    for name in per_split.keys() {
+        report.fail(
+            Check::Split,
+            manifest_path,
+            format!("shards of split `{name}` that the `splits` section does not list"),
+        );
+    }
+}
+
+fn verify_lerobot(root: &Path, report: &mut VerifyReport) {
+    let info_path = root.join(lerobot::INFO_FILE);
+    report.count("manifest");
+    let info = match lerobot::read_info(&info_path) {
+        Ok(i) => i,
+        Err(e) => {
+            let why = read_failure(&e, &info_path);
+            return report.fail(Check::Manifest, &info_path, why);
+        }
+    };
+    let (rows, episodes) = lerobot_data(root, report);
+    let (total_frames, total_episodes) = (info.total_frames, info.total_episodes);
     if total_frames != Some(rows) {
         report.fail(
             Check::Counts,
@@ -1069,19 +773,18 @@ fn verify_lerobot(root: &Path, report: &mut VerifyReport) {
         );
     }
     // The split ranges cover each episode once.
-    if let Some(splits) = info.get("splits").and_then(|s| s.as_object()) {
+    if let Some(splits) = &info.splits {
         let mut covered: Vec<i64> = Vec::new();
-        for (name, range) in splits {
-            let parsed = range.as_str().and_then(|r| {
-                let (a, b) = r.split_once(':')?;
-                Some((a.parse::<i64>().ok()?, b.parse::<i64>().ok()?))
-            });
+        for (name, range) in splits.iter() {
+            let parsed = range
+                .split_once(':')
+                .and_then(|(a, b)| Some((a.parse::<i64>().ok()?, b.parse::<i64>().ok()?)));
             match parsed {
                 Some((a, b)) if a <= b => covered.extend(a..b),
                 _ => report.fail(
                     Check::Split,
                     &info_path,
-                    format!("split `{name}`: {range}, expected \"start:end\""),
+                    format!("split `{name}`: {range:?}, expected \"start:end\""),
                 ),
             }
         }
@@ -1094,4 +797,33 @@ fn verify_lerobot(root: &Path, report: &mut VerifyReport) {
             );
         }
     }
+}
+
+/// The data files read to the end: their rows, and the `episode_index` values they hold.
+fn lerobot_data(root: &Path, report: &mut VerifyReport) -> (u64, BTreeSet<i64>) {
+    let data_files: Vec<PathBuf> = files_below(&root.join(lerobot::DATA_DIR))
+        .unwrap_or_default()
+        .into_iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "parquet"))
+        .collect();
+    let mut rows = 0u64;
+    let mut episodes: BTreeSet<i64> = BTreeSet::new();
+    for f in &data_files {
+        report.count("parquet");
+        match read_parquet(f, None) {
+            Err(e) => report.fail(Check::Parquet, f, e),
+            Ok((n, batches)) => {
+                rows += n;
+                for b in &batches {
+                    if let Some(col) = b
+                        .column_by_name("episode_index")
+                        .and_then(|c| c.as_any().downcast_ref::<arrow::array::Int64Array>())
+                    {
+                        episodes.extend(col.iter().flatten());
+                    }
+                }
+            }
+        }
+    }
+    (rows, episodes)
 }

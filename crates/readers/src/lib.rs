@@ -32,7 +32,7 @@ use gazeline_session::{
 pub use camera::{load_image, LoadedImage};
 
 /// The file that marks a dataset folder (written by ingest).
-pub const DATASET_FILE: &str = "dataset.json";
+pub use gazeline_formats::dataset::MANIFEST_FILE as DATASET_FILE;
 /// The first bytes of every MCAP file.
 pub const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
 

@@ -14,7 +14,7 @@ pub mod split;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 pub use annotations::{Annotations, SceneFacts, ANNOTATIONS_FILE};
 pub use config::{SessionConfig, SESSION_FILE};
@@ -25,7 +25,7 @@ use gazeline_base::geometry::{self, Vec3};
 
 /// Why a raw sample did not make it into the typed stream. Names are stable: they appear in
 /// `inspect` and in the ingest reports.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DropReason {
     /// The line or record could not be parsed (wrong field count, not a number, bad JSON).
@@ -70,7 +70,8 @@ pub const MAX_WARNINGS_KEPT: usize = 20;
 
 /// What a reader saw in one device file: every raw record is either kept or dropped with a
 /// reason, so `records == kept + sum(dropped)`.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+// Deserialize: the episode report (ingest) is read back by verify and segment.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct StreamReport {
     pub file: PathBuf,
     /// Raw records (data lines, JSON objects, image files) seen.

@@ -6,7 +6,8 @@ use image::RgbImage;
 
 use super::stats::PixelStats;
 
-/// Side of the global image the gaze and policy models take (`reference/model.md`).
+/// Side of the global image the gaze and policy models take: each eye's whole stored frame,
+/// resized to 64x64 RGB.
 pub const GLOBAL_SIDE_PX: u32 = 64;
 /// Bytes of one global image: RGB8, rows top to bottom, interleaved channels (HWC).
 pub const GLOBAL_BYTES: usize = (GLOBAL_SIDE_PX * GLOBAL_SIDE_PX * 3) as usize;

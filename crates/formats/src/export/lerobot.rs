@@ -1,7 +1,12 @@
 //! LeRobot datasets with camera frames as `image` features (the stored JPEG/PNG bytes in
 //! `struct<bytes: binary, path: string>`, no video): v3.0 for lerobot >= 0.4 and v2.1 for
-//! lerobot 0.3.x, openpi and GR00T's flavour. Every rule here is from
-//! `reference/lerobot-and-datasets.md` (sections 0, 1.2-1.10, 2, 5, 6).
+//! lerobot 0.3.x, openpi and GR00T's flavour. The rules are those LeRobot's loaders apply:
+//! every column declared in `info.json` and every declared non-video feature a column of the
+//! exact Arrow type (an extra column fails the load), vectors as `fixed_size_list<float32>`,
+//! v2.1's `huggingface` schema metadata with datasets-3.6 `Sequence` features, v3's
+//! `tasks.parquet` with `task` as its pandas index, timestamps on the fps grid (v2.1 refuses a
+//! step off 1/fps by more than 1e-4 s), no `/` in feature names and no `image` in non-image
+//! ones, and statistics for every feature (images per channel, shaped (3, 1, 1)).
 //!
 //! Features (`info.json`), in column order:
 //! - `observation.images.left|right` (image, `[H, W, 3]`), `observation.state` and `action`
@@ -20,7 +25,7 @@
 //! whose action is not padding; gaze over frames where it is valid; images per channel of
 //! pixel / 255 over every pixel of every frame.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -30,29 +35,51 @@ use arrow::array::{
 };
 use arrow::datatypes::{DataType, Field, Fields, Schema, SchemaRef};
 use arrow::record_batch::RecordBatch;
+use serde::de::IgnoredAny;
+use serde::Deserialize;
 use serde_json::{json, Value};
 
 use super::stats::{ExactStats, PixelStats};
 use super::{
-    load_episode, parquet_props, write_json, write_rolling, ExportFormat, ExportOptions,
-    LoadedEpisode, Ordered, PlannedEpisode,
+    load_episode, parquet_props, read_json, write_json, write_rolling, ExportFormat, ExportOptions,
+    LoadedEpisode, Ordered, PlannedEpisode, WrittenFile,
 };
 use crate::dataset::{DatasetManifest, Split};
-use gazeline_session::episode::{Frame, STATE_NAMES};
+use crate::frame_table::{GAZE_NAMES, STATE_DIM};
 use gazeline_base::error::{Error, Result};
 use gazeline_base::fsutil::write_atomic;
-use gazeline_session::ImageEncoding;
 use gazeline_base::stats::FeatureStats;
-use crate::frame_table::{GAZE_NAMES, STATE_DIM};
+use gazeline_session::episode::{Frame, STATE_NAMES};
+use gazeline_session::ImageEncoding;
 
 /// `robot_type` in `info.json`.
 pub const ROBOT_TYPE: &str = "ur5";
 /// v2.1: episodes per chunk folder; v3.0: files per chunk folder.
 pub const CHUNKS_SIZE: usize = 1000;
+/// The folder of the data files (`data/chunk-NNN/...`).
+pub const DATA_DIR: &str = "data";
+/// The folder of the metadata files.
+pub const META_DIR: &str = "meta";
+/// The dataset's declaration: version, counts, fps, splits, features.
+pub const INFO_FILE: &str = "meta/info.json";
+/// Statistics over all episodes (v3 reads it; v2.1 aggregates `episodes_stats.jsonl`).
+pub const STATS_FILE: &str = "meta/stats.json";
 /// The side file with the episode lists of each split.
 pub const SPLITS_FILE: &str = "meta/splits.json";
+/// v2.1: one line per task.
+pub const TASKS_JSONL_FILE: &str = "meta/tasks.jsonl";
+/// v2.1: one line per episode (index, tasks, length).
+pub const EPISODES_JSONL_FILE: &str = "meta/episodes.jsonl";
+/// v2.1: one line per episode with its statistics.
+pub const EPISODES_STATS_JSONL_FILE: &str = "meta/episodes_stats.jsonl";
+/// v3: the tasks, `task` the pandas index.
+pub const TASKS_PARQUET_FILE: &str = "meta/tasks.parquet";
+/// v3: one row per episode: where its rows are, its statistics, its subtasks.
+pub const EPISODES_PARQUET_FILE: &str = "meta/episodes/chunk-000/file-000.parquet";
+/// The schema-metadata key of pandas' own metadata (v3 `tasks.parquet`).
+pub const PANDAS_METADATA_KEY: &str = "pandas";
 /// Schema-metadata key Hugging Face `datasets` reads the features from.
-const HF_METADATA_KEY: &str = "huggingface";
+pub const HF_METADATA_KEY: &str = "huggingface";
 const BATCH_ROWS: usize = 256;
 const STAT_NAMES: [&str; 4] = ["min", "max", "mean", "std"];
 const QUANTILE_NAMES: [&str; 5] = ["q01", "q10", "q50", "q90", "q99"];
@@ -551,7 +578,77 @@ pub(crate) fn write(
 ) -> Result<Vec<(String, u64)>> {
     let version = opts.format;
     let features = features(manifest, version);
-    let (schema, hf_json) = data_schema(&features);
+    let tasks = task_strings(manifest);
+    let data = write_data(dataset_dir, manifest, plan, out, opts, &features, &tasks)?;
+    let mut written: Vec<(String, u64)> = data
+        .files
+        .iter()
+        .map(|f| (f.rel_path.clone(), f.bytes))
+        .collect();
+
+    let splits = split_ranges(plan);
+    let info = info_json(
+        version,
+        manifest,
+        opts,
+        InfoCounts {
+            episodes: plan.len(),
+            frames: data.total_frames,
+            tasks: tasks.len(),
+        },
+        &splits,
+        info_features(&features, manifest),
+    );
+    written.push(write_json(out, INFO_FILE, &info)?);
+    // v3 reads stats.json; v2.1 aggregates episodes_stats.jsonl and ignores it (harmless, and
+    // where openpi-style tools and the quantile normalizers find q01..q99).
+    written.push(write_json(
+        out,
+        STATS_FILE,
+        &stats_map(&features, &data.global, true),
+    )?);
+    written.push(write_splits(out, &data.records, &splits)?);
+
+    match version {
+        ExportFormat::LerobotV21 => {
+            written.extend(write_v21_meta(out, &features, &tasks, &data.records)?);
+        }
+        _ => {
+            written.push(write_tasks_parquet(out, &tasks)?);
+            written.push(write_episodes_parquet(
+                out,
+                &features,
+                &data.records,
+                &data.files,
+                manifest.fps,
+                version == ExportFormat::LerobotV3,
+            )?);
+        }
+    }
+    Ok(written)
+}
+
+/// What writing the data files leaves for the metadata.
+struct DataFiles {
+    files: Vec<WrittenFile>,
+    records: Vec<EpisodeRecord>,
+    /// Every feature's statistics over all episodes.
+    global: Vec<Acc>,
+    total_frames: i64,
+}
+
+/// The data files, `data/chunk-NNN/...` in the version's layout: v2.1 one file per episode,
+/// v3 files of up to `data_file_size_mb`; episodes in plan order, `index` contiguous.
+fn write_data(
+    dataset_dir: &Path,
+    manifest: &DatasetManifest,
+    plan: &[PlannedEpisode],
+    out: &Path,
+    opts: &ExportOptions,
+    features: &[Feature],
+    tasks: &[String],
+) -> Result<DataFiles> {
+    let (schema, hf_json) = data_schema(features);
     let image_columns: Vec<String> = features
         .iter()
         .filter(|f| f.kind == Kind::Image)
@@ -559,7 +656,6 @@ pub(crate) fn write(
         .collect();
     let image_refs: Vec<&str> = image_columns.iter().map(String::as_str).collect();
     let props = parquet_props(&image_refs, vec![(HF_METADATA_KEY.into(), hf_json)]);
-    let tasks = task_strings(manifest);
     let bar = gazeline_base::progress::bar(plan.len() as u64, "export", opts.progress);
 
     let mut global: Vec<Acc> = features.iter().map(Acc::new).collect();
@@ -574,59 +670,13 @@ pub(crate) fn write(
             frames: &loaded.table.frames,
             encoding: loaded.table.meta.image_encoding,
         };
-        let accs = episode_stats(&features, &loaded, &ctx)?;
+        let accs = episode_stats(features, &loaded, &ctx)?;
         for (g, a) in global.iter_mut().zip(&accs) {
             g.absorb(a);
         }
-        let n = ctx.frames.len();
-        let mut batches = Vec::new();
-        for start in (0..n).step_by(BATCH_ROWS) {
-            let rows = start..(start + BATCH_ROWS).min(n);
-            let columns = features
-                .iter()
-                .map(|f| column(f, &ctx, rows.clone()))
-                .collect();
-            batches.push(RecordBatch::try_new(schema.clone(), columns).map_err(|e| {
-                Error::invalid(
-                    &loaded.parquet_path,
-                    format!("building LeRobot rows (a gazeline bug): {e}"),
-                )
-            })?);
-        }
-        let boundaries = &loaded.table.meta.subtasks;
-        let subtasks = boundaries
-            .iter()
-            .enumerate()
-            .map(|(i, b)| {
-                let end = boundaries
-                    .get(i + 1)
-                    .map_or(n as u32, |next| next.start_frame);
-                (b.start_frame, end, b.subtask.clone())
-            })
-            .collect::<Vec<_>>();
-        // The dataset's task first (LeRobot's eval_split groups by it), then the subtasks
-        // the frames point at, in task order.
-        let mut used: Vec<i64> = ctx.frames.iter().map(task_index).collect();
-        used.sort_unstable();
-        used.dedup();
-        let ep_tasks = std::iter::once(tasks[0].clone())
-            .chain(
-                used.iter()
-                    .filter(|&&t| t > 0)
-                    .filter_map(|&t| tasks.get(t as usize).cloned()),
-            )
-            .collect();
-        records.push(EpisodeRecord {
-            index: p.index,
-            id: p.entry.id.clone(),
-            split: p.split,
-            length: n as u64,
-            tasks: ep_tasks,
-            from_index: next_index,
-            subtasks,
-            stats: accs.iter().map(Acc::finish).collect(),
-        });
-        next_index += n as i64;
+        let batches = episode_batches(&schema, features, &ctx, &loaded.parquet_path)?;
+        records.push(episode_record(p, &loaded, &ctx, tasks, &accs));
+        next_index += ctx.frames.len() as i64;
         bar.inc(1);
         Ok(batches)
     };
@@ -636,10 +686,15 @@ pub(crate) fn write(
             .map(|m| m.len())
             .unwrap_or(0)
     };
-    let files = match version {
+    let files = match opts.format {
         ExportFormat::LerobotV21 => write_rolling(
             out,
-            |n| format!("data/chunk-{:03}/episode_{n:06}.parquet", n / CHUNKS_SIZE),
+            |n| {
+                format!(
+                    "{DATA_DIR}/chunk-{:03}/episode_{n:06}.parquet",
+                    n / CHUNKS_SIZE
+                )
+            },
             plan,
             0,
             estimate,
@@ -651,7 +706,7 @@ pub(crate) fn write(
             out,
             |n| {
                 format!(
-                    "data/chunk-{:03}/file-{:03}.parquet",
+                    "{DATA_DIR}/chunk-{:03}/file-{:03}.parquet",
                     n / CHUNKS_SIZE,
                     n % CHUNKS_SIZE
                 )
@@ -665,11 +720,85 @@ pub(crate) fn write(
         )?,
     };
     bar.finish_and_clear();
-    let mut written: Vec<(String, u64)> = files
-        .iter()
-        .map(|f| (f.rel_path.clone(), f.bytes))
-        .collect();
+    Ok(DataFiles {
+        files,
+        records,
+        global,
+        total_frames: next_index,
+    })
+}
 
+/// One episode's rows in batches of [`BATCH_ROWS`].
+fn episode_batches(
+    schema: &SchemaRef,
+    features: &[Feature],
+    ctx: &RowContext,
+    parquet_path: &Path,
+) -> Result<Vec<RecordBatch>> {
+    let n = ctx.frames.len();
+    let mut batches = Vec::new();
+    for start in (0..n).step_by(BATCH_ROWS) {
+        let rows = start..(start + BATCH_ROWS).min(n);
+        let columns = features
+            .iter()
+            .map(|f| column(f, ctx, rows.clone()))
+            .collect();
+        batches.push(RecordBatch::try_new(schema.clone(), columns).map_err(|e| {
+            Error::invalid(
+                parquet_path,
+                format!("building LeRobot rows (a gazeline bug): {e}"),
+            )
+        })?);
+    }
+    Ok(batches)
+}
+
+/// What the metadata files keep of a written episode: its subtask spans, its tasks (the
+/// dataset's task first, LeRobot's eval_split groups by it, then the subtasks its frames
+/// point at, in task order) and its statistics.
+fn episode_record(
+    p: &PlannedEpisode,
+    loaded: &LoadedEpisode,
+    ctx: &RowContext,
+    tasks: &[String],
+    accs: &[Acc],
+) -> EpisodeRecord {
+    let n = ctx.frames.len();
+    let boundaries = &loaded.table.meta.subtasks;
+    let subtasks = boundaries
+        .iter()
+        .enumerate()
+        .map(|(i, b)| {
+            let end = boundaries
+                .get(i + 1)
+                .map_or(n as u32, |next| next.start_frame);
+            (b.start_frame, end, b.subtask.clone())
+        })
+        .collect::<Vec<_>>();
+    let mut used: Vec<i64> = ctx.frames.iter().map(task_index).collect();
+    used.sort_unstable();
+    used.dedup();
+    let ep_tasks = std::iter::once(tasks[0].clone())
+        .chain(
+            used.iter()
+                .filter(|&&t| t > 0)
+                .filter_map(|&t| tasks.get(t as usize).cloned()),
+        )
+        .collect();
+    EpisodeRecord {
+        index: p.index,
+        id: p.entry.id.clone(),
+        split: p.split,
+        length: n as u64,
+        tasks: ep_tasks,
+        from_index: ctx.first_index,
+        subtasks,
+        stats: accs.iter().map(Acc::finish).collect(),
+    }
+}
+
+/// `splits` of `info.json`: train episodes `0:K`, val `K:N` (plan order is train first).
+fn split_ranges(plan: &[PlannedEpisode]) -> Ordered<Value> {
     let n_episodes = plan.len();
     let k_train = plan.iter().filter(|p| p.split == Split::Train).count();
     let mut splits = Ordered::default();
@@ -677,18 +806,35 @@ pub(crate) fn write(
     if k_train < n_episodes {
         splits.push("val", json!(format!("{k_train}:{n_episodes}")));
     }
-    let info_feats = info_features(&features, manifest);
-    let total_frames = next_index;
+    splits
+}
+
+/// The totals `info.json` declares.
+struct InfoCounts {
+    episodes: usize,
+    frames: i64,
+    tasks: usize,
+}
+
+/// `meta/info.json` in the version's key order.
+fn info_json(
+    version: ExportFormat,
+    manifest: &DatasetManifest,
+    opts: &ExportOptions,
+    n: InfoCounts,
+    splits: &Ordered<Value>,
+    features: Ordered<Value>,
+) -> Ordered<Value> {
     let mut info = Ordered::default();
     match version {
         ExportFormat::LerobotV21 => {
             info.push("codebase_version", json!("v2.1"));
             info.push("robot_type", json!(ROBOT_TYPE));
-            info.push("total_episodes", json!(n_episodes));
-            info.push("total_frames", json!(total_frames));
-            info.push("total_tasks", json!(tasks.len()));
+            info.push("total_episodes", json!(n.episodes));
+            info.push("total_frames", json!(n.frames));
+            info.push("total_tasks", json!(n.tasks));
             info.push("total_videos", json!(0));
-            info.push("total_chunks", json!(n_episodes.div_ceil(CHUNKS_SIZE)));
+            info.push("total_chunks", json!(n.episodes.div_ceil(CHUNKS_SIZE)));
             info.push("chunks_size", json!(CHUNKS_SIZE));
             info.push("fps", json!(manifest.fps));
             info.push("splits", json!(splits));
@@ -697,14 +843,14 @@ pub(crate) fn write(
                 json!("data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"),
             );
             info.push("video_path", Value::Null);
-            info.push("features", json!(info_feats));
+            info.push("features", json!(features));
         }
         _ => {
             info.push("codebase_version", json!("v3.0"));
             info.push("robot_type", json!(ROBOT_TYPE));
-            info.push("total_episodes", json!(n_episodes));
-            info.push("total_frames", json!(total_frames));
-            info.push("total_tasks", json!(tasks.len()));
+            info.push("total_episodes", json!(n.episodes));
+            info.push("total_frames", json!(n.frames));
+            info.push("total_tasks", json!(n.tasks));
             info.push("chunks_size", json!(CHUNKS_SIZE));
             info.push("data_files_size_in_mb", json!(opts.data_file_size_mb));
             info.push("video_files_size_in_mb", json!(200));
@@ -715,60 +861,45 @@ pub(crate) fn write(
                 json!("data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"),
             );
             info.push("video_path", Value::Null);
-            info.push("features", json!(info_feats));
+            info.push("features", json!(features));
         }
     }
-    written.push(write_json(out, "meta/info.json", &info)?);
-    let quantiles = version == ExportFormat::LerobotV3;
-    // v3 reads stats.json; v2.1 aggregates episodes_stats.jsonl and ignores it (harmless, and
-    // where openpi-style tools and the quantile normalizers find q01..q99).
-    written.push(write_json(
-        out,
-        "meta/stats.json",
-        &stats_map(&features, &global, true),
-    )?);
-    written.push(write_splits(out, &records, &splits)?);
+    info
+}
 
-    match version {
-        ExportFormat::LerobotV21 => {
-            let tasks_lines: Vec<Value> = tasks
-                .iter()
-                .enumerate()
-                .map(|(i, t)| json!({"task_index": i, "task": t}))
-                .collect();
-            written.push(write_jsonl(out, "meta/tasks.jsonl", &tasks_lines)?);
-            let episodes_lines: Vec<Value> = records
-                .iter()
-                .map(|r| json!({"episode_index": r.index, "tasks": r.tasks, "length": r.length}))
-                .collect();
-            written.push(write_jsonl(out, "meta/episodes.jsonl", &episodes_lines)?);
-            let stats_lines: Vec<Value> = records
-                .iter()
-                .map(|r| {
-                    let mut m = Ordered::default();
-                    for (f, s) in features.iter().zip(&r.stats) {
-                        if let Some(s) = s {
-                            m.push(f.key, stats_json(s, f.kind == Kind::Image, false));
-                        }
-                    }
-                    json!({"episode_index": r.index, "stats": m})
-                })
-                .collect();
-            written.push(write_jsonl(out, "meta/episodes_stats.jsonl", &stats_lines)?);
-        }
-        _ => {
-            written.push(write_tasks_parquet(out, &tasks)?);
-            written.push(write_episodes_parquet(
-                out,
-                &features,
-                &records,
-                &files,
-                manifest.fps,
-                quantiles,
-            )?);
-        }
-    }
-    Ok(written)
+/// v2.1's line files: `tasks.jsonl`, `episodes.jsonl`, `episodes_stats.jsonl`.
+fn write_v21_meta(
+    out: &Path,
+    features: &[Feature],
+    tasks: &[String],
+    records: &[EpisodeRecord],
+) -> Result<Vec<(String, u64)>> {
+    let tasks_lines: Vec<Value> = tasks
+        .iter()
+        .enumerate()
+        .map(|(i, t)| json!({"task_index": i, "task": t}))
+        .collect();
+    let episodes_lines: Vec<Value> = records
+        .iter()
+        .map(|r| json!({"episode_index": r.index, "tasks": r.tasks, "length": r.length}))
+        .collect();
+    let stats_lines: Vec<Value> = records
+        .iter()
+        .map(|r| {
+            let mut m = Ordered::default();
+            for (f, s) in features.iter().zip(&r.stats) {
+                if let Some(s) = s {
+                    m.push(f.key, stats_json(s, f.kind == Kind::Image, false));
+                }
+            }
+            json!({"episode_index": r.index, "stats": m})
+        })
+        .collect();
+    Ok(vec![
+        write_jsonl(out, TASKS_JSONL_FILE, &tasks_lines)?,
+        write_jsonl(out, EPISODES_JSONL_FILE, &episodes_lines)?,
+        write_jsonl(out, EPISODES_STATS_JSONL_FILE, &stats_lines)?,
+    ])
 }
 
 fn write_jsonl(out: &Path, rel: &str, lines: &[Value]) -> Result<(String, u64)> {
@@ -855,7 +986,10 @@ fn write_tasks_parquet(out: &Path, tasks: &[String]) -> Result<(String, u64)> {
         Field::new("task_index", DataType::Int64, true),
         Field::new("task", DataType::Utf8, true),
     ])
-    .with_metadata(HashMap::from([("pandas".to_string(), pandas.clone())]));
+    .with_metadata(HashMap::from([(
+        PANDAS_METADATA_KEY.to_string(),
+        pandas.clone(),
+    )]));
     let batch = RecordBatch::try_new(
         Arc::new(schema),
         vec![
@@ -866,10 +1000,83 @@ fn write_tasks_parquet(out: &Path, tasks: &[String]) -> Result<(String, u64)> {
     .map_err(|e| Error::Usage(format!("building tasks.parquet (a gazeline bug): {e}")))?;
     write_parquet(
         out,
-        "meta/tasks.parquet",
+        TASKS_PARQUET_FILE,
         &batch,
-        vec![("pandas".into(), pandas)],
+        vec![(PANDAS_METADATA_KEY.into(), pandas)],
     )
+}
+
+/// The columns of a table being built, in order.
+#[derive(Default)]
+struct Columns {
+    fields: Vec<Field>,
+    arrays: Vec<ArrayRef>,
+}
+
+impl Columns {
+    fn add(&mut self, name: &str, array: ArrayRef) {
+        self.fields
+            .push(Field::new(name, array.data_type().clone(), true));
+        self.arrays.push(array);
+    }
+}
+
+/// Per-episode column makers over the records, in episode_index order.
+struct PerEpisode<'a>(&'a [EpisodeRecord]);
+
+impl PerEpisode<'_> {
+    fn ints(&self, f: &dyn Fn(usize, &EpisodeRecord) -> i64) -> ArrayRef {
+        Arc::new(Int64Array::from_iter_values(
+            self.0.iter().enumerate().map(|(i, r)| f(i, r)),
+        ))
+    }
+
+    fn strings(&self, f: &dyn Fn(&EpisodeRecord) -> Vec<String>) -> ArrayRef {
+        let mut b = ListBuilder::new(StringBuilder::new());
+        for r in self.0 {
+            for s in f(r) {
+                b.values().append_value(s);
+            }
+            b.append(true);
+        }
+        Arc::new(b.finish())
+    }
+
+    fn int_lists(&self, f: &dyn Fn(&EpisodeRecord) -> Vec<i64>) -> ArrayRef {
+        let mut b = ListBuilder::new(Int64Builder::new());
+        for r in self.0 {
+            for v in f(r) {
+                b.values().append_value(v);
+            }
+            b.append(true);
+        }
+        Arc::new(b.finish())
+    }
+
+    fn float_lists(&self, f: &dyn Fn(&EpisodeRecord) -> Vec<f64>) -> ArrayRef {
+        let mut b = ListBuilder::new(Float64Builder::new());
+        for r in self.0 {
+            for v in f(r) {
+                b.values().append_value(v);
+            }
+            b.append(true);
+        }
+        Arc::new(b.finish())
+    }
+
+    /// Images' statistics: one `(3, 1, 1)` nested list per episode.
+    fn image_lists(&self, f: &dyn Fn(&EpisodeRecord) -> Vec<f64>) -> ArrayRef {
+        let mut b = ListBuilder::new(ListBuilder::new(ListBuilder::new(Float64Builder::new())));
+        for r in self.0 {
+            for v in f(r) {
+                b.values().values().values().append_value(v);
+                b.values().values().append(true);
+                b.values().append(true);
+            }
+            b.append(true);
+        }
+        Arc::new(b.finish())
+    }
 }
 
 /// v3 `meta/episodes/chunk-000/file-000.parquet`: one row per episode in episode_index order
@@ -879,11 +1086,47 @@ fn write_episodes_parquet(
     out: &Path,
     features: &[Feature],
     records: &[EpisodeRecord],
-    files: &[super::WrittenFile],
+    files: &[WrittenFile],
     fps: u32,
     quantiles: bool,
 ) -> Result<(String, u64)> {
-    let mut location = vec![(0i64, 0i64); records.len()];
+    let location = episode_locations(files, records.len());
+    let per = PerEpisode(records);
+    let mut cols = Columns::default();
+    cols.add("episode_index", per.ints(&|_, r| r.index as i64));
+    cols.add("tasks", per.strings(&|r| r.tasks.clone()));
+    cols.add("length", per.ints(&|_, r| r.length as i64));
+    cols.add("data/chunk_index", per.ints(&|i, _| location[i].0));
+    cols.add("data/file_index", per.ints(&|i, _| location[i].1));
+    cols.add("dataset_from_index", per.ints(&|_, r| r.from_index));
+    cols.add(
+        "dataset_to_index",
+        per.ints(&|_, r| r.from_index + r.length as i64),
+    );
+    add_stats_columns(&mut cols, &per, features, quantiles);
+    cols.add("meta/episodes/chunk_index", per.ints(&|_, _| 0));
+    cols.add("meta/episodes/file_index", per.ints(&|_, _| 0));
+    add_subtask_columns(&mut cols, &per, fps);
+    cols.add(
+        "episode_id",
+        Arc::new(StringArray::from_iter_values(
+            records.iter().map(|r| r.id.as_str()),
+        )),
+    );
+    cols.add(
+        "split",
+        Arc::new(StringArray::from_iter_values(
+            records.iter().map(|r| r.split.as_str()),
+        )),
+    );
+    let batch = RecordBatch::try_new(Arc::new(Schema::new(cols.fields)), cols.arrays)
+        .map_err(|e| Error::Usage(format!("building meta/episodes (a gazeline bug): {e}")))?;
+    write_parquet(out, EPISODES_PARQUET_FILE, &batch, Vec::new())
+}
+
+/// Each episode's data file as (chunk index, file index).
+fn episode_locations(files: &[WrittenFile], episodes: usize) -> Vec<(i64, i64)> {
+    let mut location = vec![(0i64, 0i64); episodes];
     for (file_no, f) in files.iter().enumerate() {
         for &i in &f.items {
             location[i] = (
@@ -892,156 +1135,272 @@ fn write_episodes_parquet(
             );
         }
     }
-    let mut fields: Vec<Field> = Vec::new();
-    let mut columns: Vec<ArrayRef> = Vec::new();
-    let mut add = |name: &str, array: ArrayRef| {
-        fields.push(Field::new(name, array.data_type().clone(), true));
-        columns.push(array);
-    };
-    let ints = |f: &dyn Fn(usize, &EpisodeRecord) -> i64| -> ArrayRef {
-        Arc::new(Int64Array::from_iter_values(
-            records.iter().enumerate().map(|(i, r)| f(i, r)),
-        ))
-    };
-    let strings = |f: &dyn Fn(&EpisodeRecord) -> Vec<String>| -> ArrayRef {
-        let mut b = ListBuilder::new(StringBuilder::new());
-        for r in records {
-            for s in f(r) {
-                b.values().append_value(s);
-            }
-            b.append(true);
-        }
-        Arc::new(b.finish())
-    };
-    let int_lists = |f: &dyn Fn(&EpisodeRecord) -> Vec<i64>| -> ArrayRef {
-        let mut b = ListBuilder::new(Int64Builder::new());
-        for r in records {
-            for v in f(r) {
-                b.values().append_value(v);
-            }
-            b.append(true);
-        }
-        Arc::new(b.finish())
-    };
-    let float_lists = |f: &dyn Fn(&EpisodeRecord) -> Vec<f64>| -> ArrayRef {
-        let mut b = ListBuilder::new(Float64Builder::new());
-        for r in records {
-            for v in f(r) {
-                b.values().append_value(v);
-            }
-            b.append(true);
-        }
-        Arc::new(b.finish())
-    };
-    add("episode_index", ints(&|_, r| r.index as i64));
-    add("tasks", strings(&|r| r.tasks.clone()));
-    add("length", ints(&|_, r| r.length as i64));
-    add("data/chunk_index", ints(&|i, _| location[i].0));
-    add("data/file_index", ints(&|i, _| location[i].1));
-    add("dataset_from_index", ints(&|_, r| r.from_index));
-    add(
-        "dataset_to_index",
-        ints(&|_, r| r.from_index + r.length as i64),
-    );
+    location
+}
+
+/// `stats/<feature>/<stat>` for every feature: min, max, mean, std (and the quantiles when
+/// asked), then `count`.
+fn add_stats_columns(cols: &mut Columns, per: &PerEpisode, features: &[Feature], quantiles: bool) {
     let mut stat_names: Vec<&str> = STAT_NAMES.to_vec();
     if quantiles {
         stat_names.extend(QUANTILE_NAMES);
     }
-    for (fi, f) in features.iter().enumerate() {
-        let get = |s: &FeatureStats, name: &str| -> Vec<f64> {
-            match name {
-                "min" => s.min.clone(),
-                "max" => s.max.clone(),
-                "mean" => s.mean.clone(),
-                "std" => s.std.clone(),
-                "q01" => s.q01.clone(),
-                "q10" => s.q10.clone(),
-                "q50" => s.q50.clone(),
-                "q90" => s.q90.clone(),
-                _ => s.q99.clone(),
-            }
-        };
-        for name in &stat_names {
-            let col_name = format!("stats/{}/{name}", f.key);
-            if f.kind == Kind::Image {
-                let mut b =
-                    ListBuilder::new(ListBuilder::new(ListBuilder::new(Float64Builder::new())));
-                for r in records {
-                    if let Some(Some(s)) = r.stats.get(fi) {
-                        for v in get(s, name) {
-                            b.values().values().values().append_value(v);
-                            b.values().values().append(true);
-                            b.values().append(true);
-                        }
-                    }
-                    b.append(true);
-                }
-                add(&col_name, Arc::new(b.finish()));
-            } else {
-                add(
-                    &col_name,
-                    float_lists(&|r| {
-                        r.stats
-                            .get(fi)
-                            .and_then(|s| s.as_ref())
-                            .map(|s| get(s, name))
-                            .unwrap_or_default()
-                    }),
-                );
-            }
+    let get = |s: &FeatureStats, name: &str| -> Vec<f64> {
+        match name {
+            "min" => s.min.clone(),
+            "max" => s.max.clone(),
+            "mean" => s.mean.clone(),
+            "std" => s.std.clone(),
+            "q01" => s.q01.clone(),
+            "q10" => s.q10.clone(),
+            "q50" => s.q50.clone(),
+            "q90" => s.q90.clone(),
+            _ => s.q99.clone(),
         }
-        add(
+    };
+    fn stats_of(r: &EpisodeRecord, fi: usize) -> Option<&FeatureStats> {
+        r.stats.get(fi).and_then(|s| s.as_ref())
+    }
+    for (fi, f) in features.iter().enumerate() {
+        for name in &stat_names {
+            let values =
+                |r: &EpisodeRecord| stats_of(r, fi).map(|s| get(s, name)).unwrap_or_default();
+            let array = if f.kind == Kind::Image {
+                per.image_lists(&values)
+            } else {
+                per.float_lists(&values)
+            };
+            cols.add(&format!("stats/{}/{name}", f.key), array);
+        }
+        cols.add(
             &format!("stats/{}/count", f.key),
-            int_lists(&|r| {
-                r.stats
-                    .get(fi)
-                    .and_then(|s| s.as_ref())
+            per.int_lists(&|r| {
+                stats_of(r, fi)
                     .map(|s| vec![s.count as i64])
                     .unwrap_or_default()
             }),
         );
     }
-    add("meta/episodes/chunk_index", ints(&|_, _| 0));
-    add("meta/episodes/file_index", ints(&|_, _| 0));
+}
+
+/// SARM-style subtask lists: names, start and end frames (end exclusive), and their times.
+fn add_subtask_columns(cols: &mut Columns, per: &PerEpisode, fps: u32) {
     let fps = f64::from(fps);
-    add(
+    cols.add(
         "subtask_names",
-        strings(&|r| r.subtasks.iter().map(|s| s.2.clone()).collect()),
+        per.strings(&|r| r.subtasks.iter().map(|s| s.2.clone()).collect()),
     );
-    add(
+    cols.add(
         "subtask_start_frames",
-        int_lists(&|r| r.subtasks.iter().map(|s| i64::from(s.0)).collect()),
+        per.int_lists(&|r| r.subtasks.iter().map(|s| i64::from(s.0)).collect()),
     );
-    add(
+    cols.add(
         "subtask_end_frames",
-        int_lists(&|r| r.subtasks.iter().map(|s| i64::from(s.1)).collect()),
+        per.int_lists(&|r| r.subtasks.iter().map(|s| i64::from(s.1)).collect()),
     );
-    add(
+    cols.add(
         "subtask_start_times",
-        float_lists(&|r| r.subtasks.iter().map(|s| f64::from(s.0) / fps).collect()),
+        per.float_lists(&|r| r.subtasks.iter().map(|s| f64::from(s.0) / fps).collect()),
     );
-    add(
+    cols.add(
         "subtask_end_times",
-        float_lists(&|r| r.subtasks.iter().map(|s| f64::from(s.1) / fps).collect()),
+        per.float_lists(&|r| r.subtasks.iter().map(|s| f64::from(s.1) / fps).collect()),
     );
-    add(
-        "episode_id",
-        Arc::new(StringArray::from_iter_values(
-            records.iter().map(|r| r.id.as_str()),
-        )),
-    );
-    add(
-        "split",
-        Arc::new(StringArray::from_iter_values(
-            records.iter().map(|r| r.split.as_str()),
-        )),
-    );
-    let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), columns)
-        .map_err(|e| Error::Usage(format!("building meta/episodes (a gazeline bug): {e}")))?;
-    write_parquet(
-        out,
-        "meta/episodes/chunk-000/file-000.parquet",
-        &batch,
-        Vec::new(),
-    )
+}
+
+// ---------------------------------------------------------------------------------------------
+// Reading back: the parts of a LeRobot dataset's metadata that `verify` and `inspect` check,
+// from any LeRobot dataset (gazeline's or not): unknown keys are ignored, absent ones `None`.
+
+/// `meta/info.json`, as far as gazeline reads it back.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct Info {
+    pub codebase_version: Option<String>,
+    pub fps: Option<f64>,
+    pub total_episodes: Option<u64>,
+    pub total_frames: Option<u64>,
+    /// Split name -> `"start:end"` episode range, in file order.
+    pub splits: Option<Ordered<String>>,
+    /// By name (sorted).
+    #[serde(default)]
+    pub features: BTreeMap<String, InfoFeature>,
+}
+
+/// One feature of `info.json`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct InfoFeature {
+    /// `image`, `video`, `float32`, ...
+    pub dtype: Option<String>,
+}
+
+/// Read `meta/info.json` (the path of the file).
+pub fn read_info(path: &Path) -> Result<Info> {
+    read_json(path, "a LeRobot meta/info.json")
+}
+
+/// Only `codebase_version` of `info.json`, `None` when it does not read: how a LeRobot folder
+/// is recognised, even with an `info.json` damaged elsewhere.
+pub(crate) fn read_codebase_version(path: &Path) -> Option<String> {
+    #[derive(Deserialize)]
+    struct VersionOnly {
+        codebase_version: String,
+    }
+    let text = std::fs::read_to_string(path).ok()?;
+    serde_json::from_str::<VersionOnly>(&text)
+        .ok()
+        .map(|v| v.codebase_version)
+}
+
+/// The feature names `meta/stats.json` has entries for.
+pub fn read_stats_keys(path: &Path) -> Result<std::collections::BTreeSet<String>> {
+    let stats: BTreeMap<String, IgnoredAny> = read_json(path, "a LeRobot meta/stats.json")?;
+    Ok(stats.into_keys().collect())
+}
+
+/// One line of v2.1 `meta/tasks.jsonl`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct TaskLine {
+    pub task: Option<String>,
+}
+
+/// One line of v2.1 `meta/episodes.jsonl`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct EpisodeLine {
+    pub episode_index: Option<i64>,
+    pub length: Option<u64>,
+}
+
+/// The non-blank lines of a `.jsonl` file's text, each read as `T` (or why not).
+pub fn jsonl_lines<'a, T: serde::de::DeserializeOwned + 'a>(
+    text: &'a str,
+) -> impl Iterator<Item = serde_json::Result<T>> + 'a {
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(serde_json::from_str)
+}
+
+/// The [`PANDAS_METADATA_KEY`] schema metadata of v3 `tasks.parquet`, as far as gazeline reads it.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct PandasMeta {
+    #[serde(default)]
+    index_columns: Vec<IndexColumn>,
+}
+
+/// pandas names an index column by its name, or describes a range index with an object.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(untagged)]
+enum IndexColumn {
+    Name(String),
+    Other(IgnoredAny),
+}
+
+impl PandasMeta {
+    /// Parse the metadata's JSON text; `None` when it is not the pandas metadata object.
+    pub fn parse(text: &str) -> Option<PandasMeta> {
+        serde_json::from_str(text).ok()
+    }
+
+    /// The columns that make the DataFrame index, by name.
+    pub fn index_columns(&self) -> Vec<String> {
+        self.index_columns
+            .iter()
+            .filter_map(|c| match c {
+                IndexColumn::Name(n) => Some(n.clone()),
+                IndexColumn::Other(_) => None,
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn info_reads_back_what_the_writer_declares() {
+        let tmp = tempfile::tempdir().unwrap();
+        let mut splits = Ordered::default();
+        splits.push("train", json!("0:2"));
+        splits.push("val", json!("2:3"));
+        let mut features = Ordered::default();
+        features.push(
+            "timestamp",
+            json!({"dtype": "float32", "shape": [1], "names": null}),
+        );
+        features.push(
+            "observation.images.left",
+            json!({"dtype": "image", "shape": [2, 2, 3]}),
+        );
+        let mut info = Ordered::default();
+        info.push("codebase_version", json!("v3.0"));
+        info.push("total_episodes", json!(3));
+        info.push("total_frames", json!(30));
+        info.push("fps", json!(5));
+        info.push("splits", json!(splits));
+        info.push("features", json!(features));
+        write_json(tmp.path(), INFO_FILE, &info).unwrap();
+        let path = tmp.path().join(INFO_FILE);
+        let read = read_info(&path).unwrap();
+        assert_eq!(read.codebase_version.as_deref(), Some("v3.0"));
+        assert_eq!(
+            (read.total_episodes, read.total_frames, read.fps),
+            (Some(3), Some(30), Some(5.0))
+        );
+        let ranges: Vec<(&str, &str)> = read
+            .splits
+            .as_ref()
+            .unwrap()
+            .iter()
+            .map(|(k, v)| (k, v.as_str()))
+            .collect();
+        assert_eq!(ranges, [("train", "0:2"), ("val", "2:3")]);
+        // By name, sorted.
+        let names: Vec<&str> = read.features.keys().map(String::as_str).collect();
+        assert_eq!(names, ["observation.images.left", "timestamp"]);
+        assert_eq!(read.features["timestamp"].dtype.as_deref(), Some("float32"));
+        assert_eq!(read_codebase_version(&path).as_deref(), Some("v3.0"));
+    }
+
+    #[test]
+    fn malformed_metadata_names_the_file() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("info.json");
+        std::fs::write(
+            &path,
+            "{\n  \"codebase_version\": \"v2.1\",\n  \"total_frames\": \"many\"\n}\n",
+        )
+        .unwrap();
+        let err = read_info(&path).unwrap_err().to_string();
+        assert!(err.starts_with(&format!("{}:3:", path.display())), "{err}");
+        assert!(err.contains("expected a LeRobot meta/info.json"), "{err}");
+        // The version alone still reads: the folder is recognised.
+        assert_eq!(read_codebase_version(&path).as_deref(), Some("v2.1"));
+
+        let stats = tmp.path().join("stats.json");
+        std::fs::write(&stats, "[1, 2]\n").unwrap();
+        let err = read_stats_keys(&stats).unwrap_err().to_string();
+        assert!(err.starts_with(&format!("{}:1:", stats.display())), "{err}");
+        std::fs::write(&stats, "{\"action\": {\"min\": [0]}, \"index\": 3}\n").unwrap();
+        let keys: Vec<String> = read_stats_keys(&stats).unwrap().into_iter().collect();
+        assert_eq!(keys, ["action", "index"]);
+    }
+
+    #[test]
+    fn line_files_and_pandas_metadata() {
+        let text = "{\"episode_index\": 0, \"length\": 7}\n\n{\"episode_index\": 1}\nnot json\n";
+        let lines: Vec<serde_json::Result<EpisodeLine>> = jsonl_lines(text).collect();
+        assert_eq!(lines.len(), 3);
+        let first = lines[0].as_ref().unwrap();
+        assert_eq!((first.episode_index, first.length), (Some(0), Some(7)));
+        assert_eq!(lines[1].as_ref().unwrap().length, None);
+        assert!(lines[2].is_err());
+
+        let pandas = PandasMeta::parse(
+            "{\"index_columns\": [{\"kind\": \"range\"}, \"task\"], \"columns\": []}",
+        )
+        .unwrap();
+        assert_eq!(pandas.index_columns(), ["task"]);
+        assert!(PandasMeta::parse("{}").unwrap().index_columns().is_empty());
+        assert_eq!(PandasMeta::parse("{\"index_columns\": 3}"), None);
+    }
 }

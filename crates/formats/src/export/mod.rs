@@ -5,7 +5,8 @@
 //!   of the training split).
 //! - [`lerobot`]: LeRobot datasets, v3.0 (lerobot >= 0.4) and v2.1 (lerobot 0.3.x, openpi,
 //!   GR00T), with camera frames as `image` features, exact statistics, the split and the
-//!   subtasks (rules: `reference/lerobot-and-datasets.md`).
+//!   subtasks. The two versions do not load each other's layout (lerobot >= 0.4 refuses v2.x,
+//!   0.3.x cannot read v3), and consumers pinned to 0.3 still need v2.1, so both are written.
 //!
 //! Every export streams: one episode is in memory at a time (plus, for the exact quantiles, the
 //! numeric values of the features, 8 bytes each). Episodes go train first, then val, each by
@@ -24,12 +25,13 @@ use parquet::file::metadata::KeyValue;
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
 use rayon::prelude::*;
-use serde::{Serialize, Serializer};
+use serde::de::{DeserializeOwned, MapAccess, Visitor};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::dataset::{self, DatasetManifest, EpisodeEntry, Split};
+use crate::frame_table::{self as frame_table, EpisodeTable};
 use gazeline_base::error::{Error, Result};
 use gazeline_base::fsutil::write_atomic;
-use crate::frame_table::{self as frame_table, EpisodeTable};
 
 pub mod images;
 pub mod lerobot;
@@ -132,6 +134,13 @@ pub struct PlannedEpisode {
 /// folder over (instead of refusing it as "not a gazeline export").
 pub const EXPORT_IN_PROGRESS_FILE: &str = ".gazeline-export-in-progress";
 
+/// The format named by the in-progress marker in `out` (`None` without a marker; `Some(None)`
+/// when it names no format gazeline knows).
+fn read_marker(out: &Path) -> Option<Option<ExportFormat>> {
+    let text = std::fs::read_to_string(out.join(EXPORT_IN_PROGRESS_FILE)).ok()?;
+    Some(ExportFormat::from_str(text.trim()).ok())
+}
+
 /// Export `dataset_dir` to `out` in `opts.format`.
 pub fn run(dataset_dir: &Path, out: &Path, opts: &ExportOptions) -> Result<ExportSummary> {
     let manifest = dataset::load_manifest(dataset_dir)?;
@@ -211,18 +220,17 @@ fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
     for item in std::fs::read_dir(out).at(out)? {
         let name = item.at(out)?.file_name();
         let name = name.to_string_lossy();
-        if name != gazeline_base::lock::LOCK_FILE && !name.starts_with(gazeline_base::fsutil::TEMP_PREFIX) {
+        if name != gazeline_base::lock::LOCK_FILE
+            && !name.starts_with(gazeline_base::fsutil::TEMP_PREFIX)
+        {
             others = true;
         }
     }
     if !others {
         return Ok(());
     }
-    let interrupted = std::fs::read_to_string(out.join(EXPORT_IN_PROGRESS_FILE))
-        .ok()
-        .map(|s| s.trim().to_string());
-    let found = match interrupted {
-        Some(name) => ExportFormat::from_str(&name).ok(),
+    let found = match read_marker(out) {
+        Some(marker) => marker,
         None => detect(out),
     };
     match found {
@@ -252,24 +260,22 @@ fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
 fn owned_paths(format: ExportFormat) -> &'static [&'static str] {
     match format {
         ExportFormat::Shards => &[shards::MANIFEST_FILE, shards::STATS_FILE, "train", "val"],
-        ExportFormat::LerobotV3 | ExportFormat::LerobotV21 => &["data", "meta", "images"],
+        ExportFormat::LerobotV3 | ExportFormat::LerobotV21 => {
+            &[lerobot::DATA_DIR, lerobot::META_DIR, "images"]
+        }
     }
 }
 
 /// Which export `dir` holds, from its content: a shards `manifest.json`, or a LeRobot
-/// `meta/info.json` (any LeRobot dataset, not only gazeline's).
+/// `meta/info.json` (any LeRobot dataset, not only gazeline's). Only the format field is read,
+/// so a damaged manifest is still recognised (and `verify` names what is wrong with it).
 pub fn detect(dir: &Path) -> Option<ExportFormat> {
-    let read_json = |p: PathBuf| -> Option<serde_json::Value> {
-        let text = std::fs::read_to_string(p).ok()?;
-        serde_json::from_str(&text).ok()
-    };
-    if let Some(m) = read_json(dir.join(shards::MANIFEST_FILE)) {
-        if m.get("format").and_then(|f| f.as_str()) == Some(shards::SHARDS_FORMAT) {
-            return Some(ExportFormat::Shards);
-        }
+    if shards::read_format(&dir.join(shards::MANIFEST_FILE)).as_deref()
+        == Some(shards::SHARDS_FORMAT)
+    {
+        return Some(ExportFormat::Shards);
     }
-    let info = read_json(dir.join("meta").join("info.json"))?;
-    match info.get("codebase_version")?.as_str()? {
+    match lerobot::read_codebase_version(&dir.join(lerobot::INFO_FILE))?.as_str() {
         v if v.starts_with("v3.") => Some(ExportFormat::LerobotV3),
         v if v.starts_with("v2.") => Some(ExportFormat::LerobotV21),
         _ => None,
@@ -455,7 +461,7 @@ pub(crate) fn parquet_props(
 }
 
 /// A JSON object whose keys keep the order they were pushed in (serde_json's own map sorts).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Ordered<T>(pub Vec<(String, T)>);
 
 impl<T> Default for Ordered<T> {
@@ -468,6 +474,11 @@ impl<T> Ordered<T> {
     pub fn push(&mut self, key: impl Into<String>, value: T) {
         self.0.push((key.into(), value));
     }
+
+    /// The entries in file (push) order.
+    pub fn iter(&self) -> impl Iterator<Item = (&str, &T)> {
+        self.0.iter().map(|(k, v)| (k.as_str(), v))
+    }
 }
 
 impl<T: Serialize> Serialize for Ordered<T> {
@@ -479,6 +490,39 @@ impl<T: Serialize> Serialize for Ordered<T> {
         }
         map.end()
     }
+}
+
+/// Reads an object back in file order, keeping every key (a repeated one too).
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Ordered<T> {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct OrderedVisitor<T>(std::marker::PhantomData<T>);
+        impl<'de, T: Deserialize<'de>> Visitor<'de> for OrderedVisitor<T> {
+            type Value = Ordered<T>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a JSON object")
+            }
+            fn visit_map<A: MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> std::result::Result<Self::Value, A::Error> {
+                let mut out = Vec::with_capacity(map.size_hint().unwrap_or(0));
+                while let Some(entry) = map.next_entry()? {
+                    out.push(entry);
+                }
+                Ok(Ordered(out))
+            }
+        }
+        d.deserialize_map(OrderedVisitor(std::marker::PhantomData))
+    }
+}
+
+/// Read a JSON file an export wrote as `T`; the error names the file, the line and what the
+/// file should hold (`what`). Floats read back to the last bit (serde_json's `float_roundtrip`).
+pub(crate) fn read_json<T: DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
+    use gazeline_base::error::IoContext;
+    let text = std::fs::read_to_string(path).at(path)?;
+    serde_json::from_str(&text)
+        .map_err(|e| Error::parse(path, e.line() as u64, format!("expected {what}: {e}")))
 }
 
 /// Pretty JSON with a final newline, written atomically; returns (relative path, bytes).

@@ -18,16 +18,19 @@ use arrow::array::{
 use arrow::buffer::{Buffer, NullBuffer};
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use arrow::record_batch::RecordBatch;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::images::{GLOBAL_BYTES, GLOBAL_SIDE_PX};
 use super::stats::{ExactStats, PixelStats};
-use super::{load_episode, write_json, write_rolling, ExportOptions, Ordered, PlannedEpisode};
+use super::{
+    load_episode, read_json, write_json, write_rolling, ExportOptions, Ordered, PlannedEpisode,
+    WrittenFile,
+};
 use crate::dataset::{DatasetManifest, Split};
-use gazeline_session::episode::{Frame, STATE_NAMES};
+use crate::frame_table::{GAZE_NAMES, STATE_DIM};
 use gazeline_base::error::{Error, Result};
 use gazeline_base::stats::FeatureStats;
-use crate::frame_table::{GAZE_NAMES, STATE_DIM};
+use gazeline_session::episode::{Frame, STATE_NAMES};
 
 /// The `format` of `manifest.json` (and of the shards' `gazeline` schema metadata).
 pub const SHARDS_FORMAT: &str = "gazeline-shards/1";
@@ -177,8 +180,8 @@ pub fn shard_schema() -> Schema {
     ])
 }
 
-/// `manifest.json`.
-#[derive(Debug, Clone, Serialize)]
+/// `manifest.json`, written and read back (training, `verify`, `inspect`) as this type.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ShardsManifest {
     pub format: String,
     pub gazeline_version: String,
@@ -198,14 +201,14 @@ pub struct ShardsManifest {
     pub stats_file: String,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ImageInfo {
     pub width_px: u32,
     pub height_px: u32,
     pub encoding: String,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GlobalImageInfo {
     pub width_px: u32,
     pub height_px: u32,
@@ -213,14 +216,14 @@ pub struct GlobalImageInfo {
     pub resize: String,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SplitInfo {
     pub episodes: Vec<String>,
     pub frames: u64,
     pub shards: usize,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ShardInfo {
     pub path: String,
     pub split: String,
@@ -232,7 +235,7 @@ pub struct ShardInfo {
 }
 
 /// `stats.json`: the normalization the models use, over the training split only.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ShardsStats {
     pub format: String,
     pub split: String,
@@ -254,6 +257,79 @@ struct TrainStats {
     frames: u64,
 }
 
+/// The header JSON of every shard of one split (schema metadata [`METADATA_KEY`]): what a
+/// reader of one shard needs without the manifest. Fields in alphabetical order, the order the
+/// header has always been written in.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShardHeader {
+    pub format: String,
+    pub fps: u32,
+    pub gaze_names: Vec<String>,
+    pub height_px: u32,
+    pub image_encoding: String,
+    pub split: String,
+    pub state_names: Vec<String>,
+    pub subtask_names: Vec<String>,
+    pub task: String,
+    pub width_px: u32,
+}
+
+impl ShardHeader {
+    fn new(manifest: &DatasetManifest, split: Split) -> ShardHeader {
+        ShardHeader {
+            format: SHARDS_FORMAT.into(),
+            fps: manifest.fps,
+            gaze_names: GAZE_NAMES.iter().map(|s| s.to_string()).collect(),
+            height_px: manifest.height_px,
+            image_encoding: manifest.image_encoding.as_str().into(),
+            split: split.as_str().into(),
+            state_names: STATE_NAMES.iter().map(|s| s.to_string()).collect(),
+            subtask_names: manifest.subtask_names.clone(),
+            task: manifest.task.clone(),
+            width_px: manifest.width_px,
+        }
+    }
+
+    /// The header of the shard at `path`, from its schema metadata.
+    pub fn from_metadata(path: &Path, metadata: &HashMap<String, String>) -> Result<ShardHeader> {
+        let text = metadata.get(METADATA_KEY).ok_or_else(|| {
+            Error::invalid(
+                path,
+                format!("no {METADATA_KEY:?} header in the schema metadata"),
+            )
+        })?;
+        serde_json::from_str(text).map_err(|e| {
+            Error::invalid(
+                path,
+                format!("{METADATA_KEY:?} header in the schema metadata: expected a {SHARDS_FORMAT} shard header: {e}"),
+            )
+        })
+    }
+}
+
+/// Read `manifest.json` (the path of the file) as written.
+pub fn read_manifest(path: &Path) -> Result<ShardsManifest> {
+    read_json(path, &format!("a {SHARDS_FORMAT} {MANIFEST_FILE}"))
+}
+
+/// Read `stats.json` (the path of the file) as written.
+pub fn read_stats(path: &Path) -> Result<ShardsStats> {
+    read_json(path, &format!("a {SHARDS_FORMAT} {STATS_FILE}"))
+}
+
+/// Only the `format` of a manifest, `None` when it does not read: how an export folder is
+/// recognised, even with a manifest damaged elsewhere.
+pub(crate) fn read_format(path: &Path) -> Option<String> {
+    #[derive(Deserialize)]
+    struct FormatOnly {
+        format: String,
+    }
+    let text = std::fs::read_to_string(path).ok()?;
+    serde_json::from_str::<FormatOnly>(&text)
+        .ok()
+        .map(|f| f.format)
+}
+
 pub(crate) fn write(
     dataset_dir: &Path,
     manifest: &DatasetManifest,
@@ -262,88 +338,20 @@ pub(crate) fn write(
     opts: &ExportOptions,
 ) -> Result<Vec<(String, u64)>> {
     let bar = gazeline_base::progress::bar(plan.len() as u64, "export", opts.progress);
-    let mut train = TrainStats {
-        state: ExactStats::new(STATE_DIM),
-        action: ExactStats::new(STATE_DIM),
-        gaze_left: ExactStats::new(2),
-        gaze_right: ExactStats::new(2),
-        images: Default::default(),
-        episodes: 0,
-        frames: 0,
-    };
+    let mut train = TrainStats::new();
     let mut shard_infos = Vec::new();
     let mut splits = Ordered::default();
     for split in [Split::Train, Split::Val] {
         let episodes: Vec<&PlannedEpisode> = plan.iter().filter(|p| p.split == split).collect();
-        let header = serde_json::json!({
-            "format": SHARDS_FORMAT,
-            "split": split.as_str(),
-            "fps": manifest.fps,
-            "task": manifest.task,
-            "subtask_names": manifest.subtask_names,
-            "state_names": STATE_NAMES,
-            "gaze_names": GAZE_NAMES,
-            "width_px": manifest.width_px,
-            "height_px": manifest.height_px,
-            "image_encoding": manifest.image_encoding.as_str(),
-        })
-        .to_string();
-        let schema: SchemaRef = Arc::new(
-            shard_schema().with_metadata(HashMap::from([(METADATA_KEY.into(), header.clone())])),
-        );
-        let props = super::parquet_props(
-            &[
-                col::IMAGE_LEFT,
-                col::IMAGE_RIGHT,
-                col::GLOBAL_LEFT,
-                col::GLOBAL_RIGHT,
-            ],
-            vec![(METADATA_KEY.into(), header)],
-        );
-        let mut index = 0i64;
-        let estimate = |p: &&PlannedEpisode| {
-            let source = std::fs::metadata(dataset_dir.join(&p.entry.parquet))
-                .map(|m| m.len())
-                .unwrap_or(0);
-            source + u64::from(p.entry.frames) * 2 * GLOBAL_BYTES as u64
-        };
-        let files = write_rolling(
-            out,
-            |n| format!("{}/shard-{n:05}.parquet", split.as_str()),
+        let files = write_split(
+            dataset_dir,
+            manifest,
+            split,
             &episodes,
-            opts.shard_target_bytes,
-            estimate,
-            &schema,
-            &props,
-            |p| {
-                let loaded = load_episode(dataset_dir, manifest, p, true)?;
-                let frames = &loaded.table.frames;
-                if split == Split::Train {
-                    add_train_stats(&mut train, &loaded, &loaded.parquet_path)?;
-                }
-                let mut batches = Vec::new();
-                for (chunk_no, chunk) in frames.chunks(BATCH_ROWS).enumerate() {
-                    let start = chunk_no * BATCH_ROWS;
-                    let imgs = &loaded.images[start..start + chunk.len()];
-                    let globals = |eye: usize| -> Vec<&[u8]> {
-                        imgs.iter()
-                            .map(|i| i[eye].global.as_deref().unwrap_or(&[]))
-                            .collect()
-                    };
-                    batches.push(batch(
-                        &schema,
-                        &p.entry.id,
-                        p.index as i64,
-                        index + start as i64,
-                        manifest.fps,
-                        chunk,
-                        [globals(0), globals(1)],
-                    )?);
-                }
-                index += frames.len() as i64;
-                bar.inc(1);
-                Ok(batches)
-            },
+            out,
+            opts,
+            &mut train,
+            &|| bar.inc(1),
         )?;
         for f in &files {
             shard_infos.push(ShardInfo {
@@ -370,47 +378,115 @@ pub(crate) fn write(
     }
     bar.finish_and_clear();
 
-    let mut features = Ordered::default();
-    let TrainStats {
-        state,
-        action,
-        gaze_left,
-        gaze_right,
-        images,
-        episodes,
-        frames,
-    } = train;
-    for (name, s) in [
-        (col::STATE, state.finish()),
-        (col::ACTION, action.finish()),
-        (col::GAZE_LEFT_PX, gaze_left.finish()),
-        (col::GAZE_RIGHT_PX, gaze_right.finish()),
-    ] {
-        if let Some(s) = s {
-            features.push(name, s);
-        }
-    }
-    let image_names = [
-        col::IMAGE_LEFT,
-        col::IMAGE_RIGHT,
-        col::GLOBAL_LEFT,
-        col::GLOBAL_RIGHT,
-    ];
-    for (name, p) in image_names.iter().zip(&images) {
-        if let Some(s) = p.finish() {
-            features.push(*name, s);
-        }
-    }
-    let stats = ShardsStats {
-        format: SHARDS_FORMAT.into(),
-        split: "train".into(),
-        episodes,
-        frames,
-        features,
+    let stats = train.finish();
+    let shards_manifest = shards_manifest(dataset_dir, manifest, opts, splits, shard_infos)?;
+    let mut written: Vec<(String, u64)> = shards_manifest
+        .shards
+        .iter()
+        .map(|s| (s.path.clone(), s.bytes))
+        .collect();
+    written.push(write_json(out, STATS_FILE, &stats)?);
+    written.push(write_json(out, MANIFEST_FILE, &shards_manifest)?);
+    Ok(written)
+}
+
+/// The shards of one split, `DIR/<split>/shard-NNNNN.parquet`: whole episodes in plan order,
+/// the training split's statistics gathered on the way; `done` after each episode.
+#[allow(clippy::too_many_arguments)]
+fn write_split(
+    dataset_dir: &Path,
+    manifest: &DatasetManifest,
+    split: Split,
+    episodes: &[&PlannedEpisode],
+    out: &Path,
+    opts: &ExportOptions,
+    train: &mut TrainStats,
+    done: &dyn Fn(),
+) -> Result<Vec<WrittenFile>> {
+    let header = serde_json::to_string(&ShardHeader::new(manifest, split))
+        .map_err(|e| Error::Usage(format!("shard header does not serialize: {e}")))?;
+    let schema: SchemaRef = Arc::new(
+        shard_schema().with_metadata(HashMap::from([(METADATA_KEY.into(), header.clone())])),
+    );
+    let props = super::parquet_props(
+        &[
+            col::IMAGE_LEFT,
+            col::IMAGE_RIGHT,
+            col::GLOBAL_LEFT,
+            col::GLOBAL_RIGHT,
+        ],
+        vec![(METADATA_KEY.into(), header)],
+    );
+    let mut index = 0i64;
+    let estimate = |p: &&PlannedEpisode| {
+        let source = std::fs::metadata(dataset_dir.join(&p.entry.parquet))
+            .map(|m| m.len())
+            .unwrap_or(0);
+        source + u64::from(p.entry.frames) * 2 * GLOBAL_BYTES as u64
     };
+    write_rolling(
+        out,
+        |n| format!("{}/shard-{n:05}.parquet", split.as_str()),
+        episodes,
+        opts.shard_target_bytes,
+        estimate,
+        &schema,
+        &props,
+        |p| {
+            let loaded = load_episode(dataset_dir, manifest, p, true)?;
+            if split == Split::Train {
+                add_train_stats(train, &loaded, &loaded.parquet_path)?;
+            }
+            let batches = episode_batches(&schema, p, index, manifest.fps, &loaded)?;
+            index += loaded.table.frames.len() as i64;
+            done();
+            Ok(batches)
+        },
+    )
+}
+
+/// One episode's rows in batches of [`BATCH_ROWS`]; its first row has `index` `first_index`.
+fn episode_batches(
+    schema: &SchemaRef,
+    p: &PlannedEpisode,
+    first_index: i64,
+    fps: u32,
+    loaded: &super::LoadedEpisode,
+) -> Result<Vec<RecordBatch>> {
+    let frames = &loaded.table.frames;
+    let mut batches = Vec::new();
+    for (chunk_no, chunk) in frames.chunks(BATCH_ROWS).enumerate() {
+        let start = chunk_no * BATCH_ROWS;
+        let imgs = &loaded.images[start..start + chunk.len()];
+        let globals = |eye: usize| -> Vec<&[u8]> {
+            imgs.iter()
+                .map(|i| i[eye].global.as_deref().unwrap_or(&[]))
+                .collect()
+        };
+        batches.push(batch(
+            schema,
+            &p.entry.id,
+            p.index as i64,
+            first_index + start as i64,
+            fps,
+            chunk,
+            [globals(0), globals(1)],
+        )?);
+    }
+    Ok(batches)
+}
+
+/// `manifest.json` of the written shards.
+fn shards_manifest(
+    dataset_dir: &Path,
+    manifest: &DatasetManifest,
+    opts: &ExportOptions,
+    splits: Ordered<SplitInfo>,
+    shards: Vec<ShardInfo>,
+) -> Result<ShardsManifest> {
     let (dataset_sha, _) =
         crate::dataset::sha256_file(&dataset_dir.join(crate::dataset::MANIFEST_FILE))?;
-    let shards_manifest = ShardsManifest {
+    Ok(ShardsManifest {
         format: SHARDS_FORMAT.into(),
         gazeline_version: env!("CARGO_PKG_VERSION").into(),
         source_dataset_sha256: dataset_sha,
@@ -432,16 +508,56 @@ pub(crate) fn write(
         },
         target_shard_bytes: opts.shard_target_bytes,
         splits,
-        shards: shard_infos.clone(),
+        shards,
         stats_file: STATS_FILE.into(),
-    };
-    let mut written: Vec<(String, u64)> = shard_infos
-        .iter()
-        .map(|s| (s.path.clone(), s.bytes))
-        .collect();
-    written.push(write_json(out, STATS_FILE, &stats)?);
-    written.push(write_json(out, MANIFEST_FILE, &shards_manifest)?);
-    Ok(written)
+    })
+}
+
+impl TrainStats {
+    fn new() -> TrainStats {
+        TrainStats {
+            state: ExactStats::new(STATE_DIM),
+            action: ExactStats::new(STATE_DIM),
+            gaze_left: ExactStats::new(2),
+            gaze_right: ExactStats::new(2),
+            images: Default::default(),
+            episodes: 0,
+            frames: 0,
+        }
+    }
+
+    /// `stats.json`: each feature that has values, numeric ones first.
+    fn finish(self) -> ShardsStats {
+        let mut features = Ordered::default();
+        for (name, s) in [
+            (col::STATE, self.state.finish()),
+            (col::ACTION, self.action.finish()),
+            (col::GAZE_LEFT_PX, self.gaze_left.finish()),
+            (col::GAZE_RIGHT_PX, self.gaze_right.finish()),
+        ] {
+            if let Some(s) = s {
+                features.push(name, s);
+            }
+        }
+        let image_names = [
+            col::IMAGE_LEFT,
+            col::IMAGE_RIGHT,
+            col::GLOBAL_LEFT,
+            col::GLOBAL_RIGHT,
+        ];
+        for (name, p) in image_names.iter().zip(&self.images) {
+            if let Some(s) = p.finish() {
+                features.push(*name, s);
+            }
+        }
+        ShardsStats {
+            format: SHARDS_FORMAT.into(),
+            split: Split::Train.as_str().into(),
+            episodes: self.episodes,
+            frames: self.frames,
+            features,
+        }
+    }
 }
 
 fn add_train_stats(
@@ -574,4 +690,161 @@ fn batch(
     ];
     RecordBatch::try_new(schema.clone(), columns)
         .map_err(|e| Error::Usage(format!("building a shard batch (a gazeline bug): {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample_manifest() -> ShardsManifest {
+        let mut splits = Ordered::default();
+        splits.push(
+            "train",
+            SplitInfo {
+                episodes: vec!["a".into()],
+                frames: 3,
+                shards: 1,
+            },
+        );
+        splits.push(
+            "val",
+            SplitInfo {
+                episodes: vec![],
+                frames: 0,
+                shards: 0,
+            },
+        );
+        ShardsManifest {
+            format: SHARDS_FORMAT.into(),
+            gazeline_version: "0.1.0".into(),
+            source_dataset_sha256: "0".repeat(64),
+            task: "replace".into(),
+            fps: 5,
+            subtask_names: vec!["pick".into()],
+            state_names: STATE_NAMES.iter().map(|s| s.to_string()).collect(),
+            gaze_names: GAZE_NAMES.iter().map(|s| s.to_string()).collect(),
+            image: ImageInfo {
+                width_px: 256,
+                height_px: 256,
+                encoding: "jpeg".into(),
+            },
+            global_image: GlobalImageInfo {
+                width_px: 64,
+                height_px: 64,
+                layout: "rgb8, row-major HWC".into(),
+                resize: "box".into(),
+            },
+            target_shard_bytes: 1 << 20,
+            splits,
+            shards: vec![ShardInfo {
+                path: "train/shard-00000.parquet".into(),
+                split: "train".into(),
+                episodes: vec!["a".into()],
+                rows: 3,
+                bytes: 1234,
+                sha256: "f".repeat(64),
+            }],
+            stats_file: STATS_FILE.into(),
+        }
+    }
+
+    #[test]
+    fn manifest_reads_back_as_written_in_its_key_order() {
+        let tmp = tempfile::tempdir().unwrap();
+        let m = sample_manifest();
+        write_json(tmp.path(), MANIFEST_FILE, &m).unwrap();
+        let path = tmp.path().join(MANIFEST_FILE);
+        let back = read_manifest(&path).unwrap();
+        assert_eq!(back, m);
+        // Rewritten from what was read: the same bytes (the splits keep their order).
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(serde_json::to_string_pretty(&back).unwrap() + "\n", text);
+        assert_eq!(read_format(&path).as_deref(), Some(SHARDS_FORMAT));
+    }
+
+    #[test]
+    fn a_manifest_with_a_missing_field_names_the_file_and_the_field() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join(MANIFEST_FILE);
+        let text = serde_json::to_string_pretty(&sample_manifest())
+            .unwrap()
+            .replace("      \"sha256\": \"ffffffffffffffffffffffffffffffffffffffffffffffffffffffffffffffff\"\n", "");
+        let text = text.replace("\"bytes\": 1234,", "\"bytes\": 1234");
+        std::fs::write(&path, text).unwrap();
+        let err = read_manifest(&path).unwrap_err().to_string();
+        assert!(err.starts_with(&format!("{}:", path.display())), "{err}");
+        assert!(
+            err.contains("expected a gazeline-shards/1 manifest.json")
+                && err.contains("missing field `sha256`"),
+            "{err}"
+        );
+        // The format alone still reads: the folder is recognised as shards.
+        assert_eq!(read_format(&path).as_deref(), Some(SHARDS_FORMAT));
+        std::fs::write(&path, "{\"format\": 3}").unwrap();
+        assert_eq!(read_format(&path), None);
+    }
+
+    #[test]
+    fn a_stats_file_of_another_shape_names_the_file() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join(STATS_FILE);
+        std::fs::write(
+            &path,
+            "{\"format\": \"gazeline-shards/1\", \"split\": \"train\"}\n",
+        )
+        .unwrap();
+        let err = read_stats(&path).unwrap_err().to_string();
+        assert!(err.starts_with(&format!("{}:1:", path.display())), "{err}");
+        assert!(err.contains("missing field `episodes`"), "{err}");
+    }
+
+    #[test]
+    fn shard_header_keeps_the_bytes_of_the_untyped_header() {
+        let header = ShardHeader {
+            format: SHARDS_FORMAT.into(),
+            fps: 5,
+            gaze_names: GAZE_NAMES.iter().map(|s| s.to_string()).collect(),
+            height_px: 240,
+            image_encoding: "png".into(),
+            split: "val".into(),
+            state_names: STATE_NAMES.iter().map(|s| s.to_string()).collect(),
+            subtask_names: vec!["a".into(), "b".into()],
+            task: "replace".into(),
+            width_px: 320,
+        };
+        // What the header was before it had a type: a `json!` object (sorted keys).
+        let untyped = serde_json::json!({
+            "format": SHARDS_FORMAT,
+            "split": "val",
+            "fps": 5,
+            "task": "replace",
+            "subtask_names": ["a", "b"],
+            "state_names": STATE_NAMES,
+            "gaze_names": GAZE_NAMES,
+            "width_px": 320,
+            "height_px": 240,
+            "image_encoding": "png",
+        })
+        .to_string();
+        assert_eq!(serde_json::to_string(&header).unwrap(), untyped);
+        let path = Path::new("train/shard-00000.parquet");
+        let meta = HashMap::from([(METADATA_KEY.to_string(), untyped)]);
+        assert_eq!(ShardHeader::from_metadata(path, &meta).unwrap(), header);
+        let meta = HashMap::from([(METADATA_KEY.to_string(), "{\"fps\": 5}".to_string())]);
+        let err = ShardHeader::from_metadata(path, &meta)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.starts_with("train/shard-00000.parquet: \"gazeline\" header")
+                && err.contains("missing field"),
+            "{err}"
+        );
+        let err = ShardHeader::from_metadata(path, &HashMap::new())
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            err,
+            "train/shard-00000.parquet: no \"gazeline\" header in the schema metadata"
+        );
+    }
 }

@@ -4,9 +4,11 @@
 //! Everything comes from one linear pass over the records (bounded memory, chunk CRCs checked),
 //! so files without a summary section (a recorder that crashed, a hand-made bag) read the same
 //! as complete ones; message counts are the messages actually present, not the statistics.
+//! That pass is [`walk_records`], the one record loop of the crate: [`super::check`] runs it over
+//! a file's bytes with the same bounds checks.
 
 use std::collections::BTreeMap;
-use std::io::Read;
+use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -14,8 +16,8 @@ use mcap::records::Record;
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use serde::Serialize;
 
-use gazeline_base::error::{Error, IoContext, Result};
 use crate::ros2::RosMessage;
+use gazeline_base::error::{Error, IoContext, Result};
 
 /// One channel of an MCAP file.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
@@ -131,7 +133,7 @@ const MAX_CHUNK_BYTES: u64 = 4 << 30;
 /// `mcap::parse_record`, after checking what it slices without checking: an attachment body
 /// must hold its header, its declared data and the CRC (fuzz finding: a short one panicked
 /// inside the crate).
-pub fn parse_record<'a>(path: &Path, opcode: u8, body: &'a [u8]) -> Result<Record<'a>> {
+pub(crate) fn parse_record<'a>(path: &Path, opcode: u8, body: &'a [u8]) -> Result<Record<'a>> {
     let bad = |what: String| Error::invalid(path, format!("not a readable MCAP file: {what}"));
     if opcode == 0x09 {
         let u32_at = |at: usize| -> Option<u64> {
@@ -168,7 +170,7 @@ pub fn parse_record<'a>(path: &Path, opcode: u8, body: &'a [u8]) -> Result<Recor
 /// Linear-reader settings: every CRC checked, and no record (a record inside a chunk
 /// included) longer than any chunk of a file this size can hold, so a damaged length field is
 /// an error instead of an allocation of that many bytes.
-pub fn reader_options(file_len: u64) -> LinearReaderOptions {
+fn reader_options(file_len: u64) -> LinearReaderOptions {
     let limit = file_len
         .saturating_mul(4096)
         .saturating_add(1 << 20)
@@ -186,13 +188,12 @@ pub fn reader_options(file_len: u64) -> LinearReaderOptions {
 /// when uncompressed. A record cut off by the end of the file ends the walk (the reader then
 /// reports the truncation). Returns each chunk's (offset, record length with opcode and
 /// length field), for checking the chunk indexes against.
-pub fn check_chunk_sizes<R: Read + std::io::Seek>(
+fn check_chunk_sizes<R: Read + Seek>(
     r: &mut R,
     file_len: u64,
     path: &Path,
 ) -> Result<Vec<(u64, u64)>> {
     let mut chunks = Vec::new();
-    use std::io::SeekFrom;
     let read_exact = |r: &mut R, buf: &mut [u8]| -> Option<()> { r.read_exact(buf).ok() };
     let mut pos = 8u64; // after the magic
     while pos.saturating_add(9) <= file_len {
@@ -259,20 +260,20 @@ pub fn check_chunk_sizes<R: Read + std::io::Seek>(
     Ok(chunks)
 }
 
-/// Streams every record of a file through the sans-io reader (chunks decompressed, CRCs
-/// checked), calling `visit` for each until it asks to stop.
-pub fn for_each_record<V: Into<Visit>>(
+/// The one record loop of every MCAP read (files and byte slices alike): the chunk sizes are
+/// checked first, then every record streams through the sans-io reader (chunks decompressed,
+/// CRCs checked), never asking `source` for more than its `len` bytes, and `visit` sees each
+/// until it asks to stop. Returns the chunks' (offset, record length) from the size check.
+pub(crate) fn walk_records<R: Read + Seek, V: Into<Visit>>(
+    source: &mut R,
+    len: u64,
     path: &Path,
     mut visit: impl FnMut(Record<'_>) -> Result<V>,
-) -> Result<()> {
-    let mut file = std::fs::File::open(path).at(path)?;
-    let mut left = file.metadata().at(path)?.len();
-    check_chunk_sizes(&mut file, left, path)?;
-    {
-        use std::io::Seek;
-        file.rewind().at(path)?;
-    }
-    let mut reader = LinearReader::new_with_options(reader_options(left));
+) -> Result<Vec<(u64, u64)>> {
+    let chunks = check_chunk_sizes(source, len, path)?;
+    source.rewind().at(path)?;
+    let mut left = len;
+    let mut reader = LinearReader::new_with_options(reader_options(len));
     let bad = |e: mcap::McapError| Error::invalid(path, format!("not a readable MCAP file: {e}"));
     while let Some(event) = reader.next_event() {
         match event.map_err(bad)? {
@@ -280,7 +281,7 @@ pub fn for_each_record<V: Into<Visit>>(
                 // A record length read from the file can claim more than the file holds: never
                 // allocate past its end (the reader then reports the file as cut off).
                 let n = n.min(usize::try_from(left).unwrap_or(usize::MAX));
-                let got = file.read(reader.insert(n)).at(path)?;
+                let got = source.read(reader.insert(n)).at(path)?;
                 left = left.saturating_sub(got as u64);
                 reader.notify_read(got);
             }
@@ -292,7 +293,18 @@ pub fn for_each_record<V: Into<Visit>>(
             }
         }
     }
-    Ok(())
+    Ok(chunks)
+}
+
+/// Streams every record of a file through [`walk_records`], calling `visit` for each until it
+/// asks to stop.
+pub fn for_each_record<V: Into<Visit>>(
+    path: &Path,
+    visit: impl FnMut(Record<'_>) -> Result<V>,
+) -> Result<()> {
+    let mut file = std::fs::File::open(path).at(path)?;
+    let len = file.metadata().at(path)?.len();
+    walk_records(&mut file, len, path, visit).map(drop)
 }
 
 /// Read an MCAP file's profile, channels with message counts, metadata, attachments and time

@@ -12,12 +12,12 @@ use arrow::array::{
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rayon::prelude::*;
 
-use gazeline_formats::dataset::{self, Split};
 use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_formats::dataset::{self, Split};
 use gazeline_formats::export::images::{decode_rgb8, global_image, GLOBAL_BYTES, GLOBAL_SIDE_PX};
 use gazeline_formats::export::shards::{self, col};
-use gazeline_session::annotations::{Annotations, SceneFacts};
 use gazeline_formats::{frame_table, mcap};
+use gazeline_session::annotations::{Annotations, SceneFacts};
 
 /// One frame's (global, foveated) images, left then right.
 type FrameImages = ([Vec<u8>; 2], [Vec<u8>; 2]);
@@ -243,37 +243,90 @@ pub fn crop(img: &image::RgbImage, gaze: Option<[f32; 2]>) -> Vec<u8> {
 
 fn load_shards(dir: &Path, opts: LoadOptions) -> Result<Vec<TrainEpisode>> {
     let manifest_path = dir.join(shards::MANIFEST_FILE);
-    let text = std::fs::read_to_string(&manifest_path).at(&manifest_path)?;
-    let manifest: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| Error::invalid(&manifest_path, e.to_string()))?;
-    let list = manifest
-        .get("shards")
-        .and_then(|s| s.as_array())
-        .ok_or_else(|| Error::invalid(&manifest_path, "no \"shards\" list"))?;
+    let manifest = shards::read_manifest(&manifest_path)?;
     let mut out = Vec::new();
-    for shard in list {
-        let rel = shard
-            .get("path")
-            .and_then(|p| p.as_str())
-            .ok_or_else(|| Error::invalid(&manifest_path, "a shard without \"path\""))?;
-        let split = match shard.get("split").and_then(|s| s.as_str()) {
-            Some("train") => Some(Split::Train),
-            Some("val") => Some(Split::Val),
+    for shard in &manifest.shards {
+        let rel = &shard.path;
+        let split = match shard.split.as_str() {
+            "train" => Some(Split::Train),
+            "val" => Some(Split::Val),
+            // `Some(..)`: the message's wording from when the split could be missing.
             other => {
                 return Err(Error::invalid(
                     &manifest_path,
-                    format!("shard {rel}: split {other:?}, expected \"train\" or \"val\""),
+                    format!(
+                        "shard {rel}: split {:?}, expected \"train\" or \"val\"",
+                        Some(other)
+                    ),
                 ))
             }
         };
-        let sha = shard
-            .get("sha256")
-            .and_then(|s| s.as_str())
-            .unwrap_or("")
-            .to_string();
-        out.extend(read_shard(&dir.join(rel), split, &sha, opts)?);
+        out.extend(read_shard(&dir.join(rel), split, &shard.sha256, opts)?);
     }
     Ok(out)
+}
+
+/// The columns of one shard batch that training reads.
+struct ShardColumns<'a> {
+    ids: &'a StringArray,
+    state: &'a FixedSizeListArray,
+    action: &'a FixedSizeListArray,
+    pad: &'a BooleanArray,
+    gaze: &'a FixedSizeListArray,
+    subtask: &'a Int16Array,
+    global: [&'a FixedSizeBinaryArray; 2],
+    image: [&'a BinaryArray; 2],
+}
+
+impl<'a> ShardColumns<'a> {
+    fn of(batch: &'a arrow::record_batch::RecordBatch, path: &Path) -> Result<ShardColumns<'a>> {
+        fn typed<'b, T: 'static>(
+            batch: &'b arrow::record_batch::RecordBatch,
+            path: &Path,
+            name: &str,
+        ) -> Result<&'b T> {
+            batch
+                .column_by_name(name)
+                .ok_or_else(|| Error::invalid(path, format!("missing column {name}")))?
+                .as_any()
+                .downcast_ref::<T>()
+                .ok_or_else(|| {
+                    Error::invalid(path, format!("column {name} has an unexpected type"))
+                })
+        }
+        Ok(ShardColumns {
+            ids: typed(batch, path, col::EPISODE_ID)?,
+            state: typed(batch, path, col::STATE)?,
+            action: typed(batch, path, col::ACTION)?,
+            pad: typed(batch, path, col::ACTION_IS_PAD)?,
+            gaze: typed(batch, path, col::GAZE_LEFT_PX)?,
+            subtask: typed(batch, path, col::SUBTASK_INDEX)?,
+            global: [
+                typed(batch, path, col::GLOBAL_LEFT)?,
+                typed(batch, path, col::GLOBAL_RIGHT)?,
+            ],
+            image: [
+                typed(batch, path, col::IMAGE_LEFT)?,
+                typed(batch, path, col::IMAGE_RIGHT)?,
+            ],
+        })
+    }
+}
+
+/// Row `row` of a float32 list column, `n` values long.
+fn vec_at(path: &Path, a: &FixedSizeListArray, row: usize, n: usize) -> Result<Vec<f32>> {
+    let v = a.value(row);
+    let f = v
+        .as_any()
+        .downcast_ref::<Float32Array>()
+        .ok_or_else(|| Error::invalid(path, "list of non-float32"))?;
+    if f.len() != n {
+        return Err(Error::invalid(
+            path,
+            format!("row {row}: {} values, expected {n}", f.len()),
+        ));
+    }
+    Ok(f.values().to_vec())
 }
 
 fn read_shard(
@@ -285,75 +338,22 @@ fn read_shard(
     let bad = |m: String| Error::invalid(path, m);
     let builder = ParquetRecordBatchReaderBuilder::try_new(File::open(path).at(path)?)
         .map_err(|e| bad(format!("not a readable Parquet file: {e}")))?;
-    let header: serde_json::Value = builder
-        .schema()
-        .metadata()
-        .get(shards::METADATA_KEY)
-        .and_then(|t| serde_json::from_str(t).ok())
-        .ok_or_else(|| {
-            bad(format!(
-                "no {:?} header in the schema metadata",
-                shards::METADATA_KEY
-            ))
-        })?;
-    let num = |k: &str| header.get(k).and_then(|v| v.as_u64());
-    let fps = num("fps").ok_or_else(|| bad("header without fps".into()))? as u32;
-    let frame_size = header
-        .get("frame_size")
-        .and_then(|v| serde_json::from_value::<[u32; 2]>(v.clone()).ok())
-        .or_else(|| Some([num("width_px")? as u32, num("height_px")? as u32]))
-        .ok_or_else(|| bad("header without the frame size".into()))?;
-    let subtask_names: Vec<String> = header
-        .get("subtask_names")
-        .and_then(|v| serde_json::from_value(v.clone()).ok())
-        .unwrap_or_default();
+    let header = shards::ShardHeader::from_metadata(path, builder.schema().metadata())?;
+    let frame_size = [header.width_px, header.height_px];
     let reader = builder
         .build()
         .map_err(|e| bad(format!("reading Parquet: {e}")))?;
     let mut out: Vec<TrainEpisode> = Vec::new();
     for batch in reader {
         let batch = batch.map_err(|e| bad(format!("reading Parquet: {e}")))?;
-        let column = |name: &str| {
-            batch
-                .column_by_name(name)
-                .ok_or_else(|| bad(format!("missing column {name}")))
-        };
-        macro_rules! typed {
-            ($name:expr, $t:ty) => {
-                column($name)?
-                    .as_any()
-                    .downcast_ref::<$t>()
-                    .ok_or_else(|| bad(format!("column {} has an unexpected type", $name)))?
-            };
-        }
-        let ids = typed!(col::EPISODE_ID, StringArray);
-        let state = typed!(col::STATE, FixedSizeListArray);
-        let action = typed!(col::ACTION, FixedSizeListArray);
-        let pad = typed!(col::ACTION_IS_PAD, BooleanArray);
-        let gaze = typed!(col::GAZE_LEFT_PX, FixedSizeListArray);
-        let subtask = typed!(col::SUBTASK_INDEX, Int16Array);
-        let gl = typed!(col::GLOBAL_LEFT, FixedSizeBinaryArray);
-        let gr = typed!(col::GLOBAL_RIGHT, FixedSizeBinaryArray);
-        let il = typed!(col::IMAGE_LEFT, BinaryArray);
-        let ir = typed!(col::IMAGE_RIGHT, BinaryArray);
-        let vec_at = |a: &FixedSizeListArray, row: usize, n: usize| -> Result<Vec<f32>> {
-            let v = a.value(row);
-            let f = v
-                .as_any()
-                .downcast_ref::<Float32Array>()
-                .ok_or_else(|| bad("list of non-float32".into()))?;
-            if f.len() != n {
-                return Err(bad(format!("row {row}: {} values, expected {n}", f.len())));
-            }
-            Ok(f.values().to_vec())
-        };
+        let cols = ShardColumns::of(&batch, path)?;
         for row in 0..batch.num_rows() {
-            let id = ids.value(row);
+            let id = cols.ids.value(row);
             if out.last().map(|e| e.id.as_str()) != Some(id) {
                 out.push(TrainEpisode {
                     id: id.to_string(),
                     split,
-                    fps,
+                    fps: header.fps,
                     frame_size,
                     global: Vec::new(),
                     fovea: Vec::new(),
@@ -363,54 +363,92 @@ fn read_shard(
                     action: Vec::new(),
                     action_is_pad: Vec::new(),
                     subtask_index: Vec::new(),
-                    subtask_names: subtask_names.clone(),
+                    subtask_names: header.subtask_names.clone(),
                     scene: None,
                     sha256: sha.to_string(),
                 });
             }
             let ep = out.last_mut().ok_or_else(|| bad("no episode".into()))?;
-            let arr10 = |a: &FixedSizeListArray| -> Result<[f32; 10]> {
-                let v = vec_at(a, row, 10)?;
-                let mut o = [0f32; 10];
-                o.copy_from_slice(&v);
-                Ok(o)
-            };
-            ep.state.push(arr10(state)?);
-            ep.action.push(arr10(action)?);
-            ep.action_is_pad.push(pad.value(row));
-            ep.gaze_px.push(if gaze.is_null(row) {
-                None
-            } else {
-                let v = vec_at(gaze, row, 2)?;
-                Some([v[0], v[1]])
-            });
-            ep.subtask_index.push(if subtask.is_null(row) {
-                None
-            } else {
-                Some(subtask.value(row) as u8)
-            });
-            let g = [gl.value(row).to_vec(), gr.value(row).to_vec()];
-            if g.iter().any(|b| b.len() != GLOBAL_BYTES) {
-                return Err(bad(format!(
-                    "row {row}: global image is not {GLOBAL_SIDE_PX}x{GLOBAL_SIDE_PX} RGB8"
-                )));
-            }
-            ep.global.push(g);
-            if opts.fovea {
-                let gaze_px = *ep.gaze_px.last().unwrap_or(&None);
-                let mut crops: [Vec<u8>; 2] = Default::default();
-                for (eye, bytes) in [il.value(row), ir.value(row)].into_iter().enumerate() {
-                    let img = decode_rgb8(bytes, frame_size[0], frame_size[1])
-                        .map_err(|e| bad(format!("row {row}: {e}")))?;
-                    crops[eye] = crop(&img, gaze_px);
-                }
-                ep.fovea.push(crops);
-            }
-            if opts.encoded {
-                ep.encoded
-                    .push([il.value(row).to_vec(), ir.value(row).to_vec()]);
-            }
+            push_row(ep, &cols, row, path, opts)?;
         }
     }
     Ok(out)
+}
+
+/// Append row `row` of a shard batch to its episode.
+fn push_row(
+    ep: &mut TrainEpisode,
+    cols: &ShardColumns,
+    row: usize,
+    path: &Path,
+    opts: LoadOptions,
+) -> Result<()> {
+    let bad = |m: String| Error::invalid(path, m);
+    let arr10 = |a: &FixedSizeListArray| -> Result<[f32; 10]> {
+        let v = vec_at(path, a, row, 10)?;
+        let mut o = [0f32; 10];
+        o.copy_from_slice(&v);
+        Ok(o)
+    };
+    ep.state.push(arr10(cols.state)?);
+    ep.action.push(arr10(cols.action)?);
+    ep.action_is_pad.push(cols.pad.value(row));
+    let gaze_px = if cols.gaze.is_null(row) {
+        None
+    } else {
+        let v = vec_at(path, cols.gaze, row, 2)?;
+        Some([v[0], v[1]])
+    };
+    ep.gaze_px.push(gaze_px);
+    ep.subtask_index.push(if cols.subtask.is_null(row) {
+        None
+    } else {
+        Some(cols.subtask.value(row) as u8)
+    });
+    let g = cols.global.map(|a| a.value(row).to_vec());
+    if g.iter().any(|b| b.len() != GLOBAL_BYTES) {
+        return Err(bad(format!(
+            "row {row}: global image is not {GLOBAL_SIDE_PX}x{GLOBAL_SIDE_PX} RGB8"
+        )));
+    }
+    ep.global.push(g);
+    let [il, ir] = cols.image.map(|a| a.value(row));
+    if opts.fovea {
+        let mut crops: [Vec<u8>; 2] = Default::default();
+        for (eye, bytes) in [il, ir].into_iter().enumerate() {
+            let img = decode_rgb8(bytes, ep.frame_size[0], ep.frame_size[1])
+                .map_err(|e| bad(format!("row {row}: {e}")))?;
+            crops[eye] = crop(&img, gaze_px);
+        }
+        ep.fovea.push(crops);
+    }
+    if opts.encoded {
+        ep.encoded.push([il.to_vec(), ir.to_vec()]);
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_with_a_malformed_manifest_name_it() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join(shards::MANIFEST_FILE);
+        std::fs::write(
+            &path,
+            "{\n  \"format\": \"gazeline-shards/1\",\n  \"shards\": []\n}\n",
+        )
+        .unwrap();
+        let source = Source::detect(tmp.path()).unwrap();
+        assert_eq!(source, Source::Shards(tmp.path().to_path_buf()));
+        let err = load(&source, LoadOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.starts_with(&format!("{}:", path.display())) && err.contains("missing field"),
+            "{err}"
+        );
+    }
 }

@@ -123,7 +123,7 @@ pub fn run(target: Target, bytes: &[u8]) -> Result<()> {
             // Each reader on its own: a failure of one must not hide a panic in the next.
             let a = gazeline_formats::mcap::records::summarize(p).map(drop);
             let b = gazeline_formats::mcap::records::read_messages(p, &[]).map(drop);
-            let c = crate::verify::check_mcap_bytes(p, bytes).map(drop);
+            let c = gazeline_formats::mcap::check::check_mcap_bytes(p, bytes).map(drop);
             a.and(b).and(c)
         }),
         Target::Cdr => {
