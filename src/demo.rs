@@ -6,10 +6,10 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use gazeline_learn::analysis::{self, AnalyzeOptions};
 use gazeline_base::error::{Error, Result};
-use gazeline_learn::eval::SplitFilter;
 use gazeline_formats::export::{self, ExportFormat, ExportOptions};
+use gazeline_learn::analysis::{self, AnalyzeOptions};
+use gazeline_learn::eval::SplitFilter;
 use gazeline_pipeline::ingest::{self, IngestOptions};
 
 /// The shipped models, under `sample_logs/models/`.
@@ -65,8 +65,8 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
         "split    {} train, {n_val} val (1/3 for the demo; `gazeline split` keeps sides once given)",
         sides.len() - n_val
     );
-    let seg = gazeline_pipeline::segment::run_with_progress(&dataset, None, None, progress)?;
-    s.push_str(&gazeline_pipeline::segment::render_summary(&seg));
+    let seg = gazeline_pipeline::resegment::run_with_progress(&dataset, None, None, progress)?;
+    s.push_str(&gazeline_pipeline::resegment::render_summary(&seg));
 
     let shards = out.join("shards");
     let lerobot = out.join("lerobot_v3");

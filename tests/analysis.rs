@@ -5,12 +5,12 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use gazeline::inspect::artifacts::inspect_rrd;
 use gazeline_learn::analysis::{self, AnalyzeOptions};
 use gazeline_learn::eval::SplitFilter;
-use gazeline_pipeline::ingest::{self, IngestOptions};
-use gazeline::inspect::artifacts::inspect_rrd;
-use gazeline_nn::{Arch, Net};
 use gazeline_learn::train::{train, TrainOptions};
+use gazeline_nn::{Arch, Net};
+use gazeline_pipeline::ingest::{self, IngestOptions};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).to_path_buf()

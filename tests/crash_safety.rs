@@ -7,7 +7,6 @@
 //! reaches the N-th write point (mid-write, before the rename, after it; see `fsutil`) report
 //! it on stderr and stop; the test then sends SIGKILL. No sleeps, no timing.
 
-
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};

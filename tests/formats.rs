@@ -5,13 +5,13 @@
 
 use std::path::{Path, PathBuf};
 
+use gazeline::inspect::{inspect, InspectReport, StreamInspect};
 use gazeline_base::clock::ClockMap;
 use gazeline_base::geometry::{Pinhole, Quat};
-use gazeline::inspect::{inspect, InspectReport, StreamInspect};
+use gazeline_base::Error;
 use gazeline_readers::{detect, gaze_csv, load_session, rtde, DetectedFormat};
 use gazeline_session::config::{GazeUnits, TcpSource};
 use gazeline_session::{DropReason, GazeStream, RobotTime, StreamReport, TcpFrom};
-use gazeline_base::Error;
 
 const ID: ClockMap = ClockMap::IDENTITY;
 

@@ -247,9 +247,13 @@ fn foveated_images_bgr_and_the_left_arm() {
     assert_eq!((img.width(), img.height()), (360, 320));
     let [b, g, r] = px(2, 0, 300, 310);
     assert_eq!(img.get_pixel(300, 310).0, [r, g, b]);
-    let (left, _) =
-        hdf5_episode::read_robot(&h5, Arm::Left, 5.0, &gazeline_base::clock::ClockMap::IDENTITY)
-            .unwrap();
+    let (left, _) = hdf5_episode::read_robot(
+        &h5,
+        Arm::Left,
+        5.0,
+        &gazeline_base::clock::ClockMap::IDENTITY,
+    )
+    .unwrap();
     // All joints 0: the UR5 zero pose.
     let p = left.samples[0].tcp_in_base_m;
     assert!(

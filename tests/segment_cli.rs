@@ -7,14 +7,15 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use gazeline_formats::dataset::{self, Split};
-use gazeline_session::episode::{BoundarySource, Episode, SubtaskBoundary};
-use gazeline_pipeline::ingest::{self, IngestOptions};
-use gazeline_formats::mcap::records::{read_attachment, read_messages, summarize};
-use gazeline_formats::ros2::msgs::StringMsg;
-use gazeline_pipeline::segment::{self, StartsFrom, TaskDef};
-use gazeline_session::Session;
-use gazeline_formats::mcap::{self as mcap_writer, EpisodeMeta, TOPIC_SUBTASK};
 use gazeline_formats::frame_table;
+use gazeline_formats::mcap::records::{read_attachment, read_messages, summarize};
+use gazeline_formats::mcap::{self as mcap_writer, EpisodeMeta, TOPIC_SUBTASK};
+use gazeline_formats::ros2::msgs::StringMsg;
+use gazeline_pipeline::ingest::{self, IngestOptions};
+use gazeline_pipeline::resegment::{self, StartsFrom};
+use gazeline_pipeline::segment::{self, TaskDef};
+use gazeline_session::episode::{BoundarySource, Episode, SubtaskBoundary};
+use gazeline_session::Session;
 
 /// The sessions and the dataset ingested from them, made once for all tests of this file.
 struct Fixture {
@@ -119,7 +120,7 @@ fn segment_without_options_leaves_every_file_byte_identical() {
     let tmp = tempfile::tempdir().unwrap();
     let ds = dataset_copy(tmp.path());
     let before = files_under(&ds);
-    let s = segment::run(&ds, None, None).unwrap();
+    let s = resegment::run(&ds, None, None).unwrap();
     assert!(s.failures.is_empty(), "{:?}", s.failures);
     assert_eq!(s.episodes.len(), 2);
     for e in &s.episodes {
@@ -137,7 +138,7 @@ fn segment_without_options_leaves_every_file_byte_identical() {
     for (k, v) in &before {
         assert!(after[k] == *v, "{} changed", k.display());
     }
-    let text = segment::render_summary(&s);
+    let text = resegment::render_summary(&s);
     assert!(
         text.contains("episodes 2 segmented: 0 relabelled, 2 unchanged; 0 failed"),
         "{text}"
@@ -169,7 +170,7 @@ fn an_override_moves_one_boundary_of_one_episode_only() {
     .unwrap();
     let before = files_under(&ds);
 
-    let s = segment::run(&ds, None, Some(&overrides)).unwrap();
+    let s = resegment::run(&ds, None, Some(&overrides)).unwrap();
     assert!(s.failures.is_empty(), "{:?}", s.failures);
     let oa = s.episodes.iter().find(|e| &e.id == a).unwrap();
     let ob = s.episodes.iter().find(|e| &e.id == b).unwrap();
@@ -204,9 +205,10 @@ fn an_override_moves_one_boundary_of_one_episode_only() {
         );
     }
     // Everything but the labels is as it was, images included.
-    let full_old = frame_table::read_episode(&fixture().dataset.join(format!("episodes/{a}.parquet")))
-        .unwrap()
-        .into_episode();
+    let full_old =
+        frame_table::read_episode(&fixture().dataset.join(format!("episodes/{a}.parquet")))
+            .unwrap()
+            .into_episode();
     let full_new = frame_table::read_episode(&ds.join(format!("episodes/{a}.parquet")))
         .unwrap()
         .into_episode();
@@ -283,7 +285,7 @@ fn an_override_moves_one_boundary_of_one_episode_only() {
 
     // Again without the overrides file: the manual boundaries are kept, nothing changes.
     let again_before = files_under(&ds);
-    let s = segment::run(&ds, None, None).unwrap();
+    let s = resegment::run(&ds, None, None).unwrap();
     let oa = s.episodes.iter().find(|e| &e.id == a).unwrap();
     assert_eq!(oa.starts_from, StartsFrom::KeptManual);
     assert!(!oa.changed);
@@ -309,7 +311,7 @@ fn a_task_whose_events_cannot_fit_gives_the_warning_and_no_boundaries() {
     std::fs::write(&task, text).unwrap();
     assert_eq!(TaskDef::load(&task).unwrap().subtasks.len(), 6);
 
-    let s = segment::run(&ds, Some(&task), None).unwrap();
+    let s = resegment::run(&ds, Some(&task), None).unwrap();
     assert!(s.failures.is_empty(), "{:?}", s.failures);
     for o in &s.episodes {
         assert!(o.changed);
@@ -340,12 +342,12 @@ fn a_task_whose_events_cannot_fit_gives_the_warning_and_no_boundaries() {
     }
     let manifest = dataset::load_manifest(&ds).unwrap();
     assert_eq!(manifest.subtask_names, ["a", "b", "c", "d", "e", "f"]);
-    let text = segment::render_summary(&s);
+    let text = resegment::render_summary(&s);
     assert!(text.contains("2 without boundaries"), "{text}");
     assert!(text.contains("warning  "), "{text}");
 
     // Back to the built-in task: the events fit again and the first files come back.
-    let s = segment::run(&ds, None, None).unwrap();
+    let s = resegment::run(&ds, None, None).unwrap();
     assert!(s.episodes.iter().all(|o| o.changed && o.warning.is_none()));
     for id in ids(&ds) {
         for f in [
@@ -542,7 +544,7 @@ fn overrides_for_an_unknown_episode_are_a_failure() {
         "[episodes.no_such_episode.start_s]\nred_pick = 3.0\n",
     )
     .unwrap();
-    let s = segment::run(&ds, None, Some(&overrides)).unwrap();
+    let s = resegment::run(&ds, None, Some(&overrides)).unwrap();
     assert_eq!(s.failures.len(), 1);
     assert!(
         s.failures[0].1.to_string().contains("no_such_episode"),
@@ -573,7 +575,7 @@ fn manual_boundaries_in_session_time_are_recorded_as_manual() {
         ),
     )
     .unwrap();
-    let s = segment::run(&ds, None, Some(&overrides)).unwrap();
+    let s = resegment::run(&ds, None, Some(&overrides)).unwrap();
     let o = s.episodes.iter().find(|o| &o.id == id).unwrap();
     assert_eq!(o.boundaries[1].start_frame as usize, place - 2);
     assert!(o

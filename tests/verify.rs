@@ -1,7 +1,6 @@
 //! `gazeline verify`: a clean dataset and its exports pass; a flipped byte in an MCAP, a
 //! truncated Parquet, an edited manifest and a flipped byte in a shard are each caught and named.
 
-
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -29,7 +28,12 @@ fn fixture(tmp: &Path) -> (PathBuf, PathBuf, PathBuf) {
         gazeline_formats::export::ExportFormat::LerobotV3,
     ] {
         let out = tmp.join(format.as_str());
-        gazeline_formats::export::run(&ds, &out, &gazeline_formats::export::ExportOptions::new(format)).unwrap();
+        gazeline_formats::export::run(
+            &ds,
+            &out,
+            &gazeline_formats::export::ExportOptions::new(format),
+        )
+        .unwrap();
         outs.push(out);
     }
     let lerobot = outs.pop().unwrap();

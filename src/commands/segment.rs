@@ -29,14 +29,14 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
         overrides,
     } = args;
     let _lock = super::lock(&dataset, "segment")?;
-    let summary = gazeline_pipeline::segment::run_with_progress(
+    let summary = gazeline_pipeline::resegment::run_with_progress(
         &dataset,
         task.as_deref(),
         overrides.as_deref(),
         progress,
     )
     .with_context(|| format!("segmenting {}", dataset.display()))?;
-    out!("{}", gazeline_pipeline::segment::render_summary(&summary));
+    out!("{}", gazeline_pipeline::resegment::render_summary(&summary));
     Ok(if summary.failures.is_empty() {
         ExitCode::SUCCESS
     } else {

@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 pub fn repo_root() -> PathBuf {
     let mut dir = Path::new(env!("CARGO_MANIFEST_DIR"));
     while !dir.join("sample_logs").is_dir() {
-        dir = dir.parent().expect("the tests run inside the gazeline repository");
+        dir = dir
+            .parent()
+            .expect("the tests run inside the gazeline repository");
     }
     dir.to_path_buf()
 }

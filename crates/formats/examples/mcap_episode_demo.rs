@@ -9,12 +9,12 @@
 
 use std::path::{Path, PathBuf};
 
+use gazeline_formats::mcap::{write_episode, EpisodeMeta};
 use gazeline_session::episode::{BoundarySource, Episode, Frame, SubtaskBoundary};
 use gazeline_session::{
     CameraFrame, CameraStream, GazePoint, GazeSample, GazeStream, GripperStream, ImageEncoding,
     RobotSample, RobotStream, Session, SessionConfig,
 };
-use gazeline_formats::mcap::{write_episode, EpisodeMeta};
 
 const SESSION_TOML: &str = r#"format_version = 1
 session_id = "demo"
@@ -177,7 +177,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         t0_session_s: 0.0,
         frames: ep_frames,
     };
-    let meta = EpisodeMeta::new(Some(gazeline_formats::dataset::Split::Val), vec![], SESSION_TOML);
+    let meta = EpisodeMeta::new(
+        Some(gazeline_formats::dataset::Split::Val),
+        vec![],
+        SESSION_TOML,
+    );
     let stats = write_episode(Path::new(&out), &session, &episode, &meta)?;
     println!("{}", serde_json::to_string_pretty(&stats)?);
     Ok(())

@@ -4,18 +4,18 @@
 
 use std::path::{Path, PathBuf};
 
-use gazeline_session::episode::{BoundarySource, Episode, Frame, SubtaskBoundary, STATE_NAMES};
 use gazeline_base::geometry::Quat;
 use gazeline_formats::mcap::records::{read_attachment, read_messages, summarize};
+use gazeline_formats::mcap::{write_episode, EpisodeMeta, SourceFile, UR_JOINT_NAMES};
 use gazeline_formats::ros2::msgs::{
     CompressedImage, Float64MultiArray, ImageAnnotations, JointState, PointStamped, PoseStamped,
     StringMsg,
 };
+use gazeline_session::episode::{BoundarySource, Episode, Frame, SubtaskBoundary, STATE_NAMES};
 use gazeline_session::{
     CameraFrame, CameraStream, GazePoint, GazeSample, GazeStream, GripperSample, GripperStream,
     ImageEncoding, RobotSample, RobotStream, Session, SessionConfig,
 };
-use gazeline_formats::mcap::{write_episode, EpisodeMeta, SourceFile, UR_JOINT_NAMES};
 
 const SESSION_TOML: &str = r#"format_version = 1
 session_id = "s001"

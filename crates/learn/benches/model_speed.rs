@@ -11,11 +11,11 @@
 use std::time::Instant;
 
 use candle_core::{DType, Device, Tensor};
-use gazeline_nn::io::{build, Model};
-use gazeline_nn::{Arch, ModelConfig, Net};
 use gazeline_learn::train::batch::Batch;
 use gazeline_learn::train::init::{seeded_var_builder, Params};
 use gazeline_learn::train::optim::AdamW;
+use gazeline_nn::io::{build, Model};
+use gazeline_nn::{Arch, ModelConfig, Net};
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));

@@ -5,10 +5,10 @@
 use candle_core::{Device, Tensor};
 use serde::Serialize;
 
-use gazeline_nn::mdn::{norm_to_px, Mixture};
-use gazeline_nn::GazePredictor;
 use crate::train::batch::Batch;
 use crate::train::data::TrainEpisode;
+use gazeline_nn::mdn::{norm_to_px, Mixture};
+use gazeline_nn::GazePredictor;
 
 /// The segment where the memory is tested: the red apple goes where the green one was.
 pub const RED_PLACE: &str = "red_place";

@@ -7,11 +7,11 @@ use std::sync::OnceLock;
 
 use candle_core::Device;
 use gazeline_formats::export::{self, ExportFormat, ExportOptions};
-use gazeline_pipeline::ingest::{self, IngestOptions};
-use gazeline_nn::io::{load, Model};
-use gazeline_nn::{Arch, Net};
 use gazeline_learn::train::data::{load_dataset, LoadOptions, TrainEpisode};
 use gazeline_learn::train::{evaluate, train, TrainOptions};
+use gazeline_nn::io::{load, Model};
+use gazeline_nn::{Arch, Net};
+use gazeline_pipeline::ingest::{self, IngestOptions};
 
 fn sample_logs() -> PathBuf {
     Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../..")).join("sample_logs")
@@ -173,8 +173,8 @@ fn every_arch_and_the_policy_train_on_sample_logs() {
                 )
                 .unwrap();
                 let ep = &eps[0];
-                let b =
-                    gazeline_learn::train::batch::Batch::new(&[ep], p.config(), &Device::Cpu).unwrap();
+                let b = gazeline_learn::train::batch::Batch::new(&[ep], p.config(), &Device::Cpu)
+                    .unwrap();
                 let trace = p
                     .execute(
                         &b.images.squeeze(0).unwrap(),

@@ -61,7 +61,9 @@ impl std::str::FromStr for Arch {
         Arch::ALL
             .into_iter()
             .find(|a| a.as_str() == s)
-            .ok_or_else(|| format!("unknown architecture {s:?}: expected transformer, lstm or nonseq"))
+            .ok_or_else(|| {
+                format!("unknown architecture {s:?}: expected transformer, lstm or nonseq")
+            })
     }
 }
 

@@ -9,8 +9,8 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use gazeline_pipeline::fuzzing::{self, Target};
 use gazeline_base::rng::Rng;
+use gazeline_pipeline::fuzzing::{self, Target};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

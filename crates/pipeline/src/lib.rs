@@ -6,6 +6,8 @@
 #[doc(hidden)]
 pub mod fuzzing;
 pub mod ingest;
+pub mod report;
+pub mod resegment;
 pub mod segment;
 pub mod split;
 pub mod sync;

@@ -181,7 +181,7 @@ fn stream_warnings(
 }
 
 /// Build the episode of `session` on the grid of `opts`. Subtasks are left empty (see
-/// [`crate::segment`]).
+/// `segment`).
 pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, SyncReport)> {
     if opts.fps == 0 {
         return Err(Error::Usage("--fps must be at least 1".into()));

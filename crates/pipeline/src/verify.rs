@@ -17,7 +17,7 @@ use gazeline_base::error::{Error, IoContext, Result};
 use gazeline_formats::dataset::{self, DatasetManifest, EpisodeEntry, Split};
 use gazeline_formats::export::{self, lerobot, shards};
 /// The MCAP check lives with the format; `verify` and the fuzz target run it.
-pub use gazeline_formats::mcap::check::{check_mcap_bytes, McapCheck};
+use gazeline_formats::mcap::check::check_mcap_bytes;
 
 /// The kinds of check, as named in a failure (`[mcap-crc]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
@@ -440,7 +440,7 @@ fn verify_episode(
 
     let report_path = root.join(&entry.report);
     report.count("report");
-    match crate::ingest::EpisodeReport::read(&report_path) {
+    match crate::report::EpisodeReport::read(&report_path) {
         Err(e) => report.fail(Check::Files, &report_path, read_failure(&e, &report_path)),
         Ok(r) => check_source_files(Some(&r.session_dir), entry, report),
     }

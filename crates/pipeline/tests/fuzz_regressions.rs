@@ -70,7 +70,8 @@ fn the_generated_mcap_seed_is_valid_and_indexed() {
         .iter()
         .find(|(t, _, _)| *t == Target::Mcap)
         .expect("an MCAP seed");
-    let check = gazeline_pipeline::verify::check_mcap_bytes(Path::new("seed.mcap"), mcap).unwrap();
+    let check =
+        gazeline_formats::mcap::check::check_mcap_bytes(Path::new("seed.mcap"), mcap).unwrap();
     assert_eq!(check.messages, 6);
     assert!(
         check.index_problems.is_empty(),

@@ -159,8 +159,10 @@ fn mcap_and_parquet_read_back_with_the_report_counts() {
         &std::fs::read_to_string(out.join("reports").join(format!("{id}.json"))).unwrap(),
     )
     .unwrap();
-    let summary =
-        gazeline_formats::mcap::records::summarize(&out.join("episodes").join(format!("{id}.mcap"))).unwrap();
+    let summary = gazeline_formats::mcap::records::summarize(
+        &out.join("episodes").join(format!("{id}.mcap")),
+    )
+    .unwrap();
     assert_eq!(summary.profile, "ros2");
     assert!(summary.has_summary_section && summary.log_time_ordered);
     let count = |topic: &str| summary.channel(topic).map(|c| c.message_count).unwrap();

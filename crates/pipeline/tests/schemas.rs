@@ -83,8 +83,7 @@ fn an_unknown_key_is_caught_by_both_schema_and_reader() {
     let mut errors = Vec::new();
     check(&root, &root, &value, "session", &mut errors);
     assert_eq!(errors, ["session.camera.exposure_ms is not in the schema"]);
-    let err =
-        gazeline_session::SessionConfig::parse(&text, Path::new("session.toml")).unwrap_err();
+    let err = gazeline_session::SessionConfig::parse(&text, Path::new("session.toml")).unwrap_err();
     assert!(err.to_string().contains("exposure_ms"), "{err}");
 }
 

@@ -2,8 +2,8 @@
 //! the generator's truth, the exact split, and per-frame gaze against the generator's gaze.
 
 use gazeline_formats::dataset::{self, Split};
-use gazeline_pipeline::ingest::{self, IngestOptions};
 use gazeline_formats::frame_table;
+use gazeline_pipeline::ingest::{self, IngestOptions};
 
 const SESSIONS: usize = 40;
 const SEED: u64 = 2024;
@@ -32,7 +32,8 @@ fn forty_sessions_match_the_generator() {
         let plan = gazeline_synth::plan_session(SEED, index);
         assert_eq!(plan.session_id(), entry.id);
         let table =
-            frame_table::read_episode_with(&out.join(&entry.parquet), frame_table::Images::Skip).unwrap();
+            frame_table::read_episode_with(&out.join(&entry.parquet), frame_table::Images::Skip)
+                .unwrap();
         let frames = &table.frames;
         let truth = plan.annotations().ground_truth.unwrap();
         for b in entry.subtasks.iter().skip(1) {

@@ -9,10 +9,10 @@
 
 use std::path::Path;
 
+use crate::lines::{flag, number, number_or_empty, tuple_cell, CsvFile, Delimiter};
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{Error, Result};
 use gazeline_base::geometry::Pinhole;
-use crate::lines::{flag, number, number_or_empty, tuple_cell, CsvFile, Delimiter};
 use gazeline_session::config::GazeUnits;
 use gazeline_session::{DropReason, GazePoint, GazeSample, GazeStream, StreamReport};
 

@@ -15,10 +15,10 @@ use std::path::{Path, PathBuf};
 
 use mcap::records::Record;
 
-use gazeline_formats::cdr::{CdrError, CdrReader};
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{Error, IoContext, Result};
 use gazeline_base::geometry::{ur5_forward_kinematics, Quat};
+use gazeline_formats::cdr::{CdrError, CdrReader};
 use gazeline_formats::mcap::records::for_each_record;
 use gazeline_formats::ros2::msgs::{CompressedImage, JointState, PointStamped, PoseStamped};
 use gazeline_formats::ros2::RosMessage;
@@ -229,7 +229,11 @@ fn decode<T: RosMessage>(m: &BagMessage<'_>) -> std::result::Result<T, String> {
 }
 
 /// The device time of a message in seconds: `log_time`, or the header stamp.
-fn stamp_s(m: &BagMessage<'_>, stamp: BagStamp, header: &gazeline_formats::ros2::msgs::Header) -> f64 {
+fn stamp_s(
+    m: &BagMessage<'_>,
+    stamp: BagStamp,
+    header: &gazeline_formats::ros2::msgs::Header,
+) -> f64 {
     match stamp {
         BagStamp::LogTime => m.log_time_ns as f64 * 1e-9,
         BagStamp::HeaderStamp => header.stamp.sec as f64 + header.stamp.nanosec as f64 * 1e-9,

@@ -13,9 +13,9 @@ use std::path::Path;
 use flate2::read::MultiGzDecoder;
 use serde::Deserialize;
 
+use crate::lines::{open_input, LineReader, Next, RawLine};
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{IoContext, Result};
-use crate::lines::{open_input, LineReader, Next, RawLine};
 use gazeline_session::{DropReason, GazePoint, GazeSample, GazeStream, StreamReport};
 
 /// The two bytes every gzip member starts with.

@@ -6,8 +6,8 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use gazeline_base::error::{IoContext, Result};
 use crate::config::toml_error;
+use gazeline_base::error::{IoContext, Result};
 
 pub const ANNOTATIONS_FILE: &str = "annotations.toml";
 

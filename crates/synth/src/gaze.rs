@@ -7,9 +7,9 @@
 
 use gazeline_base::geometry::Vec3;
 
-use gazeline_base::rng::Rng;
 use super::scene::Scene;
 use super::trajectory::{min_jerk, Apple, Trajectory};
+use gazeline_base::rng::Rng;
 
 /// What a fixation is on: a fixed spot, or an apple (followed as it moves).
 #[derive(Debug, Clone, Copy)]

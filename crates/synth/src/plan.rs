@@ -23,9 +23,9 @@ use gazeline_session::{Annotations, SessionConfig, ANNOTATIONS_FILE};
 use super::formats::RtdeRow;
 use super::gaze::{g3_fields, round_to, GazeData, GazeModel, GazeRecord, GazeTarget};
 use super::render::DynamicState;
-use gazeline_base::rng::{session_seed, Rng};
 use super::scene::{Scene, PLATE_NAMES, TARGET_PLATE};
 use super::trajectory::{Apple, Trajectory, SUBTASKS};
+use gazeline_base::rng::{session_seed, Rng};
 
 /// Nominal generator rates, also written into the ground truth.
 pub const CAMERA_FPS: f64 = 15.0;

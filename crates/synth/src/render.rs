@@ -8,9 +8,9 @@
 
 use gazeline_base::geometry::{add, dot, mat_vec, normalize, scale, sub, Isometry, Quat, Vec3};
 
-use gazeline_base::rng::hash_unit;
 use super::scene::{Scene, PLATE_HEIGHT_M, PLATE_RADIUS_M};
 use super::trajectory::GRIPPER_STROKE_M;
+use gazeline_base::rng::hash_unit;
 
 pub const GREEN_APPLE_RGB: [f64; 3] = [0.30, 0.62, 0.12];
 pub const RED_APPLE_RGB: [f64; 3] = [0.78, 0.09, 0.07];

@@ -11,8 +11,8 @@ use std::f64::consts::PI;
 
 use gazeline_base::geometry::{Quat, Vec3};
 
-use gazeline_base::rng::Rng;
 use super::scene::Scene;
+use gazeline_base::rng::Rng;
 
 /// Names of the Replace subtasks, in order.
 pub const SUBTASKS: [&str; 4] = ["green_pick", "green_place", "red_pick", "red_place"];
@@ -333,8 +333,18 @@ mod tests {
         let end = traj.duration_s;
         let green_end = traj.apple_in_base(Apple::Green, end);
         let red_end = traj.apple_in_base(Apple::Red, end);
-        assert!(norm(gazeline_base::geometry::sub(green_end, scene.green_goal_in_base)) < 1e-9);
-        assert!(norm(gazeline_base::geometry::sub(red_end, scene.green_start_in_base)) < 1e-9);
+        assert!(
+            norm(gazeline_base::geometry::sub(
+                green_end,
+                scene.green_goal_in_base
+            )) < 1e-9
+        );
+        assert!(
+            norm(gazeline_base::geometry::sub(
+                red_end,
+                scene.green_start_in_base
+            )) < 1e-9
+        );
         // Closed on the apple: raw ~150-160, not 255.
         let raw = (traj.gripper_closure_at(mid) * 255.0).round();
         assert!((140.0..175.0).contains(&raw), "{raw}");

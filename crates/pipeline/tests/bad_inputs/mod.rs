@@ -3,7 +3,6 @@
 //! Each case asserts the exact error (the session fails alone) or the exact drops and warnings
 //! (the session converts); the good session and every recoverable case still convert.
 
-
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
