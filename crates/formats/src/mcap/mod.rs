@@ -886,7 +886,7 @@ fn json<T: Serialize + ?Sized>(v: &T) -> String {
 /// Where the episode MCAP of `episode_id` goes inside a dataset folder.
 pub fn episode_path(dataset_dir: &Path, episode_id: &str) -> PathBuf {
     dataset_dir
-        .join("episodes")
+        .join(crate::dataset::EPISODES_DIR)
         .join(format!("{episode_id}.mcap"))
 }
 
