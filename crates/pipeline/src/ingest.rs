@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 
-pub use crate::report::{EpisodeReport, StreamAccount};
+use crate::report::{EpisodeReport, StreamAccount};
 use crate::segment::{self, Segmentation, TaskDef};
 use crate::split::Side;
 use crate::sync::{self, SyncOptions, SyncReport};

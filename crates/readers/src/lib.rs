@@ -31,8 +31,8 @@ use gazeline_session::{
 
 pub use camera::{load_image, LoadedImage};
 
-/// The file that marks a dataset folder (written by ingest).
-pub use gazeline_formats::dataset::MANIFEST_FILE as DATASET_FILE;
+// A dataset folder is recognised by its manifest (written by ingest).
+use gazeline_formats::dataset::MANIFEST_FILE;
 /// The first bytes of every MCAP file.
 pub const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
@@ -430,7 +430,7 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
         if path.join(SESSION_FILE).is_file() {
             return Ok(DetectedFormat::SessionDir);
         }
-        if path.join(DATASET_FILE).is_file() {
+        if path.join(MANIFEST_FILE).is_file() {
             return Ok(DetectedFormat::DatasetDir);
         }
         if let Some(export) = gazeline_formats::export::detect(path) {
@@ -443,7 +443,7 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
         return Err(Error::invalid(
             path,
             format!(
-                "unknown folder: expected a session folder (with {SESSION_FILE}), a dataset folder (with {DATASET_FILE}) or a ROS 2 bag folder (with metadata.yaml)"
+                "unknown folder: expected a session folder (with {SESSION_FILE}), a dataset folder (with {MANIFEST_FILE}) or a ROS 2 bag folder (with metadata.yaml)"
             ),
         ));
     }
