@@ -43,7 +43,13 @@ const GOOD: Edit = Edit {
 
 fn write_episode(path: &Path, edit: &Edit) {
     use hdf5::types::FixedAscii;
-    let f = hdf5::File::create(path).unwrap();
+    // No file lock: a child process that another test spawns meanwhile inherits this
+    // descriptor (libhdf5 opens without close-on-exec) and would keep an exclusive lock alive
+    // after we close, so the reader's open would fail with EAGAIN.
+    let f = hdf5::File::with_options()
+        .with_fapl(|p| p.file_locking(false))
+        .create(path)
+        .unwrap();
     let put = |name: &str| edit.drop != Some(name);
     if put("desc") {
         let d = f

@@ -97,8 +97,17 @@ mod imp {
                 "missing file: expected an HDF5 episode (.h5) here",
             ));
         }
-        hdf5::File::open(path)
-            .map_err(|e| Error::invalid(path, format!("not a readable HDF5 file: {e}")))
+        hdf5::File::open(path).map_err(|e| {
+            let e = e.to_string();
+            // HDF5 locks a file it opens; a writer elsewhere holds it exclusively.
+            let hint = if e.contains("unable to lock file") {
+                " (another process has the file open for writing: wait until it is done, or \
+                 set HDF5_USE_FILE_LOCKING=FALSE if the file is complete)"
+            } else {
+                ""
+            };
+            Error::invalid(path, format!("not a readable HDF5 file: {e}{hint}"))
+        })
     }
 
     /// A dataset of `shape` (`None` = any length), or an error naming what the file has.
