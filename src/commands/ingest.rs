@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 
 use gazeline_pipeline::ingest::{IngestOptions, Shard};
-use gazeline_pipeline::sync::SyncOptions;
+use gazeline_pipeline::sync::{self, StallPolicy, SyncOptions};
 
 /// Convert sessions into a dataset of MCAP + Parquet episodes (with split and subtasks).
 #[derive(clap::Args)]
@@ -19,8 +19,8 @@ pub struct Args {
     inputs: Vec<PathBuf>,
     #[arg(long)]
     out: PathBuf,
-    /// Rate of the episode grid (frames per second).
-    #[arg(long, default_value_t = 5)]
+    /// Rate of the episode grid (frames per second, at least 1).
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..))]
     fps: u32,
     /// Worker threads (default: all cores).
     #[arg(long)]
@@ -28,9 +28,25 @@ pub struct Args {
     /// Take only a deterministic share K of N of the sessions.
     #[arg(long)]
     shard: Option<Shard>,
-    /// Longest gaze gap filled by interpolation, in seconds.
-    #[arg(long, default_value_t = 0.3)]
+    /// Longest time between two valid gaze samples that is filled by linear interpolation
+    /// (a blink; they last 0.1-0.4 s), in seconds. Longer gaps leave the frames' gaze invalid.
+    #[arg(long, default_value_t = sync::DEFAULT_BLINK_FILL_MAX_S, value_name = "S")]
     gaze_fill_max: f64,
+    /// A tick farther than this from the nearest camera frame is flagged camera_stale, in
+    /// seconds (default: half a grid period).
+    #[arg(long, value_name = "S")]
+    camera_tolerance: Option<f64>,
+    /// A tick farther than this from the nearest robot row or gripper sample is flagged
+    /// state_stale, in seconds (default: half a grid period).
+    #[arg(long, value_name = "S")]
+    state_tolerance: Option<f64>,
+    /// Stalls (a camera, robot or gripper gap) up to this long are kept and flagged, in seconds.
+    #[arg(long, default_value_t = sync::DEFAULT_MAX_STALL_S, value_name = "S")]
+    max_stall: f64,
+    /// What to do with longer stalls: split (end the episode there, go on in a new one,
+    /// `<id>_part<N>`), refuse (fail the session) or flag (keep and flag every tick).
+    #[arg(long, default_value = "split", value_name = "POLICY")]
+    stall: StallPolicy,
 }
 
 /// Exit code 2 when some session failed (the summary lists them).
@@ -42,11 +58,19 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
         jobs,
         shard,
         gaze_fill_max,
+        camera_tolerance,
+        state_tolerance,
+        max_stall,
+        stall,
     } = args;
     let opts = IngestOptions {
         sync: SyncOptions {
             fps,
             gaze_fill_max_s: gaze_fill_max,
+            camera_tolerance_s: camera_tolerance,
+            state_tolerance_s: state_tolerance,
+            max_stall_s: max_stall,
+            stall,
             ..SyncOptions::default()
         },
         jobs,

@@ -50,6 +50,10 @@ fn main() -> anyhow::Result<()> {
             camera_frame_index: 100 + u64::from(t),
             t_camera_device_s: 1000.25 + f64::from(t) * 0.1,
             t_camera_session_s: 12.5 + f64::from(t) * 0.1,
+            camera_frame_age_s: 0.0,
+            camera_stale: false,
+            state_age_s: 0.0,
+            state_stale: false,
         });
     }
     let episode = Episode {

@@ -148,6 +148,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 camera_frame_index: 3 * i as u64,
                 t_camera_device_s: t,
                 t_camera_session_s: t,
+                camera_frame_age_s: 0.0,
+                camera_stale: false,
+                state_age_s: 0.0,
+                state_stale: false,
             }
         })
         .collect();

@@ -37,7 +37,7 @@ use gazeline_session::ImageEncoding;
 /// Schema (and Parquet key-value) metadata key holding the episode header as JSON.
 pub const GAZELINE_METADATA_KEY: &str = "gazeline";
 /// The `format` value of that header; bumped when the table layout changes incompatibly.
-pub const FRAME_TABLE_FORMAT: &str = "gazeline-frame-table/1";
+pub const FRAME_TABLE_FORMAT: &str = "gazeline-frame-table/2";
 /// Length of `state` and `action`.
 pub const STATE_DIM: usize = STATE_NAMES.len();
 /// Names of the two gaze dimensions (pixels of the stored image, origin top-left).
@@ -70,6 +70,10 @@ pub mod col {
     pub const CAMERA_FRAME_INDEX: &str = "camera_frame_index";
     pub const T_CAMERA_DEVICE_S: &str = "t_camera_device_s";
     pub const T_CAMERA_SESSION_S: &str = "t_camera_session_s";
+    pub const CAMERA_FRAME_AGE_S: &str = "camera_frame_age_s";
+    pub const CAMERA_STALE: &str = "camera_stale";
+    pub const STATE_AGE_S: &str = "state_age_s";
+    pub const STATE_STALE: &str = "state_stale";
 }
 
 /// One column: its name, type, nullability and what it means. The single source of both the
@@ -95,7 +99,7 @@ fn vector_item_field() -> Field {
 const STATE_UNIT: &str = "per dimension, see names: tcp_*_m in m (robot base frame); cos_*, sin_* \
                           unitless; gripper_closure in [0, 1], 0 = open";
 
-const COLUMNS: [ColumnSpec; 20] = [
+const COLUMNS: [ColumnSpec; 24] = [
     ColumnSpec {
         name: col::EPISODE_ID,
         data_type: || DataType::Utf8,
@@ -262,11 +266,47 @@ const COLUMNS: [ColumnSpec; 20] = [
         names: None,
         description: "Audit: capture time of that camera frame on the session clock.",
     },
+    ColumnSpec {
+        name: col::CAMERA_FRAME_AGE_S,
+        data_type: || DataType::Float64,
+        nullable: false,
+        unit: Some("s"),
+        names: None,
+        description: "t_session_s - t_camera_session_s: how old the image is at the tick \
+                      (negative when captured after it).",
+    },
+    ColumnSpec {
+        name: col::CAMERA_STALE,
+        data_type: || DataType::Boolean,
+        nullable: false,
+        unit: None,
+        names: None,
+        description: "The camera had no frame within its tolerance of the tick (a stall): the \
+                      image is the nearest one, camera_frame_age_s away.",
+    },
+    ColumnSpec {
+        name: col::STATE_AGE_S,
+        data_type: || DataType::Float64,
+        nullable: false,
+        unit: Some("s"),
+        names: None,
+        description: "Distance from the tick to the nearest robot row or gripper sample, \
+                      whichever is farther.",
+    },
+    ColumnSpec {
+        name: col::STATE_STALE,
+        data_type: || DataType::Boolean,
+        nullable: false,
+        unit: None,
+        names: None,
+        description: "The robot or gripper had no sample within its tolerance of the tick: \
+                      state (and the actions next to it) interpolate across a gap.",
+    },
 ];
 
 /// Keys of the [`GAZELINE_METADATA_KEY`] JSON, described for the schema file.
 const METADATA_KEYS: [(&str, &str); 16] = [
-    ("format", "\"gazeline-frame-table/1\""),
+    ("format", "\"gazeline-frame-table/2\""),
     (
         "gazeline_version",
         "Version of gazeline that wrote the file.",
@@ -641,6 +681,18 @@ fn frames_batch(
         Arc::new(Float64Array::from_iter_values(
             frames.iter().map(|f| f.t_camera_session_s),
         )),
+        Arc::new(Float64Array::from_iter_values(
+            frames.iter().map(|f| f.camera_frame_age_s),
+        )),
+        Arc::new(BooleanArray::from_iter(
+            frames.iter().map(|f| Some(f.camera_stale)),
+        )),
+        Arc::new(Float64Array::from_iter_values(
+            frames.iter().map(|f| f.state_age_s),
+        )),
+        Arc::new(BooleanArray::from_iter(
+            frames.iter().map(|f| Some(f.state_stale)),
+        )),
     ];
     RecordBatch::try_new(schema.clone(), columns)
         .map_err(|e| Error::invalid(path, format!("building the frame batch: {e}")))
@@ -926,6 +978,10 @@ struct BatchArrays<'a> {
     camera_frame_index: &'a Int64Array,
     t_camera_device: &'a Float64Array,
     t_camera_session: &'a Float64Array,
+    camera_frame_age: &'a Float64Array,
+    camera_stale: &'a BooleanArray,
+    state_age: &'a Float64Array,
+    state_stale: &'a BooleanArray,
     state: &'a FixedSizeListArray,
     action: &'a FixedSizeListArray,
 }
@@ -955,6 +1011,10 @@ impl<'a> BatchArrays<'a> {
             camera_frame_index: c.get::<Int64Array>(col::CAMERA_FRAME_INDEX)?,
             t_camera_device: c.get::<Float64Array>(col::T_CAMERA_DEVICE_S)?,
             t_camera_session: c.get::<Float64Array>(col::T_CAMERA_SESSION_S)?,
+            camera_frame_age: c.get::<Float64Array>(col::CAMERA_FRAME_AGE_S)?,
+            camera_stale: c.get::<BooleanArray>(col::CAMERA_STALE)?,
+            state_age: c.get::<Float64Array>(col::STATE_AGE_S)?,
+            state_stale: c.get::<BooleanArray>(col::STATE_STALE)?,
             state: c.get::<FixedSizeListArray>(col::STATE)?,
             action: c.get::<FixedSizeListArray>(col::ACTION)?,
         })
@@ -1011,12 +1071,16 @@ impl<'a> BatchArrays<'a> {
             camera_frame_index,
             t_camera_device_s: self.t_camera_device.value(i),
             t_camera_session_s: self.t_camera_session.value(i),
+            camera_frame_age_s: self.camera_frame_age.value(i),
+            camera_stale: self.camera_stale.value(i),
+            state_age_s: self.state_age.value(i),
+            state_stale: self.state_stale.value(i),
         })
     }
 
     /// The columns that may not be null (the images are checked where they are read).
     fn check_required(&self, c: &Columns<'_>, i: usize, row: usize) -> Result<()> {
-        let required: [(&str, &dyn Array); 14] = [
+        let required: [(&str, &dyn Array); 18] = [
             (col::EPISODE_ID, self.episode_id),
             (col::FRAME_INDEX, self.frame_index),
             (col::TIMESTAMP, self.timestamp),
@@ -1029,6 +1093,10 @@ impl<'a> BatchArrays<'a> {
             (col::CAMERA_FRAME_INDEX, self.camera_frame_index),
             (col::T_CAMERA_DEVICE_S, self.t_camera_device),
             (col::T_CAMERA_SESSION_S, self.t_camera_session),
+            (col::CAMERA_FRAME_AGE_S, self.camera_frame_age),
+            (col::CAMERA_STALE, self.camera_stale),
+            (col::STATE_AGE_S, self.state_age),
+            (col::STATE_STALE, self.state_stale),
             (col::STATE, self.state),
             (col::ACTION, self.action),
         ];
@@ -1212,6 +1280,10 @@ pub(crate) mod fixtures {
                     camera_frame_index: 100 + t as u64,
                     t_camera_device_s: 1000.25 + t as f64 * 0.1,
                     t_camera_session_s: 12.5 + t as f64 * 0.1,
+                    camera_frame_age_s: 0.0,
+                    camera_stale: false,
+                    state_age_s: 0.0,
+                    state_stale: false,
                 }
             })
             .collect();

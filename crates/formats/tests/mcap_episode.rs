@@ -159,6 +159,10 @@ fn episode() -> Episode {
             camera_frame_index: i as u64,
             t_camera_device_s: 0.0,
             t_camera_session_s: 0.0,
+            camera_frame_age_s: 0.0,
+            camera_stale: false,
+            state_age_s: 0.0,
+            state_stale: false,
         })
         .collect();
     Episode {

@@ -95,11 +95,21 @@ pub struct IngestSummary {
 #[derive(Debug, Clone)]
 pub struct EpisodeSummary {
     pub id: String,
+    /// The session it came from (several episodes when it was split at a long stall).
+    pub session_id: String,
     pub frames: u64,
     pub split: Option<Side>,
     pub raw_records: u64,
     pub raw_dropped: u64,
     pub ticks_dropped: u64,
+    /// Frames flagged stale: camera, state (robot or gripper).
+    pub frames_camera_stale: u64,
+    pub frames_state_stale: u64,
+    /// Stalls kept and flagged, and stalls the episode was split at.
+    pub stalls_flagged: u64,
+    pub stalls_split: u64,
+    /// The synchronization's warnings (also in the episode's report).
+    pub sync_warnings: Vec<String>,
     pub segmentation_warning: Option<String>,
 }
 
@@ -160,18 +170,33 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
             Err(e) => summary.failures.push((dir, e)),
         }
     }
-    let mut ids = BTreeMap::new();
+    // Folders that claim one session_id would write the same files: each of them fails, naming
+    // the others; the other sessions go on.
+    let mut dirs_by_id: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
     for (dir, cfg) in &selected {
-        if let Some(other) = ids.insert(cfg.session_id.clone(), dir.clone()) {
-            return Err(Error::invalid(
-                dir,
-                format!(
-                    "session_id {:?} is also used by {}; session ids must be unique",
-                    cfg.session_id,
-                    other.display()
-                ),
-            ));
-        }
+        dirs_by_id
+            .entry(cfg.session_id.clone())
+            .or_default()
+            .push(dir.clone());
+    }
+    let (selected, clashing): (Vec<_>, Vec<_>) = selected
+        .into_iter()
+        .partition(|(_, cfg)| dirs_by_id[&cfg.session_id].len() == 1);
+    for (dir, cfg) in clashing {
+        let others: Vec<String> = dirs_by_id[&cfg.session_id]
+            .iter()
+            .filter(|d| **d != dir)
+            .map(|d| d.display().to_string())
+            .collect();
+        let error = Error::invalid(
+            dir.join(SESSION_FILE),
+            format!(
+                "session_id {:?} is also used by {}; session ids name the output files and must be unique: give each session its own session_id",
+                cfg.session_id,
+                others.join(", ")
+            ),
+        );
+        summary.failures.push((dir, error));
     }
 
     // Sides are decided before anything is written, so each MCAP carries its final split. A
@@ -205,7 +230,7 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
     bar.finish_and_clear();
     for (dir, r) in results {
         match r {
-            Ok(ep) => summary.episodes.push(ep),
+            Ok(parts) => summary.episodes.extend(parts),
             Err(e) => summary.failures.push((dir, e)),
         }
     }
@@ -243,12 +268,13 @@ fn planned_sides(
         .unwrap_or_default()
         .into_iter()
         .map(|e| {
+            // By session, as `split::assign_sides` does: the parts of a session share a side.
             let item = crate::split::SplitItem {
-                id: e.id.clone(),
+                id: e.session_id.clone(),
                 stratum: e.stratum,
                 current: e.split,
             };
-            (e.id, item)
+            (e.session_id, item)
         })
         .collect();
     for (dir, cfg) in selected {
@@ -276,70 +302,83 @@ fn planned_sides(
     crate::split::assign(&items, opts.val_fraction, opts.split_seed)
 }
 
+/// One session: read, synchronize (one episode, or one per part between long stalls), segment
+/// and write each episode's Parquet, MCAP, entry and report.
 fn ingest_session(
     dir: &Path,
     out: &Path,
     opts: &IngestOptions,
     split: Option<Side>,
-) -> Result<EpisodeSummary> {
+) -> Result<Vec<EpisodeSummary>> {
     if let Some(exe) = &opts.hdf5_probe_exe {
         for file in gazeline_session::SessionConfig::load(dir)?.hdf5_files(dir) {
             gazeline_readers::hdf5_episode::probe_in_child(exe, &file)?;
         }
     }
     let session = gazeline_readers::load_session(dir)?;
-    let (mut episode, sync_report) = sync::synchronize(&session, &opts.sync)?;
+    let parts = sync::synchronize_parts(&session, &opts.sync)?;
     let task = session_task(dir, &session)?;
-    let seg = segment_session(&session, &mut episode, &task);
-    if let Some(w) = &seg.warning {
-        tracing::warn!("{}: {w}", episode.id);
-    }
-
-    let id = episode.id.clone();
     let source_files = source_files(&session)?;
-    let mut entry = EpisodeEntry::for_episode(&episode, source_files.clone());
-    entry.split = split;
-    entry.stratum = session
-        .annotations
-        .as_ref()
-        .and_then(|a| a.scene.as_ref())
-        .map(|s| s.green_plate.clone());
-
-    frame_table::write_episode(&out.join(&entry.parquet), &episode)?;
     let session_toml_path = dir.join(SESSION_FILE);
-    let meta = mcap::EpisodeMeta::new(
-        split,
-        source_files,
-        std::fs::read_to_string(&session_toml_path).at(&session_toml_path)?,
-    )
-    .with_annotations(annotations_text(&session)?);
-    let mcap_stats = mcap::write_episode(&out.join(&entry.mcap), &session, &episode, &meta)?;
-
-    let report = EpisodeReport {
-        episode: id.clone(),
-        session_dir: dir.to_path_buf(),
-        streams: stream_accounts(&session, &sync_report, &mcap_stats.messages_per_topic),
-        sync: sync_report.clone(),
-        segmentation: seg.clone(),
-        mcap_messages: mcap_stats.messages_per_topic.clone(),
-    };
-    report.write(&out.join(&entry.report))?;
-    dataset::write_episode_entry(out, &entry)?;
-
+    let session_toml = std::fs::read_to_string(&session_toml_path).at(&session_toml_path)?;
+    let annotations = annotations_text(&session)?;
     let reports = [
         &session.camera.report,
         &session.gaze.report,
         &session.robot.report,
     ];
-    Ok(EpisodeSummary {
-        id,
-        frames: episode.frames.len() as u64,
-        split,
-        raw_records: reports.iter().map(|r| r.records).sum(),
-        raw_dropped: reports.iter().map(|r| r.dropped_total()).sum(),
-        ticks_dropped: sync_report.ticks_dropped.values().sum(),
-        segmentation_warning: seg.warning,
-    })
+    let mut summaries = Vec::with_capacity(parts.len());
+    for (p, (mut episode, sync_report)) in parts.into_iter().enumerate() {
+        let seg = segment_session(&session, &mut episode, &task);
+        if let Some(w) = &seg.warning {
+            tracing::warn!("{}: {w}", episode.id);
+        }
+        let id = episode.id.clone();
+        let mut entry = EpisodeEntry::for_episode(&episode, source_files.clone());
+        entry.split = split;
+        entry.stratum = session
+            .annotations
+            .as_ref()
+            .and_then(|a| a.scene.as_ref())
+            .map(|s| s.green_plate.clone());
+
+        frame_table::write_episode(&out.join(&entry.parquet), &episode)?;
+        // Each part's MCAP carries the session's whole raw log, so it opens on its own.
+        let meta = mcap::EpisodeMeta::new(split, source_files.clone(), session_toml.clone())
+            .with_annotations(annotations.clone());
+        let mcap_stats = mcap::write_episode(&out.join(&entry.mcap), &session, &episode, &meta)?;
+
+        let report = EpisodeReport {
+            episode: id.clone(),
+            session_dir: dir.to_path_buf(),
+            streams: stream_accounts(&session, &sync_report, &mcap_stats.messages_per_topic),
+            sync: sync_report.clone(),
+            segmentation: seg.clone(),
+            mcap_messages: mcap_stats.messages_per_topic.clone(),
+        };
+        report.write(&out.join(&entry.report))?;
+        dataset::write_episode_entry(out, &entry)?;
+        let stalls = |o: sync::StallOutcome| {
+            sync_report.stalls.iter().filter(|s| s.outcome == o).count() as u64
+        };
+        summaries.push(EpisodeSummary {
+            id,
+            session_id: session.config.session_id.clone(),
+            frames: episode.frames.len() as u64,
+            split,
+            // The session's raw records, counted once: on its first part.
+            raw_records: if p == 0 { reports.iter().map(|r| r.records).sum() } else { 0 },
+            raw_dropped: if p == 0 { reports.iter().map(|r| r.dropped_total()).sum() } else { 0 },
+            sync_warnings: sync_report.warnings.clone(),
+            ticks_dropped: sync_report.ticks_dropped.values().sum(),
+            frames_camera_stale: sync_report.frames_camera_stale,
+            frames_state_stale: sync_report.frames_state_stale,
+            stalls_flagged: stalls(sync::StallOutcome::Flagged),
+            stalls_split: stalls(sync::StallOutcome::Split),
+            segmentation_warning: seg.warning,
+        });
+    }
+    Ok(summaries)
 }
 
 /// The session's task: built in, or `<task>.task.toml` in the session folder.
@@ -519,9 +558,32 @@ pub fn render_summary(s: &IngestSummary) -> String {
     }
     let _ = writeln!(
         o,
-        "frames   {frames}; raw records {records}, {dropped} dropped by readers, {ticks} grid ticks without a camera frame (see reports/)"
+        "frames   {frames}; raw records {records}, {dropped} dropped by readers (see reports/)"
     );
+    let cam: u64 = s.episodes.iter().map(|e| e.frames_camera_stale).sum();
+    let state: u64 = s.episodes.iter().map(|e| e.frames_state_stale).sum();
+    let split: u64 = s.episodes.iter().map(|e| e.stalls_split).sum();
+    if cam + state + ticks > 0 {
+        let _ = writeln!(
+            o,
+            "stale    {cam} frames with a stale camera image, {state} with a stale robot/gripper state (flagged camera_stale, state_stale); {ticks} ticks dropped at {split} stalls longer than the --max-stall limit, the episodes split there"
+        );
+    }
+    /// Per episode, at most this many sync warnings in the summary (all are in the report).
+    const SHOWN: usize = 3;
     for e in &s.episodes {
+        for w in e.sync_warnings.iter().take(SHOWN) {
+            let _ = writeln!(o, "warning  {}: {w}", e.id);
+        }
+        if e.sync_warnings.len() > SHOWN {
+            let _ = writeln!(
+                o,
+                "warning  {}: {} more sync warnings in reports/{}.json",
+                e.id,
+                e.sync_warnings.len() - SHOWN,
+                e.id
+            );
+        }
         if let Some(w) = &e.segmentation_warning {
             let _ = writeln!(o, "warning  {}: {w}", e.id);
         }
@@ -562,7 +624,7 @@ mod tests {
             warnings: vec!["robot log ends early".into()],
             ..Default::default()
         };
-        sync.ticks_dropped.insert(TickDrop::NoCameraFrame, 1);
+        sync.ticks_dropped.insert(TickDrop::LongStall, 1);
         EpisodeReport {
             episode: "ep_1".into(),
             session_dir: PathBuf::from("/data/sessions/ep_1"),

@@ -95,22 +95,33 @@ pub const STRATUM_GREEN_PLATE: &str = "green_plate";
 
 /// The sides of a dataset's episode entries: pure, no file is read or written. `stratify` is
 /// the stratum key (`run` accepts only [`STRATUM_GREEN_PLATE`], the one entries record);
-/// without it the entries' strata are ignored. Sides already in the entries are kept.
+/// without it the entries' strata are ignored. Sides already in the entries are kept. The unit
+/// is the session: entries of one session (its parts) share a side, ranked by session id.
 pub fn assign_sides(
     entries: &[EpisodeEntry],
     val_fraction: f64,
     seed: u64,
     stratify: Option<&str>,
 ) -> BTreeMap<String, Side> {
-    let items: Vec<SplitItem> = entries
+    // By session: the parts of a session split at a long stall go to one side together (a
+    // whole session is the unit that must not leak between train and validation).
+    let mut by_session: BTreeMap<&str, SplitItem> = BTreeMap::new();
+    for e in entries {
+        let item = by_session
+            .entry(e.session_id.as_str())
+            .or_insert_with(|| SplitItem {
+                id: e.session_id.clone(),
+                stratum: stratify.and(e.stratum.clone()),
+                current: None,
+            });
+        item.current = item.current.or(e.split);
+    }
+    let items: Vec<SplitItem> = by_session.into_values().collect();
+    let sides = assign(&items, val_fraction, seed);
+    entries
         .iter()
-        .map(|e| SplitItem {
-            id: e.id.clone(),
-            stratum: stratify.and(e.stratum.clone()),
-            current: e.split,
-        })
-        .collect();
-    assign(&items, val_fraction, seed)
+        .filter_map(|e| sides.get(&e.session_id).map(|s| (e.id.clone(), *s)))
+        .collect()
 }
 
 /// `gazeline split`: assign sides to the dataset's episodes (keeping those they have), write

@@ -1,10 +1,13 @@
 //! Session (streams on their own rates, already on session time) -> Episode (a fixed-rate grid).
 //!
-//! For each grid tick at `t0 + k / fps`: the nearest camera frame within a tolerance (else the
-//! tick is dropped and counted), the robot state interpolated (linear position, slerp rotation,
-//! linear gripper), and the gaze as the per-axis median of the valid eye-tracker samples in the
-//! tick's window. Windows without a valid sample are filled across short gaps (blinks) and
-//! marked invalid across long ones.
+//! Every grid tick at `t0 + k / fps` from the start to the end of the streams' overlap becomes
+//! a frame, so `timestamp = frame_index / fps` is true time and every action spans one period.
+//! Per tick: the nearest decodable camera frame, the robot state interpolated (linear position,
+//! slerp rotation, linear gripper), and the gaze as the per-axis median of the valid eye-tracker
+//! samples in the tick's window (filled across blinks, else invalid). A tick farther than a
+//! stream's tolerance from that stream's nearest sample is *stale* and flagged per frame; a
+//! stall longer than [`SyncOptions::max_stall_s`] is split at or refused, as the
+//! [`StallPolicy`] says. `docs/sync.md` is the full contract.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -17,29 +20,75 @@ use gazeline_session::config::DisplayedImage;
 use gazeline_session::episode::{Episode, Frame};
 use gazeline_session::{ImageEncoding, RobotSample, Session};
 
+/// What to do with a stall (a stream without samples around some ticks) longer than
+/// [`SyncOptions::max_stall_s`]. Shorter stalls are always kept and flagged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum StallPolicy {
+    /// Keep every tick and flag the stale ones, however long the stall.
+    Flag,
+    /// End the episode before the stall and start a new one after it (`<id>_part<N>`); the
+    /// ticks inside it are counted in the report, not written.
+    #[default]
+    Split,
+    /// Fail the session with an error naming the stream, the lines and the times.
+    Refuse,
+}
+
+impl std::str::FromStr for StallPolicy {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "flag" => Ok(StallPolicy::Flag),
+            "split" => Ok(StallPolicy::Split),
+            "refuse" => Ok(StallPolicy::Refuse),
+            _ => Err(format!("expected flag, split or refuse, got {s:?}")),
+        }
+    }
+}
+
 /// Knobs of the synchronization; the defaults are the paper's setting.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SyncOptions {
     /// Grid rate (the paper's sequences are 5 Hz).
     pub fps: u32,
-    /// Largest |t_frame - t_tick| accepted for a camera frame; default half a tick.
+    /// A tick farther than this from the nearest camera frame is camera-stale; default half a
+    /// grid period.
     pub camera_tolerance_s: Option<f64>,
+    /// A tick farther than this from the nearest robot row (or gripper sample) is state-stale;
+    /// default half a grid period.
+    pub state_tolerance_s: Option<f64>,
+    /// Longest stall (gap between two samples of the camera, robot or gripper) that is kept and
+    /// flagged whatever the policy.
+    pub max_stall_s: f64,
+    /// What to do with longer stalls.
+    pub stall: StallPolicy,
     /// Width of the window (centred on the tick) whose gaze samples are aggregated.
     pub gaze_window_s: f64,
-    /// Longest gap of valid gaze that is filled by interpolation (blinks); longer is invalid.
+    /// Longest time between the valid gaze samples either side of an empty window that is
+    /// filled by linear interpolation (a blink); longer is invalid. Blinks last 0.1-0.4 s.
     pub gaze_fill_max_s: f64,
     /// Stored frame size; frames of another size are resized and re-encoded.
     pub width_px: u32,
     pub height_px: u32,
 }
 
+/// Default of [`SyncOptions::gaze_fill_max_s`]: covers a 0.4 s blink with the samples that
+/// bracket it.
+pub const DEFAULT_BLINK_FILL_MAX_S: f64 = 0.5;
+/// Default of [`SyncOptions::max_stall_s`].
+pub const DEFAULT_MAX_STALL_S: f64 = 1.0;
+
 impl Default for SyncOptions {
     fn default() -> Self {
         SyncOptions {
             fps: 5,
             camera_tolerance_s: None,
+            state_tolerance_s: None,
+            max_stall_s: DEFAULT_MAX_STALL_S,
+            stall: StallPolicy::default(),
             gaze_window_s: 0.1,
-            gaze_fill_max_s: 0.3,
+            gaze_fill_max_s: DEFAULT_BLINK_FILL_MAX_S,
             width_px: 256,
             height_px: 256,
         }
@@ -50,27 +99,122 @@ impl SyncOptions {
     pub fn camera_tolerance(&self) -> f64 {
         self.camera_tolerance_s.unwrap_or(0.5 / self.fps as f64)
     }
+
+    pub fn state_tolerance(&self) -> f64 {
+        self.state_tolerance_s.unwrap_or(0.5 / self.fps as f64)
+    }
+
+    /// Refuse settings that would make a meaningless grid, naming the flag.
+    fn check(&self) -> Result<()> {
+        if self.fps == 0 {
+            return Err(Error::Usage("--fps must be at least 1".into()));
+        }
+        let positive = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::Usage(format!(
+                    "{name} must be a positive number of seconds, got {v}"
+                )))
+            }
+        };
+        positive("--camera-tolerance", self.camera_tolerance())?;
+        positive("--state-tolerance", self.state_tolerance())?;
+        positive("--gaze-window", self.gaze_window_s)?;
+        for (name, v) in [
+            ("--max-stall", self.max_stall_s),
+            ("--gaze-fill-max", self.gaze_fill_max_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::Usage(format!(
+                    "{name} must be zero or a positive number of seconds, got {v}"
+                )));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Why a grid tick produced no frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum TickDrop {
-    /// No camera frame within the tolerance of the tick.
-    NoCameraFrame,
-    /// The nearest camera frame's image did not decode.
-    UndecodableImage,
+    /// Inside a stall longer than `max_stall_s`, where the policy split the episode.
+    LongStall,
 }
 
-/// What the synchronization did with the session's samples.
+/// The stream a stall is in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StallStream {
+    Camera,
+    Robot,
+    Gripper,
+}
+
+impl StallStream {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StallStream::Camera => "camera",
+            StallStream::Robot => "robot",
+            StallStream::Gripper => "gripper",
+        }
+    }
+}
+
+/// What was done with a stall.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StallOutcome {
+    /// Its ticks are frames, flagged stale.
+    Flagged,
+    /// The episode was split there; its stale ticks are counted in `ticks_dropped`.
+    Split,
+}
+
+/// A gap in one stream long enough that some ticks inside it are stale.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Stall {
+    pub stream: StallStream,
+    /// The stream's file and the lines of the samples either side of the gap.
+    pub file: std::path::PathBuf,
+    pub line_before: u64,
+    pub line_after: u64,
+    /// Session times of those two samples.
+    pub t_before_session_s: f64,
+    pub t_after_session_s: f64,
+    /// Ticks inside the gap farther than the tolerance from both samples.
+    pub stale_ticks: u64,
+    pub outcome: StallOutcome,
+}
+
+impl Stall {
+    pub fn gap_s(&self) -> f64 {
+        self.t_after_session_s - self.t_before_session_s
+    }
+}
+
+/// What the synchronization did with the session's samples (for one episode; a session split
+/// at a long stall has one report per part).
 // Deserialize: the episode report (ingest) is read back by verify and segment.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct SyncReport {
+    /// Grid ticks of this episode, written or dropped (= frames + the dropped ones).
     pub ticks: u64,
     pub frames: u64,
     pub ticks_dropped: BTreeMap<TickDrop, u64>,
+    /// Frames whose camera frame is farther than the camera tolerance from the tick.
+    pub frames_camera_stale: u64,
+    /// Frames whose robot or gripper sample is farther than the state tolerance from the tick.
+    pub frames_state_stale: u64,
+    /// The stalls inside this episode's span (and, for a split one, the one that ends it).
+    pub stalls: Vec<Stall>,
+    /// `(part, parts)`, 1-based, when the session was split at long stalls.
+    pub part: Option<(u32, u32)>,
     /// Raw camera frames chosen for at least one grid frame.
     pub camera_frames_used: u64,
+    /// Raw camera frames passed over because an image did not decode (each warned once).
+    pub camera_frames_undecodable: u64,
     /// Raw gaze samples aggregated into some frame's gaze.
     pub gaze_samples_used: u64,
     /// Raw robot rows that bracket some tick (used by the interpolation).
@@ -88,20 +232,17 @@ pub struct SyncReport {
 
 /// A gap longer than this in a stream, inside the episode, is reported (a clock jump, a pause).
 pub const MAX_QUIET_GAP_S: f64 = 1.0;
+/// A robot, gripper or gaze stream that starts this much later, or ends this much earlier, than
+/// the camera is warned about: the episode (or its valid gaze) is cut there.
+pub const EDGE_MISMATCH_S: f64 = 0.3;
+/// Below this share of frames with a valid (measured or filled) gaze, the summary warns.
+pub const MIN_GAZE_VALID_FRACTION: f64 = 0.5;
 
-/// Warnings about the streams' coverage of the episode: a stream that ends (or starts) well
-/// inside the camera's span and so shortens the episode, and gaps inside the episode.
-fn stream_warnings(
-    session: &Session,
-    camera_span: (f64, f64),
-    episode_span: (f64, f64),
-    out: &mut Vec<String>,
-) {
-    let (c0, c1) = camera_span;
-    let (t0, t1) = episode_span;
-    // (name, report, (session time, line) of each kept sample)
-    type Stream<'a> = (&'a str, &'a gazeline_session::StreamReport, Vec<(f64, u64)>);
-    let streams: [Stream<'_>; 4] = [
+/// (name, report, (session time, line) of each kept sample) of one stream.
+type StreamTimes<'a> = (&'a str, &'a gazeline_session::StreamReport, Vec<(f64, u64)>);
+
+fn stream_times(session: &Session) -> [StreamTimes<'_>; 4] {
+    [
         (
             "camera",
             &session.camera.report,
@@ -142,28 +283,62 @@ fn stream_warnings(
                 .map(|s| (s.t_session_s, s.line))
                 .collect(),
         ),
-    ];
-    for (name, report, times) in &streams {
+    ]
+}
+
+/// Warnings about the streams' coverage of the episode: a stream that starts late or ends
+/// early against the camera (so the episode, or its valid gaze, is cut short), a gaze stream
+/// outside the episode altogether (a clock mapping), and long gaps in the gaze.
+fn stream_warnings(session: &Session, episode_span: (f64, f64), out: &mut Vec<String>) {
+    let (t0, t1) = episode_span;
+    let streams = stream_times(session);
+    let spans: Vec<Option<(f64, f64)>> = streams
+        .iter()
+        .map(|(_, _, t)| Some((t.first()?.0, t.last()?.0)))
+        .collect();
+    for (i, (name, report, times)) in streams.iter().enumerate() {
         // A gripper column of the robot file says the same as the robot stream.
         if *name == "gripper" && report.file == session.robot.report.file {
             continue;
         }
         let file = report.file.display();
-        if let (Some(first), Some(last)) = (times.first(), times.last()) {
-            if *name != "camera" && *name != "gaze" {
-                if last.0 < c1 - MAX_QUIET_GAP_S {
-                    out.push(format!(
-                        "{file}:{}: the {name} log ends at session time {:.3} s, {:.3} s before the camera's last frame: the episode stops there",
-                        last.1, last.0, c1 - last.0
-                    ));
-                }
-                if first.0 > c0 + MAX_QUIET_GAP_S {
-                    out.push(format!(
-                        "{file}:{}: the {name} log starts at session time {:.3} s, {:.3} s after the camera's first frame: the episode starts there",
-                        first.1, first.0, first.0 - c0
-                    ));
-                }
-            }
+        let (Some(first), Some(last), Some((s0, s1))) = (times.first(), times.last(), spans[i])
+        else {
+            continue;
+        };
+        // Measured against the camera's span: the frames are what the operator saw, and the
+        // other streams are expected to cover them.
+        let Some((o0, o1)) = spans[0] else {
+            continue;
+        };
+        let edges = *name != "camera";
+        if edges && *name == "gaze" && (s1 < t0 || s0 > t1) {
+            out.push(format!(
+                "{file}: the gaze stream spans session time {s0:.3} s to {s1:.3} s, entirely outside the episode's {t0:.3} s to {t1:.3} s: every frame's gaze is invalid; check gaze.clock in session.toml"
+            ));
+            continue;
+        }
+        if edges && s1 < o1 - EDGE_MISMATCH_S {
+            out.push(format!(
+                "{file}:{}: the {name} stream ends at session time {:.3} s, {:.3} s before the camera's last frame{}",
+                last.1,
+                s1,
+                o1 - s1,
+                if *name == "gaze" { ": the frames after it have no gaze" } else { ": the episode stops there" }
+            ));
+        }
+        if edges && s0 > o0 + EDGE_MISMATCH_S {
+            out.push(format!(
+                "{file}:{}: the {name} stream starts at session time {:.3} s, {:.3} s after the camera's first frame{}",
+                first.1,
+                s0,
+                s0 - o0,
+                if *name == "gaze" { ": the frames before it have no gaze" } else { ": the episode starts there" }
+            ));
+        }
+        // The camera's, robot's and gripper's gaps are stalls, reported as such.
+        if *name != "gaze" {
+            continue;
         }
         let gap = times
             .windows(2)
@@ -180,28 +355,56 @@ fn stream_warnings(
     }
 }
 
-/// Build the episode of `session` on the grid of `opts`. Subtasks are left empty (see
+/// Build the episode of `session` on the grid of `opts`, when it is one piece (see
+/// [`synchronize_parts`] for sessions split at long stalls). Subtasks are left empty (see
 /// `segment`).
 pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, SyncReport)> {
-    if opts.fps == 0 {
-        return Err(Error::Usage("--fps must be at least 1".into()));
+    let mut parts = synchronize_parts(session, opts)?;
+    if parts.len() != 1 {
+        return Err(Error::invalid(
+            &session.dir,
+            format!(
+                "the session splits into {} episodes at stalls longer than {} s; read them with synchronize_parts",
+                parts.len(),
+                opts.max_stall_s
+            ),
+        ));
     }
+    Ok(parts.remove(0))
+}
+
+/// Build the episodes of `session`: one, or one per part between the long stalls that
+/// [`StallPolicy::Split`] splits at. Each part's report counts the ticks of the stall that
+/// ends it.
+pub fn synchronize_parts(
+    session: &Session,
+    opts: &SyncOptions,
+) -> Result<Vec<(Episode, SyncReport)>> {
+    opts.check()?;
     let spans = overlap(session)?;
+    // A gaze file without one readable record is the wrong file or a broken one, not a session
+    // where the eyes were lost (those records exist, with no point).
+    stream_span(
+        "gaze",
+        &session.gaze.report,
+        session.gaze.samples.first().map(|s| s.t_session_s),
+        session.gaze.samples.last().map(|s| s.t_session_s),
+    )?;
     let (t_start, t_end) = (spans.start, spans.end);
-    let mut report = SyncReport {
-        t_start_session_s: t_start,
-        t_end_session_s: t_end,
-        ..Default::default()
-    };
-    stream_warnings(
-        session,
-        spans.camera,
-        (t_start, t_end),
-        &mut report.warnings,
-    );
     let dt = 1.0 / opts.fps as f64;
     let n_ticks = ((t_end - t_start) / dt + 1e-9).floor() as u64 + 1;
-    report.ticks = n_ticks;
+    let tick_time = |k: u64| t_start + k as f64 * dt;
+    let mut warnings = Vec::new();
+    stream_warnings(session, (t_start, t_end), &mut warnings);
+
+    let stalls = find_stalls(session, opts, t_start, n_ticks)?;
+    // Ticks inside a stall that splits the episode.
+    let mut dropped: BTreeSet<u64> = BTreeSet::new();
+    for (s, (k0, k1)) in &stalls {
+        if s.outcome == StallOutcome::Split {
+            dropped.extend(*k0..=*k1);
+        }
+    }
     let valid_gaze: Vec<(f64, [f64; 2])> = session
         .gaze
         .samples
@@ -209,49 +412,222 @@ pub fn synchronize(session: &Session, opts: &SyncOptions) -> Result<(Episode, Sy
         .filter_map(|s| s.point.map(|p| (s.t_session_s, p.in_norm)))
         .collect();
 
-    let mut grid = Grid {
-        session,
-        opts,
-        valid_gaze: &valid_gaze,
-        frames: Vec::with_capacity(n_ticks as usize),
-        used_cam: BTreeSet::new(),
-        used_robot: BTreeSet::new(),
-        used_gaze: BTreeSet::new(),
-        encoding: None,
-    };
-    for k in 0..n_ticks {
-        grid.tick(k, t_start + k as f64 * dt, &mut report)?;
+    // Parts: maximal runs of kept ticks.
+    let mut runs: Vec<(u64, u64)> = Vec::new();
+    let mut k = 0;
+    while k < n_ticks {
+        if dropped.contains(&k) {
+            k += 1;
+            continue;
+        }
+        let a = k;
+        while k < n_ticks && !dropped.contains(&k) {
+            k += 1;
+        }
+        runs.push((a, k - 1));
     }
-    let Grid {
-        mut frames,
-        used_cam,
-        used_robot,
-        used_gaze,
-        encoding,
-        ..
-    } = grid;
-    if frames.is_empty() {
+    if runs.is_empty() {
         return Err(Error::invalid(
             &session.dir,
-            "no grid tick had a camera frame within tolerance; nothing to write",
+            "every grid tick is inside a long stall; nothing to write (see --stall and --max-stall)",
         ));
     }
-    if report.gaze_frames_valid + report.gaze_frames_filled == 0 {
-        report.warnings.push(format!(
+
+    let mut undecodable = BTreeSet::new();
+    let mut parts = Vec::with_capacity(runs.len());
+    let n_parts = runs.len();
+    for (p, &(k0, k1)) in runs.iter().enumerate() {
+        // The dropped ticks after this run (up to the next) belong to its report; those
+        // before the first run to the first.
+        let next = runs.get(p + 1).map_or(n_ticks, |r| r.0);
+        let prev_end = if p == 0 { 0 } else { k0 };
+        let dropped_here = dropped.range(prev_end..next).count() as u64;
+        let mut report = SyncReport {
+            t_start_session_s: tick_time(k0),
+            t_end_session_s: tick_time(k1),
+            ticks: (k1 - k0 + 1) + dropped_here,
+            part: (n_parts > 1).then_some((p as u32 + 1, n_parts as u32)),
+            ..Default::default()
+        };
+        if dropped_here > 0 {
+            report.ticks_dropped.insert(TickDrop::LongStall, dropped_here);
+        }
+        let (ta, tb) = (tick_time(k0.min(prev_end)), tick_time(next.saturating_sub(1)));
+        report.stalls = stalls
+            .iter()
+            .filter(|(s, _)| s.t_after_session_s >= ta && s.t_before_session_s <= tb)
+            .map(|(s, _)| s.clone())
+            .collect();
+        if p == 0 {
+            report.warnings = warnings.clone();
+        }
+        let mut grid = Grid {
+            session,
+            opts,
+            valid_gaze: &valid_gaze,
+            frames: Vec::with_capacity((k1 - k0 + 1) as usize),
+            used_cam: BTreeSet::new(),
+            used_robot: BTreeSet::new(),
+            used_gaze: BTreeSet::new(),
+            undecodable: &mut undecodable,
+            encoding: None,
+        };
+        for k in k0..=k1 {
+            grid.tick(k, tick_time(k), &mut report)?;
+        }
+        let Grid {
+            mut frames,
+            used_cam,
+            used_robot,
+            used_gaze,
+            encoding,
+            ..
+        } = grid;
+        fill_actions(&mut frames);
+        report.frames = frames.len() as u64;
+        report.camera_frames_used = used_cam.len() as u64;
+        report.robot_samples_used = used_robot.len() as u64;
+        report.gaze_samples_used = used_gaze.len() as u64;
+        let mut episode = episode_of(session, opts, tick_time(k0), encoding, frames);
+        if n_parts > 1 {
+            episode.id = format!("{}_part{}", episode.id, p + 1);
+        }
+        parts.push((episode, report));
+    }
+    // Frames skipped over for a bad image: counted once, in the first part.
+    parts[0].1.camera_frames_undecodable = undecodable.len() as u64;
+
+    let frames: u64 = parts.iter().map(|(_, r)| r.frames).sum();
+    let gaze_ok: u64 = parts
+        .iter()
+        .map(|(_, r)| r.gaze_frames_valid + r.gaze_frames_filled)
+        .sum();
+    let first = &mut parts[0].1;
+    if gaze_ok == 0 {
+        first.warnings.push(format!(
             "{}: no valid gaze in any frame ({} records, {} with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml",
             session.gaze.report.file.display(),
             session.gaze.report.records,
             valid_gaze.len()
         ));
+    } else if (gaze_ok as f64) < MIN_GAZE_VALID_FRACTION * frames as f64 {
+        first.warnings.push(format!(
+            "{}: only {gaze_ok} of {frames} frames ({:.0} %) have a valid gaze (below {:.0} %): check the eye tracker's calibration and file",
+            session.gaze.report.file.display(),
+            100.0 * gaze_ok as f64 / frames as f64,
+            100.0 * MIN_GAZE_VALID_FRACTION
+        ));
     }
-    fill_actions(&mut frames);
-    report.frames = frames.len() as u64;
-    report.camera_frames_used = used_cam.len() as u64;
-    report.robot_samples_used = used_robot.len() as u64;
-    report.gaze_samples_used = used_gaze.len() as u64;
+    for (_, r) in &mut parts {
+        for s in &r.stalls {
+            if r.warnings.len() < gazeline_session::MAX_WARNINGS_KEPT {
+                r.warnings.push(stall_message(s, opts));
+            }
+        }
+    }
+    Ok(parts)
+}
 
-    let episode = episode_of(session, opts, t_start, encoding, frames);
-    Ok((episode, report))
+/// The one-line description of a stall for the report's warnings.
+fn stall_message(s: &Stall, opts: &SyncOptions) -> String {
+    format!(
+        "{}:{}: the {} stream has no sample for {:.3} s (session time {:.3} s to {:.3} s, lines {} to {}): {} ticks {}",
+        s.file.display(),
+        s.line_after,
+        s.stream.as_str(),
+        s.gap_s(),
+        s.t_before_session_s,
+        s.t_after_session_s,
+        s.line_before,
+        s.line_after,
+        s.stale_ticks,
+        match s.outcome {
+            StallOutcome::Flagged => "kept and flagged stale".to_string(),
+            StallOutcome::Split => format!(
+                "dropped and the episode split there (longer than --max-stall {} s)",
+                opts.max_stall_s
+            ),
+        }
+    )
+}
+
+/// The gaps of the camera, robot and gripper streams with at least one stale tick, each with
+/// its stale tick range, decided by the policy. `Refuse` fails on the first long one.
+fn find_stalls(
+    session: &Session,
+    opts: &SyncOptions,
+    t_start: f64,
+    n_ticks: u64,
+) -> Result<Vec<(Stall, (u64, u64))>> {
+    let dt = 1.0 / opts.fps as f64;
+    let streams = stream_times(session);
+    let mut out = Vec::new();
+    for (name, report, times) in &streams {
+        let (stream, tol) = match *name {
+            "camera" => (StallStream::Camera, opts.camera_tolerance()),
+            "robot" => (StallStream::Robot, opts.state_tolerance()),
+            // A gripper column of the robot file has the robot's gaps.
+            "gripper" if report.file != session.robot.report.file => {
+                (StallStream::Gripper, opts.state_tolerance())
+            }
+            _ => continue,
+        };
+        for w in times.windows(2) {
+            let ((ta, la), (tb, lb)) = (w[0], w[1]);
+            if tb - ta <= 2.0 * tol {
+                continue;
+            }
+            // Stale ticks: t - ta > tol and tb - t > tol, within the grid.
+            let lo = ((ta + tol - t_start) / dt).floor() as i64 + 1;
+            let hi = ((tb - tol - t_start) / dt).ceil() as i64 - 1;
+            let (lo, hi) = (lo.max(0), hi.min(n_ticks as i64 - 1));
+            // Exact checks at the edges (the float arithmetic above is only a bracket).
+            let stale = |k: i64| {
+                let t = t_start + k as f64 * dt;
+                t - ta > tol && tb - t > tol
+            };
+            let (mut lo, mut hi) = (lo, hi);
+            while lo <= hi && !stale(lo) {
+                lo += 1;
+            }
+            while hi >= lo && !stale(hi) {
+                hi -= 1;
+            }
+            if lo > hi {
+                continue;
+            }
+            let long = tb - ta > opts.max_stall_s;
+            let outcome = match (long, opts.stall) {
+                (true, StallPolicy::Split) => StallOutcome::Split,
+                (true, StallPolicy::Refuse) => {
+                    return Err(Error::invalid(
+                        &report.file,
+                        format!(
+                            "line {lb}: the {name} stream has no sample for {:.3} s (session time {ta:.3} s to {tb:.3} s, lines {la} to {lb}), longer than --max-stall {} s, and --stall refuse was given: fix the recording, or ingest with --stall split (cut the episode there) or --stall flag (keep and flag the frames)",
+                            tb - ta,
+                            opts.max_stall_s
+                        ),
+                    ));
+                }
+                _ => StallOutcome::Flagged,
+            };
+            out.push((
+                Stall {
+                    stream,
+                    file: report.file.clone(),
+                    line_before: la,
+                    line_after: lb,
+                    t_before_session_s: ta,
+                    t_after_session_s: tb,
+                    stale_ticks: (hi - lo + 1) as u64,
+                    outcome,
+                },
+                (lo as u64, hi as u64),
+            ));
+        }
+    }
+    out.sort_by(|a, b| a.1.cmp(&b.1).then(a.0.stream.cmp(&b.0.stream)));
+    Ok(out)
 }
 
 /// The episode of `frames`: its header from the session config and the grid's settings.
@@ -280,10 +656,8 @@ fn episode_of(
     }
 }
 
-/// The camera's session-time span (the coverage warnings measure against it) and the
-/// episode's: where camera, robot and gripper overlap.
+/// The episode's span: where camera, robot and gripper overlap.
 struct Spans {
-    camera: (f64, f64),
     start: f64,
     end: f64,
 }
@@ -362,14 +736,13 @@ fn overlap(session: &Session) -> Result<Spans> {
         ));
     }
     Ok(Spans {
-        camera: (c0, c1),
         start: t_start,
         end: t_end,
     })
 }
 
 /// The frames built so far on the grid, and which raw samples they used.
-struct Grid<'a> {
+struct Grid<'a, 'b> {
     session: &'a Session,
     opts: &'a SyncOptions,
     /// (session time, normalized point) of every gaze sample with a point.
@@ -378,6 +751,8 @@ struct Grid<'a> {
     used_cam: BTreeSet<usize>,
     used_robot: BTreeSet<usize>,
     used_gaze: BTreeSet<usize>,
+    /// Camera frames whose images did not decode (shared by the parts of a session).
+    undecodable: &'b mut BTreeSet<usize>,
     /// The stored encoding of the first frame's left image.
     encoding: Option<ImageEncoding>,
 }
@@ -392,13 +767,11 @@ struct TickGaze {
     filled: bool,
 }
 
-impl Grid<'_> {
-    /// Add the frame of grid tick `k` at session time `t`, or count why it has none.
+impl Grid<'_, '_> {
+    /// Add the frame of grid tick `k` at session time `t`.
     fn tick(&mut self, k: u64, t: f64, report: &mut SyncReport) -> Result<()> {
         let opts = self.opts;
-        let Some((ci, left, right)) = self.camera_frame(k, t, report) else {
-            return Ok(());
-        };
+        let (ci, left, right) = self.camera_frame(k, t, report)?;
         let cf = &self.session.camera.frames[ci];
         let (image_left, enc_l, resized_l) = store_image(left, &cf.left_path, opts)?;
         let (image_right, _, resized_r) = store_image(right, &cf.right_path, opts)?;
@@ -407,8 +780,14 @@ impl Grid<'_> {
         }
         self.encoding.get_or_insert(enc_l);
         self.used_cam.insert(ci);
+        let camera_frame_age_s = t - cf.t_session_s;
+        let camera_stale = camera_frame_age_s.abs() > opts.camera_tolerance();
 
         let state = self.robot_state(t);
+        let state_age_s = self.state_age(t);
+        let state_stale = state_age_s > opts.state_tolerance();
+        report.frames_camera_stale += u64::from(camera_stale);
+        report.frames_state_stale += u64::from(state_stale);
         let gaze = self.gaze(t);
         match (gaze.norm.is_some(), gaze.filled) {
             (true, false) => report.gaze_frames_valid += 1,
@@ -442,42 +821,80 @@ impl Grid<'_> {
             camera_frame_index: cf.frame_index,
             t_camera_device_s: cf.t_left_device_s,
             t_camera_session_s: cf.t_session_s,
+            camera_frame_age_s,
+            camera_stale,
+            state_age_s,
+            state_stale,
         });
         Ok(())
     }
 
-    /// The camera frame nearest `t` and its two decoded images; `None` (counted in the
-    /// report) when it is outside the tolerance or an image does not decode.
+    /// The camera frame nearest `t` (by its left capture time; a tie goes to the earlier
+    /// frame) whose two images decode, and the images. A frame that does not decode is passed
+    /// over for the next nearest and warned about once.
     fn camera_frame(
-        &self,
+        &mut self,
         k: u64,
         t: f64,
         report: &mut SyncReport,
-    ) -> Option<(usize, LoadedImage, LoadedImage)> {
+    ) -> Result<(usize, LoadedImage, LoadedImage)> {
         let cam = &self.session.camera.frames;
-        let ci = nearest(cam, t, |f| f.t_session_s)?;
-        let cf = &cam[ci];
-        if (cf.t_session_s - t).abs() > self.opts.camera_tolerance() {
-            *report
-                .ticks_dropped
-                .entry(TickDrop::NoCameraFrame)
-                .or_insert(0) += 1;
-            return None;
-        }
-        let images = load_image(&cf.left_path).and_then(|l| Ok((l, load_image(&cf.right_path)?)));
-        match images {
-            Ok((left, right)) => Some((ci, left, right)),
-            Err(e) => {
-                *report
-                    .ticks_dropped
-                    .entry(TickDrop::UndecodableImage)
-                    .or_insert(0) += 1;
-                if report.warnings.len() < gazeline_session::MAX_WARNINGS_KEPT {
-                    report.warnings.push(format!("tick {k} dropped: {e}"));
+        // Candidates outward from t: the two neighbours of t, then alternately by distance.
+        let i = cam.partition_point(|f| f.t_session_s < t);
+        let (mut before, mut after) = (i.checked_sub(1), (i < cam.len()).then_some(i));
+        loop {
+            let pick = match (before, after) {
+                (Some(b), Some(a)) => {
+                    if t - cam[b].t_session_s <= cam[a].t_session_s - t {
+                        before = b.checked_sub(1);
+                        b
+                    } else {
+                        after = (a + 1 < cam.len()).then_some(a + 1);
+                        a
+                    }
                 }
-                None
+                (Some(b), None) => {
+                    before = b.checked_sub(1);
+                    b
+                }
+                (None, Some(a)) => {
+                    after = (a + 1 < cam.len()).then_some(a + 1);
+                    a
+                }
+                (None, None) => {
+                    return Err(Error::invalid(
+                        &self.session.camera.report.file,
+                        "no camera frame's images decode; nothing to write",
+                    ))
+                }
+            };
+            if self.undecodable.contains(&pick) {
+                continue;
+            }
+            let cf = &cam[pick];
+            match load_image(&cf.left_path).and_then(|l| Ok((l, load_image(&cf.right_path)?))) {
+                Ok((left, right)) => return Ok((pick, left, right)),
+                Err(e) => {
+                    self.undecodable.insert(pick);
+                    if report.warnings.len() < gazeline_session::MAX_WARNINGS_KEPT {
+                        report.warnings.push(format!(
+                            "tick {k}: camera frame {} passed over for the next nearest: {e}",
+                            cf.frame_index
+                        ));
+                    }
+                }
             }
         }
+    }
+
+    /// The larger of the distances from `t` to the nearest robot row and gripper sample.
+    fn state_age(&self, t: f64) -> f64 {
+        fn age<T>(items: &[T], t: f64, time: impl Fn(&T) -> f64) -> f64 {
+            nearest(items, t, &time).map_or(f64::INFINITY, |i| (time(&items[i]) - t).abs())
+        }
+        let r = age(&self.session.robot.samples, t, |s| s.t_session_s);
+        let g = age(&self.session.gripper.samples, t, |s| s.t_session_s);
+        r.max(g)
     }
 
     /// The state vector at `t`: TCP position, roll/pitch/yaw as cos/sin pairs (no wrap at

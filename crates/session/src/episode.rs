@@ -48,6 +48,18 @@ pub struct Frame {
     pub camera_frame_index: u64,
     pub t_camera_device_s: f64,
     pub t_camera_session_s: f64,
+    /// `t_session_s - t_camera_session_s`: how old the image is at the tick (negative when the
+    /// frame was captured after it).
+    pub camera_frame_age_s: f64,
+    /// The camera had no frame within its tolerance of the tick (a stall): the image is the
+    /// nearest one there was, and `camera_frame_age_s` says how far off it is.
+    pub camera_stale: bool,
+    /// The larger of the distances from the tick to the nearest robot row and to the nearest
+    /// gripper sample, in s: how far the interpolated state reaches across missing data.
+    pub state_age_s: f64,
+    /// The robot or the gripper had no sample within its tolerance of the tick: the state is
+    /// interpolated across a gap in the log.
+    pub state_stale: bool,
 }
 
 impl Frame {

@@ -15,6 +15,7 @@
 //! | `/episode/state`, `/episode/action` | `sensor_msgs/msg/JointState` | episode frame |
 //! | `/episode/gaze` | `geometry_msgs/msg/PointStamped` | episode frame |
 //! | `/episode/subtask` | `std_msgs/msg/String` | episode frame |
+//! | `/episode/staleness` | `std_msgs/msg/Float64MultiArray` | episode frame: camera_frame_age_s, camera_stale, state_age_s, state_stale (flags 0/1) |
 //!
 //! Clocks: every message has `log_time = publish_time = header.stamp` =
 //! `t_session - t_origin_s`, where `t_origin_s` (written into the `episode` metadata) is 0
@@ -60,6 +61,9 @@ pub const TOPIC_STATE: &str = "/episode/state";
 pub const TOPIC_ACTION: &str = "/episode/action";
 pub const TOPIC_EPISODE_GAZE: &str = "/episode/gaze";
 pub const TOPIC_SUBTASK: &str = "/episode/subtask";
+pub const TOPIC_STALENESS: &str = "/episode/staleness";
+/// The labels (`layout.dim[0].label`) of a [`TOPIC_STALENESS`] message.
+pub const STALENESS_LABELS: &str = "camera_frame_age_s,camera_stale,state_age_s,state_stale";
 
 pub use gazeline_session::robot::{GRIPPER_JOINT_NAME, UR_JOINT_NAMES};
 
@@ -162,6 +166,7 @@ enum Kind {
     Action,
     EpisodeGaze,
     Subtask,
+    Staleness,
 }
 
 /// One message to write, before its payload exists: sorting these is cheap even for hours of
@@ -321,7 +326,7 @@ fn schema_of(kind: Kind) -> (&'static str, String) {
         Kind::Overlay => s::<ImageAnnotations>(),
         Kind::JointStates | Kind::State | Kind::Action => s::<JointState>(),
         Kind::TcpPose => s::<PoseStamped>(),
-        Kind::GripperRaw => s::<Float64MultiArray>(),
+        Kind::GripperRaw | Kind::Staleness => s::<Float64MultiArray>(),
         Kind::GazeRaw | Kind::EpisodeGaze => s::<PointStamped>(),
         Kind::Subtask => s::<StringMsg>(),
     }
@@ -448,7 +453,13 @@ impl<'a> Plan<'a> {
         }
         for (i, f) in episode.frames.iter().enumerate() {
             let t = ns(f.t_session_s);
-            for kind in [Kind::State, Kind::Action, Kind::EpisodeGaze, Kind::Subtask] {
+            for kind in [
+                Kind::State,
+                Kind::Action,
+                Kind::EpisodeGaze,
+                Kind::Subtask,
+                Kind::Staleness,
+            ] {
                 items.push(Item {
                     log_time_ns: t,
                     kind,
@@ -479,6 +490,7 @@ impl<'a> Plan<'a> {
             Kind::Action,
             Kind::EpisodeGaze,
             Kind::Subtask,
+            Kind::Staleness,
         ];
         if self.gripper_own_file {
             kinds.push(Kind::GripperRaw);
@@ -502,6 +514,7 @@ impl<'a> Plan<'a> {
             Kind::Action => TOPIC_ACTION,
             Kind::EpisodeGaze => TOPIC_EPISODE_GAZE,
             Kind::Subtask => TOPIC_SUBTASK,
+            Kind::Staleness => TOPIC_STALENESS,
         }
     }
 
@@ -558,6 +571,20 @@ impl<'a> Plan<'a> {
                 StringMsg {
                     data: subtask_name(e, f.subtask_index),
                 }
+                .encode()
+            }
+            Kind::Staleness => {
+                let f = planned(&e.frames, i);
+                let flag = |b: bool| if b { 1.0 } else { 0.0 };
+                Float64MultiArray::vector(
+                    STALENESS_LABELS,
+                    vec![
+                        f.camera_frame_age_s,
+                        flag(f.camera_stale),
+                        f.state_age_s,
+                        flag(f.state_stale),
+                    ],
+                )
                 .encode()
             }
         })

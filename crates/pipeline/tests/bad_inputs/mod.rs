@@ -17,6 +17,8 @@ struct Case {
     mutate: Mutate,
     /// The outcome line, `<S>` standing for the case's session folder.
     expect: &'static str,
+    /// Why that outcome is the right one for a user (not only what the program printed).
+    why: &'static str,
 }
 
 // ---- helpers over the base session's files ---------------------------------------------------
@@ -121,6 +123,21 @@ fn session_toml(dir: &Path, f: impl Fn(&str) -> String) {
     write(dir, "session.toml", t.as_bytes());
 }
 
+/// Remove the camera rows captured between `from_s` and `to_s` after the first frame: a stall.
+fn camera_stall(dir: &Path, from_s: f64, to_s: f64) {
+    let ls = lines(&text(dir, STAMPS));
+    let t = |l: &str| l.split(',').nth(1).unwrap().parse::<f64>().unwrap();
+    let t0 = t(&ls[1]);
+    let kept: Vec<String> = ls
+        .iter()
+        .enumerate()
+        .filter(|(i, l)| *i == 0 || !(from_s..to_s).contains(&(t(l) - t0)))
+        .map(|(_, l)| l.clone())
+        .collect();
+    assert!(kept.len() < ls.len());
+    write(dir, STAMPS, kept.concat().as_bytes());
+}
+
 fn first_image(dir: &Path, side: &str) -> PathBuf {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir.join("camera").join(side))
         .unwrap()
@@ -139,97 +156,120 @@ fn cases() -> Vec<Case> {
             let b = read(d, GAZE);
             write(d, GAZE, &b[..b.len() * 6 / 10]);
         }, expect:
-            "ok frames=18; gaze: dropped [truncated=1], truncated, first warning \"<S>/gaze/gazedata.gz:277: gzip stream ends early (truncated file): the last line is cut off (300 bytes)\"; gaze frames valid=8 invalid=10" },
+            "ok frames=18; gaze: dropped [truncated=1], truncated, first warning \"<S>/gaze/gazedata.gz:281: gzip stream ends early (truncated file): the last line is cut off (120 bytes)\"; gaze frames valid=8 invalid=10; sync warning \"<S>/gaze/gazedata.gz:280: the gaze stream ends at session time 1.469 s, 1.997 s before the camera's last frame: the frames after it have no gaze\"; sync warning \"<S>/gaze/gazedata.gz: only 8 of 18 frames (44 %) have a valid gaze (below 50 %): check the eye tracker's calibration and file\"",
+            why: "a cut-off gzip still holds its complete lines: keep them, count the cut one, and say the gaze ends early and is mostly missing" },
         Case { id: "gaze_empty_file", mutate: |d| write(d, GAZE, b""), expect:
-            "ok frames=18; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gazedata.gz: no valid gaze in any frame (0 records, 0 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"" },
+            "FAILED <S>/gaze/gazedata.gz: no usable gaze samples (0 records, all dropped); nothing to synchronize: fix or replace this file",
+            why: "a gaze file with no record at all is the wrong or a broken file: nothing in it can be gaze, so the session fails with the file named" },
         Case { id: "gaze_invalid_whole_session", mutate: |d| edit_gaze(d, |_, l| {
             let t = l.split("\"timestamp\":").nth(1).unwrap().split(',').next().unwrap().to_string();
             format!("{{\"type\":\"gaze\",\"timestamp\":{t},\"data\":{{}}}}\n")
         }), expect:
-            "ok frames=18; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gazedata.gz: no valid gaze in any frame (483 records, 0 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"" },
+            "ok frames=18; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gazedata.gz: no valid gaze in any frame (483 records, 0 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"",
+            why: "well-formed records where the tracker saw no eyes are a real recording: convert, every frame's gaze invalid, and say so" },
         Case { id: "gaze_infinite_timestamp", mutate: |d| edit_gaze(d, |i, l| {
             if i == 10 { l.replacen("\"timestamp\":", "\"timestamp\":1e999,\"x\":", 1) } else { l.to_string() }
         }), expect:
-            "ok frames=18; gaze: dropped [malformed=1], first warning \"<S>/gaze/gazedata.gz:11: expected a JSON object {\\\"type\\\":\\\"gaze\\\",\\\"timestamp\\\":s,\\\"data\\\":{...}}: number out of range at line 1 column 32\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; gaze: dropped [malformed=1], first warning \"<S>/gaze/gazedata.gz:11: expected a JSON object {\\\"type\\\":\\\"gaze\\\",\\\"timestamp\\\":s,\\\"data\\\":{...}}: number out of range at line 1 column 32\"; gaze frames valid=18 invalid=0",
+            why: "one unparseable record is dropped and counted; the rest is gaze" },
         Case { id: "gaze_nan_point", mutate: |d| edit_gaze(d, |i, l| {
             if i == 20 { l.replacen("\"gaze2d\":[", "\"gaze2d\":[NaN,", 1) } else { l.to_string() }
         }), expect:
-            "ok frames=18; gaze: dropped [malformed=1], first warning \"<S>/gaze/gazedata.gz:21: expected a JSON object {\\\"type\\\":\\\"gaze\\\",\\\"timestamp\\\":s,\\\"data\\\":{...}}: expected value at line 1 column 55\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; gaze: dropped [malformed=1], first warning \"<S>/gaze/gazedata.gz:21: expected a JSON object {\\\"type\\\":\\\"gaze\\\",\\\"timestamp\\\":s,\\\"data\\\":{...}}: expected value at line 1 column 55\"; gaze frames valid=18 invalid=0",
+            why: "NaN is not JSON: that record is malformed, dropped and counted" },
         Case { id: "gaze_timestamps_backwards", mutate: |d| edit_gaze(d, |i, l| {
             if (30..35).contains(&i) { gaze_time(l, |_| 0.0001) } else { l.to_string() }
         }), expect:
-            "ok frames=18; gaze: dropped [timestamp_backwards=5], first warning \"<S>/gaze/gazedata.gz:31: timestamp 0.0001 is before 0.2975 (line 30)\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; gaze: dropped [timestamp_backwards=5], first warning \"<S>/gaze/gazedata.gz:31: timestamp 0.0001 is before 0.2975 (line 30)\"; gaze frames valid=18 invalid=0",
+            why: "samples that go back in time cannot be placed: dropped and counted, the first one named with the time it contradicts" },
         Case { id: "gaze_jumps_by_hours", mutate: |d| edit_gaze(d, |i, l| {
             if i >= 150 { gaze_time(l, |t| t + 7200.0) } else { l.to_string() }
         }), expect:
-            "ok frames=18; gaze frames valid=2 invalid=16; sync warning \"<S>/gaze/gazedata.gz:151: the gaze stream has no sample for 7200.010 s (session time 0.169 s to 7200.179 s, lines 150 to 151): a clock jump or a recording pause inside the episode\"" },
+            "ok frames=18; gaze frames valid=2 invalid=16; sync warning \"<S>/gaze/gazedata.gz:151: the gaze stream has no sample for 7200.010 s (session time 0.169 s to 7200.179 s, lines 150 to 151): a clock jump or a recording pause inside the episode\"; sync warning \"<S>/gaze/gazedata.gz: only 2 of 18 frames (11 %) have a valid gaze (below 50 %): check the eye tracker's calibration and file\"",
+            why: "after a two-hour jump no gaze falls in the episode: those frames are invalid, and the gap and the low share are warned about" },
         Case { id: "gaze_utf16", mutate: |d| {
             let plain = gunzip(&read(d, GAZE));
             write(d, GAZE, &gzip(&utf16(&plain)));
         }, expect:
-            "FAILED <S>/gaze/gazedata.gz:1: the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)" },
+            "FAILED <S>/gaze/gazedata.gz:1: the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)",
+            why: "a UTF-16 file is readable after a conversion the user can run: refuse it with that command" },
         Case { id: "gaze_random_bytes", mutate: |d| {
             let junk: Vec<u8> = (0..4096u32).map(|i| (i.wrapping_mul(2654435761) >> 13) as u8).collect();
             write(d, GAZE, &junk);
         }, expect:
-            "ok frames=18; gaze: dropped [malformed=17 truncated=1], truncated, first warning \"<S>/gaze/gazedata.gz:1: expected a JSON object {\\\"type\\\":\\\"gaze\\\",\\\"timestamp\\\":s,\\\"data\\\":{...}}: expected value at line 1 column 1\"; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gazedata.gz: no valid gaze in any frame (18 records, 0 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"" },
+            "FAILED <S>/gaze/gazedata.gz: no usable gaze samples (18 records, all dropped, first: <S>/gaze/gazedata.gz:1: expected a JSON object {\"type\":\"gaze\",\"timestamp\":s,\"data\":{...}}: expected value at line 1 column 1); nothing to synchronize: fix or replace this file",
+            why: "bytes that hold no gaze record are not a gaze file: fail the session rather than write an episode without gaze" },
         Case { id: "gaze_missing_file", mutate: |d| std::fs::remove_file(d.join(GAZE)).unwrap(), expect:
-            "FAILED <S>/gaze/gazedata.gz: missing file: expected the Tobii Glasses 3 gazedata (JSON lines, gzip or plain) here" },
+            "FAILED <S>/gaze/gazedata.gz: missing file: expected the Tobii Glasses 3 gazedata (JSON lines, gzip or plain) here",
+            why: "the session names a file that is not there: fail with what was expected" },
         // Robot: RTDE record.py CSV
         Case { id: "robot_empty_file", mutate: |d| write(d, ROBOT, b""), expect:
-            "FAILED <S>/robot/robot_data.csv:1: empty file: expected a header of RTDE field names (timestamp actual_TCP_pose_0 ...)" },
+            "FAILED <S>/robot/robot_data.csv:1: empty file: expected a header of RTDE field names (timestamp actual_TCP_pose_0 ...)",
+            why: "an empty robot log has no header to read: fail, saying what the header should be" },
         Case { id: "robot_header_only", mutate: |d| {
             let h = lines(&text(d, ROBOT))[0].clone();
             write(d, ROBOT, h.as_bytes());
         }, expect:
-            "FAILED <S>/robot/robot_data.csv: no usable robot samples (0 records, all dropped); nothing to synchronize: fix or replace this file" },
+            "FAILED <S>/robot/robot_data.csv: no usable robot samples (0 records, all dropped); nothing to synchronize: fix or replace this file",
+            why: "a header without rows gives no state to interpolate: fail, naming the file" },
         Case { id: "robot_nan_value", mutate: |d| edit_line(d, ROBOT, 40, |l| robot_field(l, 2, "nan")), expect:
-            "ok frames=18; robot: dropped [non_finite=1], first warning \"<S>/robot/robot_data.csv:41: column actual_TCP_pose_1 is nan\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; robot: dropped [non_finite=1], first warning \"<S>/robot/robot_data.csv:41: column actual_TCP_pose_1 is nan\"; gaze frames valid=18 invalid=0",
+            why: "one row with NaN is dropped and counted; the neighbours interpolate across it" },
         Case { id: "robot_infinite_value", mutate: |d| edit_line(d, ROBOT, 41, |l| robot_field(l, 3, "-inf")), expect:
-            "ok frames=18; robot: dropped [non_finite=1], first warning \"<S>/robot/robot_data.csv:42: column actual_TCP_pose_2 is -inf\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; robot: dropped [non_finite=1], first warning \"<S>/robot/robot_data.csv:42: column actual_TCP_pose_2 is -inf\"; gaze frames valid=18 invalid=0",
+            why: "one row with an infinite value is dropped and counted like NaN" },
         Case { id: "robot_timestamp_backwards", mutate: |d| edit_line(d, ROBOT, 50, |l| robot_time(l, |t| t - 1.0)), expect:
-            "ok frames=18; robot: dropped [timestamp_backwards=1], first warning \"<S>/robot/robot_data.csv:51: timestamp 18117.625 is before 18118.617 (line 50)\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; robot: dropped [timestamp_backwards=1], first warning \"<S>/robot/robot_data.csv:51: timestamp 18117.625 is before 18118.617 (line 50)\"; gaze frames valid=18 invalid=0",
+            why: "a row that goes back in time cannot be placed: dropped and counted" },
         Case { id: "robot_duplicate_row", mutate: |d| {
             let mut ls = lines(&text(d, ROBOT));
             let row = ls[60].clone();
             ls.insert(61, row);
             write(d, ROBOT, ls.concat().as_bytes());
         }, expect:
-            "ok frames=18; robot: dropped [duplicate_timestamp=1], first warning \"<S>/robot/robot_data.csv:62: timestamp 18118.705 repeats line 61\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; robot: dropped [duplicate_timestamp=1], first warning \"<S>/robot/robot_data.csv:62: timestamp 18118.705 repeats line 61\"; gaze frames valid=18 invalid=0",
+            why: "a repeated timestamp is the same sample twice: the second is dropped and counted" },
         Case { id: "robot_shorter_than_video", mutate: |d| {
             let ls = lines(&text(d, ROBOT));
             let n = ls.len() / 2;
             write(d, ROBOT, ls[..n].concat().as_bytes());
         }, expect:
-            "ok frames=8; gaze frames valid=8 invalid=0; sync warning \"<S>/robot/robot_data.csv:245: the robot log ends at session time 1.524 s, 1.942 s before the camera's last frame: the episode stops there\"; segmentation warning \"gripper events do not fit task \\\"replace\\\": subtask \\\"green_pick\\\" ends at a grasp event but none follows; events found: []; no boundaries written (add manual starts to annotations.toml or an overrides file)\"" },
+            "ok frames=8; gaze frames valid=8 invalid=0; sync warning \"<S>/robot/robot_data.csv:245: the robot stream ends at session time 1.524 s, 1.942 s before the camera's last frame: the episode stops there\"; segmentation warning \"gripper events do not fit task \\\"replace\\\": subtask \\\"green_pick\\\" ends at a grasp event but none follows; events found: []; no boundaries written (add manual starts to annotations.toml or an overrides file)\"",
+            why: "the state exists only while the robot logged: the episode stops there, and the warning says by how much" },
         Case { id: "robot_jumps_by_hours", mutate: |d| {
             let ls: Vec<String> = lines(&text(d, ROBOT)).iter().enumerate().map(|(i, l)| {
                 if i > 200 { robot_time(l, |t| t + 3600.0) } else { l.clone() }
             }).collect();
             write(d, ROBOT, ls.concat().as_bytes());
         }, expect:
-            "ok frames=18; gaze frames valid=18 invalid=0; sync warning \"<S>/robot/robot_data.csv:202: the robot stream has no sample for 3600.142 s (session time 1.172 s to 3601.314 s, lines 201 to 202): a clock jump or a recording pause inside the episode\"; segmentation warning \"gripper events do not fit task \\\"replace\\\": the event ending \\\"green_pick\\\" is after the last frame; no boundaries written\"" },
+            "ok frames=7; ticks dropped [long_stall=11]; gaze frames valid=7 invalid=0; sync warning \"<S>/robot/robot_data.csv:202: the robot stream has no sample for 3600.142 s (session time 1.172 s to 3601.314 s, lines 201 to 202): 11 ticks dropped and the episode split there (longer than --max-stall 1 s)\"; segmentation warning \"gripper events do not fit task \\\"replace\\\": the event ending \\\"green_pick\\\" is after the last frame; no boundaries written\"",
+            why: "no state exists for an hour: the ticks there are dropped and counted, not filled with a pose frozen from before the gap" },
         Case { id: "robot_utf16", mutate: |d| {
             let b = read(d, ROBOT);
             write(d, ROBOT, &utf16(&b));
         }, expect:
-            "FAILED <S>/robot/robot_data.csv:1: the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)" },
+            "FAILED <S>/robot/robot_data.csv:1: the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)",
+            why: "as for the gaze: refuse UTF-16 with the conversion command" },
         Case { id: "robot_latin1_row", mutate: |d| {
             let mut ls = lines(&text(d, ROBOT)).into_iter().map(String::into_bytes).collect::<Vec<_>>();
             ls[70].insert(0, 0xE9);
             write(d, ROBOT, &ls.concat());
         }, expect:
-            "ok frames=18; robot: dropped [malformed=1], first warning \"<S>/robot/robot_data.csv:71: not UTF-8 text\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; robot: dropped [malformed=1], first warning \"<S>/robot/robot_data.csv:71: not UTF-8 text\"; gaze frames valid=18 invalid=0",
+            why: "a row with a non-UTF-8 byte is dropped and counted; the rest of the file reads" },
         Case { id: "robot_cut_mid_row", mutate: |d| {
             let b = read(d, ROBOT);
             let end = b.len() - 40;
             write(d, ROBOT, &b[..end]);
         }, expect:
-            "ok frames=18; robot: dropped [truncated=1], truncated, first warning \"<S>/robot/robot_data.csv:491: the last line is cut off: 12 of 16 fields and no line end\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; robot: dropped [truncated=1], truncated, first warning \"<S>/robot/robot_data.csv:491: the last line is cut off: 12 of 16 fields and no line end\"; gaze frames valid=18 invalid=0",
+            why: "the last row was cut while writing: drop it, count it, flag the file truncated" },
         Case { id: "robot_missing_pose_column", mutate: |d| edit_line(d, ROBOT, 0, |l| l.replacen("actual_TCP_pose_2", "actual_TCP_posX_2", 1)), expect:
-            "FAILED <S>/robot/robot_data.csv:1: missing required column actual_TCP_pose_2 (or actual_q_0..5 for the TCP by UR5 forward kinematics); columns found: \"timestamp\", \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_posX_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\", \"actual_TCP_speed_0\", \"actual_TCP_speed_1\", \"actual_TCP_speed_2\", \"actual_TCP_speed_3\", \"actual_TCP_speed_4\", \"actual_TCP_speed_5\", \"output_int_register_24\", \"speed_scaling\", \"runtime_state\"" },
+            "FAILED <S>/robot/robot_data.csv:1: missing required column actual_TCP_pose_2 (or actual_q_0..5 for the TCP by UR5 forward kinematics); columns found: \"timestamp\", \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_posX_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\", \"actual_TCP_speed_0\", \"actual_TCP_speed_1\", \"actual_TCP_speed_2\", \"actual_TCP_speed_3\", \"actual_TCP_speed_4\", \"actual_TCP_speed_5\", \"output_int_register_24\", \"speed_scaling\", \"runtime_state\"",
+            why: "without the pose (or the joints) there is no state: fail, listing the columns the file has" },
         Case { id: "robot_missing_gripper_column", mutate: |d| edit_line(d, ROBOT, 0, |l| l.replacen("output_int_register_24", "output_int_register_25", 1)), expect:
-            "FAILED <S>/robot/robot_data.csv:1: missing gripper column \"output_int_register_24\" (robot.gripper.column in session.toml); columns found: \"timestamp\", \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_pose_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\", \"actual_TCP_speed_0\", \"actual_TCP_speed_1\", \"actual_TCP_speed_2\", \"actual_TCP_speed_3\", \"actual_TCP_speed_4\", \"actual_TCP_speed_5\", \"output_int_register_25\", \"speed_scaling\", \"runtime_state\"" },
+            "FAILED <S>/robot/robot_data.csv:1: missing gripper column \"output_int_register_24\" (robot.gripper.column in session.toml); columns found: \"timestamp\", \"actual_TCP_pose_0\", \"actual_TCP_pose_1\", \"actual_TCP_pose_2\", \"actual_TCP_pose_3\", \"actual_TCP_pose_4\", \"actual_TCP_pose_5\", \"actual_TCP_speed_0\", \"actual_TCP_speed_1\", \"actual_TCP_speed_2\", \"actual_TCP_speed_3\", \"actual_TCP_speed_4\", \"actual_TCP_speed_5\", \"output_int_register_25\", \"speed_scaling\", \"runtime_state\"",
+            why: "the configured gripper column is absent: fail, listing the columns so the user can fix session.toml" },
         Case { id: "all_clocks_jump_by_years", mutate: |d| {
             // The last camera row and robot row far in the future: the streams "overlap" for
             // years, which no recording does.
@@ -245,7 +285,8 @@ fn cases() -> Vec<Case> {
             ls[last] = format!("{},{:.6},{:.6}\n", f[0], tl + 1e9, tr + 1e9);
             write(d, STAMPS, ls.concat().as_bytes());
         }, expect:
-            "FAILED <S>: the streams overlap for 1000000003 s (camera 0.000..1000000003.466 s, robot -0.420..1000037203.492 s, gripper -0.420..1000037203.492 s), more than 24 h: a timestamp or a clock offset in session.toml is wrong" },
+            "FAILED <S>: the streams overlap for 1000000003 s (camera 0.000..1000000003.466 s, robot -0.420..1000037203.492 s, gripper -0.420..1000037203.492 s), more than 24 h: a timestamp or a clock offset in session.toml is wrong",
+            why: "an overlap of years is a wrong timestamp or offset, not a recording: fail with every stream's span" },
         // Gripper
         Case { id: "gripper_never_closes", mutate: |d| {
             let col = robot_column(d, "output_int_register_24");
@@ -254,7 +295,8 @@ fn cases() -> Vec<Case> {
             }).collect();
             write(d, ROBOT, ls.concat().as_bytes());
         }, expect:
-            "ok frames=18; gaze frames valid=18 invalid=0; segmentation warning \"gripper events do not fit task \\\"replace\\\": subtask \\\"green_pick\\\" ends at a grasp event but none follows; events found: []; no boundaries written (add manual starts to annotations.toml or an overrides file)\"" },
+            "ok frames=18; gaze frames valid=18 invalid=0; segmentation warning \"gripper events do not fit task \\\"replace\\\": subtask \\\"green_pick\\\" ends at a grasp event but none follows; events found: []; no boundaries written (add manual starts to annotations.toml or an overrides file)\"",
+            why: "a gripper that never closes is valid data; only the segmentation cannot find the task's events, and says so" },
         Case { id: "gripper_nan_values", mutate: |d| {
             let col = robot_column(d, "output_int_register_24");
             let ls: Vec<String> = lines(&text(d, ROBOT)).iter().enumerate().map(|(i, l)| {
@@ -262,31 +304,56 @@ fn cases() -> Vec<Case> {
             }).collect();
             write(d, ROBOT, ls.concat().as_bytes());
         }, expect:
-            "ok frames=18; gripper: dropped [non_finite=10], first warning \"<S>/robot/robot_data.csv:101: gripper column \\\"output_int_register_24\\\" is not a finite number\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; gripper: dropped [non_finite=10], first warning \"<S>/robot/robot_data.csv:101: gripper column \\\"output_int_register_24\\\" is not a finite number\"; gaze frames valid=18 invalid=0",
+            why: "non-finite gripper values are dropped and counted; the gripper interpolates across them" },
+        // Stalls, and streams that do not cover the camera
+        Case { id: "camera_stall_600ms", mutate: |d| camera_stall(d, 1.0, 1.6), expect:
+            "ok frames=18; camera: dropped [no_timestamp=10], first warning \"<S>/camera/left/000015.jpg: frame 15 has image files but no row in <S>/camera/timestamps.csv\"; stale camera=2 state=0; gaze frames valid=18 invalid=0; sync warning \"<S>/camera/timestamps.csv:17: the camera stream has no sample for 0.734 s (session time 0.932 s to 1.666 s, lines 16 to 17): 2 ticks kept and flagged stale\"", why: "a 0.6 s stall is shorter than --max-stall: every tick stays (timestamps stay true), the ticks more than 0.1 s from any frame keep the nearest image and are flagged, and the stall is named" },
+        Case { id: "camera_stall_1500ms", mutate: |d| camera_stall(d, 1.0, 2.5), expect:
+            "ok part 1/2 frames=6; camera: dropped [no_timestamp=23], first warning \"<S>/camera/left/000015.jpg: frame 15 has image files but no row in <S>/camera/timestamps.csv\"; ticks dropped [long_stall=7]; gaze frames valid=6 invalid=0; sync warning \"<S>/camera/timestamps.csv:17: the camera stream has no sample for 1.600 s (session time 0.932 s to 2.531 s, lines 16 to 17): 7 ticks dropped and the episode split there (longer than --max-stall 1 s)\"; segmentation warning \"gripper events do not fit task \\\"replace\\\": the event ending \\\"green_pick\\\" is after the last frame; no boundaries written\"", why: "a stall longer than --max-stall splits the episode by default: the ticks inside are counted, not written, and the parts keep true timestamps" },
+        Case { id: "robot_ends_half_a_second_early", mutate: |d| {
+            let ls = lines(&text(d, ROBOT));
+            let n = ls.len() - 60;
+            write(d, ROBOT, ls[..n].concat().as_bytes());
+        }, expect:
+            "ok frames=16; gaze frames valid=16 invalid=0; sync warning \"<S>/robot/robot_data.csv:431: the robot stream ends at session time 3.012 s, 0.454 s before the camera's last frame: the episode stops there\"; segmentation warning \"gripper events do not fit task \\\"replace\\\": subtask \\\"green_pick\\\" ends at a grasp event but none follows; events found: []; no boundaries written (add manual starts to annotations.toml or an overrides file)\"", why: "a robot log ending 0.45 s before the last image cuts the episode short by more than the 0.3 s allowed: say where and by how much" },
+        Case { id: "robot_starts_late", mutate: |d| {
+            let mut ls = lines(&text(d, ROBOT));
+            ls.drain(1..120);
+            write(d, ROBOT, ls.concat().as_bytes());
+        }, expect:
+            "ok frames=15; gaze frames valid=15 invalid=0; sync warning \"<S>/robot/robot_data.csv:2: the robot stream starts at session time 0.532 s, 0.532 s after the camera's first frame: the episode starts there\"", why: "the episode can only start when the robot log does: say that it starts late and by how much" },
+        Case { id: "gaze_clock_outside_the_episode", mutate: |d| session_toml(d, |s| s.replace("offset_s = -1.32802", "offset_s = 100.0")), expect:
+            "ok frames=18; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gazedata.gz: the gaze stream spans session time 100.008 s to 104.828 s, entirely outside the episode's 0.000 s to 3.466 s: every frame's gaze is invalid; check gaze.clock in session.toml\"; sync warning \"<S>/gaze/gazedata.gz: no valid gaze in any frame (483 records, 468 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"", why: "a gaze clock offset that puts every sample outside the episode is a configuration mistake: convert (the rest is good) and say which setting to check" },
         // Camera: frames and timestamps.csv
         Case { id: "camera_truncated_jpeg", mutate: |d| {
             let p = first_image(d, "left");
             let b = std::fs::read(&p).unwrap();
             std::fs::write(&p, &b[..b.len() / 2]).unwrap();
         }, expect:
-            "ok frames=17; ticks dropped [undecodable_image=1]; gaze frames valid=17 invalid=0; sync warning \"tick 1 dropped: <S>/camera/left/000003.jpg: JPEG is truncated: expected the end-of-image marker ff d9 at the end of its 2390 bytes\"" },
+            "ok frames=18; camera frames passed over=1; gaze frames valid=18 invalid=0; sync warning \"tick 1: camera frame 3 passed over for the next nearest: <S>/camera/left/000003.jpg: JPEG is truncated: expected the end-of-image marker ff d9 at the end of its 2390 bytes\"",
+            why: "a frame that does not decode is passed over for the next nearest (66 ms away, within the tolerance): the grid keeps its tick and the frame is counted and named" },
         Case { id: "camera_empty_jpeg", mutate: |d| std::fs::write(first_image(d, "right"), b"").unwrap(), expect:
-            "ok frames=17; ticks dropped [undecodable_image=1]; gaze frames valid=17 invalid=0; sync warning \"tick 1 dropped: <S>/camera/right/000003.jpg: expected a JPEG (ff d8 ff) or PNG (89 50 4e 47) image, file starts with nothing (empty file)\"" },
+            "ok frames=18; camera frames passed over=1; gaze frames valid=18 invalid=0; sync warning \"tick 1: camera frame 3 passed over for the next nearest: <S>/camera/right/000003.jpg: expected a JPEG (ff d8 ff) or PNG (89 50 4e 47) image, file starts with nothing (empty file)\"",
+            why: "an empty image file is passed over like a truncated one" },
         Case { id: "camera_text_as_jpeg", mutate: |d| std::fs::write(first_image(d, "left"), b"not an image\n").unwrap(), expect:
-            "ok frames=17; ticks dropped [undecodable_image=1]; gaze frames valid=17 invalid=0; sync warning \"tick 1 dropped: <S>/camera/left/000003.jpg: expected a JPEG (ff d8 ff) or PNG (89 50 4e 47) image, file starts with 6e 6f 74 20 61 6e 20 69\"" },
+            "ok frames=18; camera frames passed over=1; gaze frames valid=18 invalid=0; sync warning \"tick 1: camera frame 3 passed over for the next nearest: <S>/camera/left/000003.jpg: expected a JPEG (ff d8 ff) or PNG (89 50 4e 47) image, file starts with 6e 6f 74 20 61 6e 20 69\"",
+            why: "a text file named .jpg is passed over like a truncated one" },
         Case { id: "camera_duplicate_frame", mutate: |d| {
             let mut ls = lines(&text(d, STAMPS));
             let row = ls[5].clone();
             ls.insert(6, row);
             write(d, STAMPS, ls.concat().as_bytes());
         }, expect:
-            "ok frames=18; camera: dropped [malformed=1], first warning \"<S>/camera/timestamps.csv:7: frame_index 4 does not increase (previous kept 4)\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; camera: dropped [malformed=1], first warning \"<S>/camera/timestamps.csv:7: frame_index 4 does not increase (previous kept 4)\"; gaze frames valid=18 invalid=0",
+            why: "a repeated frame index is the same frame twice: dropped and counted" },
         Case { id: "camera_timestamp_backwards", mutate: |d| edit_line(d, STAMPS, 8, |l| {
             let f: Vec<&str> = l.trim_end().split(',').collect();
             let t: f64 = f[1].parse().unwrap();
             format!("{},{:.6},{}\n", f[0], t - 5.0, f[2])
         }), expect:
-            "ok frames=18; camera: dropped [timestamp_backwards=1], first warning \"<S>/camera/timestamps.csv:9: frame 7: t_left_s 1753164393.605509 is before 1753164398.537273 of frame 6 (line 8)\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; camera: dropped [timestamp_backwards=1], first warning \"<S>/camera/timestamps.csv:9: frame 7: t_left_s 1753164393.605509 is before 1753164398.537273 of frame 6 (line 8)\"; gaze frames valid=18 invalid=0",
+            why: "a frame that goes back in time cannot be placed: dropped and counted" },
         Case { id: "camera_jumps_by_hours", mutate: |d| {
             let ls: Vec<String> = lines(&text(d, STAMPS)).iter().enumerate().map(|(i, l)| {
                 if i > 20 {
@@ -298,51 +365,66 @@ fn cases() -> Vec<Case> {
             }).collect();
             write(d, STAMPS, ls.concat().as_bytes());
         }, expect:
-            "ok frames=7; ticks dropped [no_camera_frame=11]; gaze frames valid=7 invalid=0; sync warning \"<S>/camera/timestamps.csv:22: the camera stream has no sample for 3600.069 s (session time 1.265 s to 3601.334 s, lines 21 to 22): a clock jump or a recording pause inside the episode\"; sync warning \"<S>/robot/robot_data.csv:491: the robot log ends at session time 3.492 s, 3599.974 s before the camera's last frame: the episode stops there\"; segmentation warning \"gripper events do not fit task \\\"replace\\\": the event ending \\\"green_pick\\\" is after the last frame; no boundaries written\"" },
+            "ok frames=7; ticks dropped [long_stall=11]; gaze frames valid=7 invalid=0; sync warning \"<S>/gaze/gazedata.gz:483: the gaze stream ends at session time 3.500 s, 3599.967 s before the camera's last frame: the frames after it have no gaze\"; sync warning \"<S>/robot/robot_data.csv:491: the robot stream ends at session time 3.492 s, 3599.974 s before the camera's last frame: the episode stops there\"; sync warning \"<S>/camera/timestamps.csv:22: the camera stream has no sample for 3600.069 s (session time 1.265 s to 3601.334 s, lines 21 to 22): 11 ticks dropped and the episode split there (longer than --max-stall 1 s)\"; segmentation warning \"gripper events do not fit task \\\"replace\\\": the event ending \\\"green_pick\\\" is after the last frame; no boundaries written\"",
+            why: "no image exists for an hour: those ticks are dropped and counted (the episode ends at the stall), and the streams that end long before the camera's last frame are named" },
         Case { id: "camera_nan_timestamp", mutate: |d| edit_line(d, STAMPS, 9, |l| {
             let f: Vec<&str> = l.trim_end().split(',').collect();
             format!("{},nan,{}\n", f[0], f[2])
         }), expect:
-            "ok frames=18; camera: dropped [non_finite=1], first warning \"<S>/camera/timestamps.csv:10: frame 8: timestamp is not finite (nan, 1753164398.676792)\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; camera: dropped [non_finite=1], first warning \"<S>/camera/timestamps.csv:10: frame 8: timestamp is not finite (nan, 1753164398.676792)\"; gaze frames valid=18 invalid=0",
+            why: "a frame without a finite time cannot be placed: dropped and counted" },
         Case { id: "camera_missing_image", mutate: |d| std::fs::remove_file(first_image(d, "right")).unwrap(), expect:
-            "ok frames=18; camera: dropped [missing_image=1], first warning \"<S>/camera/timestamps.csv:5: frame 3: no right image file\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; camera: dropped [missing_image=1], first warning \"<S>/camera/timestamps.csv:5: frame 3: no right image file\"; gaze frames valid=18 invalid=0",
+            why: "a row whose image is missing is dropped and counted; the others are frames" },
         Case { id: "camera_image_without_row", mutate: |d| {
             let p = first_image(d, "left");
             std::fs::copy(&p, d.join("camera/left/000999.jpg")).unwrap();
         }, expect:
-            "ok frames=18; camera: dropped [no_timestamp=1], first warning \"<S>/camera/left/000999.jpg: frame 999 has image files but no row in <S>/camera/timestamps.csv\"; gaze frames valid=18 invalid=0" },
+            "ok frames=18; camera: dropped [no_timestamp=1], first warning \"<S>/camera/left/000999.jpg: frame 999 has image files but no row in <S>/camera/timestamps.csv\"; gaze frames valid=18 invalid=0",
+            why: "an image without a timestamp row cannot be placed: counted, named, not used" },
         Case { id: "camera_timestamps_empty", mutate: |d| write(d, STAMPS, b""), expect:
-            "FAILED <S>/camera/timestamps.csv:1: empty file: expected a header frame_index,t_left_s,t_right_s" },
+            "FAILED <S>/camera/timestamps.csv:1: empty file: expected a header frame_index,t_left_s,t_right_s",
+            why: "an empty timestamps file has no header: fail, saying what it should be" },
         Case { id: "camera_timestamps_utf16", mutate: |d| {
             let b = read(d, STAMPS);
             write(d, STAMPS, &utf16(&b));
         }, expect:
-            "FAILED <S>/camera/timestamps.csv:1: the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)" },
+            "FAILED <S>/camera/timestamps.csv:1: the file is UTF-16 text (it starts with a byte-order mark); expected UTF-8: save it as UTF-8 (iconv -f UTF-16 -t UTF-8)",
+            why: "as for the gaze: refuse UTF-16 with the conversion command" },
         // session.toml, annotations, task
         Case { id: "toml_names_missing_file", mutate: |d| session_toml(d, |s| s.replace("robot/robot_data.csv", "robot/robot_data_v2.csv")), expect:
-            "FAILED <S>/robot/robot_data_v2.csv: missing file: expected the robot RTDE CSV (record.py or ur_rtde output) here" },
+            "FAILED <S>/robot/robot_data_v2.csv: missing file: expected the robot RTDE CSV (record.py or ur_rtde output) here",
+            why: "session.toml names a file that is not there: fail with the path and what was expected" },
         Case { id: "toml_names_missing_folder", mutate: |d| session_toml(d, |s| s.replace("left = \"camera/left\"", "left = \"camera/left_eye\"")), expect:
-            "FAILED <S>/camera/left_eye: missing folder: expected the left camera frames (files <frame_index>.jpg or .png)" },
+            "FAILED <S>/camera/left_eye: missing folder: expected the left camera frames (files <frame_index>.jpg or .png)",
+            why: "as for a missing file, for the frames' folder" },
         Case { id: "toml_syntax_error", mutate: |d| session_toml(d, |s| s.replace("[robot.clock]", "[robot.clock")), expect:
-            "FAILED <S>/session.toml:52: invalid table header; expected `.`, `]`" },
+            "FAILED <S>/session.toml:52: invalid table header; expected `.`, `]`",
+            why: "a TOML syntax error: fail with the line and what the parser expected" },
         Case { id: "toml_unknown_key", mutate: |d| session_toml(d, |s| s.replace("[robot.gripper]", "[robot.gripper]\ncolour = \"red\"")), expect:
-            "FAILED <S>/session.toml:57: unknown field `colour`, expected one of `column`, `file`, `clock`, `open_raw`, `closed_raw`" },
+            "FAILED <S>/session.toml:57: unknown field `colour`, expected one of `column`, `file`, `clock`, `open_raw`, `closed_raw`",
+            why: "an unknown key is a typo that would otherwise be ignored: fail, listing the keys allowed there" },
         Case { id: "toml_future_version", mutate: |d| session_toml(d, |s| s.replace("format_version = 1", "format_version = 2")), expect:
-            "FAILED <S>/session.toml: format_version 2 is not supported; this gazeline reads format_version 1" },
+            "FAILED <S>/session.toml: format_version 2 is not supported; this gazeline reads format_version 1",
+            why: "a file written for a newer format may mean something this version cannot know: refuse" },
         Case { id: "toml_nan_clock", mutate: |d| session_toml(d, |s| s.replace("offset_s = -1.32802", "offset_s = nan")), expect:
-            "FAILED <S>/session.toml: gaze.clock.offset_s is NaN; expected a finite number" },
+            "FAILED <S>/session.toml: gaze.clock.offset_s is NaN; expected a finite number",
+            why: "a NaN clock offset would put every sample nowhere: refuse it by name" },
         Case { id: "toml_utf16", mutate: |d| {
             let b = read(d, "session.toml");
             write(d, "session.toml", &utf16(&b));
         }, expect:
-            "FAILED <S>/session.toml:1: not UTF-8 text (byte 0 is invalid, the file starts with a UTF-16 byte-order mark); save the file as UTF-8" },
+            "FAILED <S>/session.toml:1: not UTF-8 text (byte 0 is invalid, the file starts with a UTF-16 byte-order mark); save the file as UTF-8",
+            why: "TOML must be UTF-8: refuse with how to fix it" },
         Case { id: "toml_unknown_task", mutate: |d| session_toml(d, |s| s.replace("task = \"replace\"", "task = \"stack\"")), expect:
-            "FAILED <S>/session.toml: task \"stack\" is not built in (built in: replace) and <S>/stack.task.toml does not exist: add that task file or fix `task`" },
+            "FAILED <S>/session.toml: task \"stack\" is not built in (built in: replace) and <S>/stack.task.toml does not exist: add that task file or fix `task`",
+            why: "a task that is neither built in nor defined by a file cannot be segmented: fail, saying which file to add" },
         Case { id: "annotations_syntax_error", mutate: |d| {
             let s = text(d, "annotations.toml");
             write(d, "annotations.toml", s.replacen("[scene]", "[scene", 1).as_bytes());
         }, expect:
-            "FAILED <S>/annotations.toml:1: invalid table header; expected `.`, `]`" },
+            "FAILED <S>/annotations.toml:1: invalid table header; expected `.`, `]`",
+            why: "a broken annotations file would lose the scene and the manual starts: fail with the line" },
     ]
 }
 
@@ -366,6 +448,9 @@ fn outcome(
         return "NO REPORT".into();
     };
     let mut parts = vec![format!("ok frames={}", report["sync"]["frames"])];
+    if let Some(part) = report["sync"]["part"].as_array() {
+        parts[0] = format!("ok part {}/{} frames={}", part[0], part[1], report["sync"]["frames"]);
+    }
     for stream in ["camera", "gaze", "robot"] {
         let s = &report["streams"][stream];
         let dropped = s["dropped"].as_object().unwrap();
@@ -405,6 +490,16 @@ fn outcome(
     if !ticks.is_empty() {
         let d: Vec<String> = ticks.iter().map(|(k, v)| format!("{k}={v}")).collect();
         parts.push(format!("ticks dropped [{}]", d.join(" ")));
+    }
+    let (cam, state) = (&sync["frames_camera_stale"], &sync["frames_state_stale"]);
+    if cam != 0 || state != 0 {
+        parts.push(format!("stale camera={cam} state={state}"));
+    }
+    if sync["camera_frames_undecodable"] != 0 {
+        parts.push(format!(
+            "camera frames passed over={}",
+            sync["camera_frames_undecodable"]
+        ));
     }
     parts.push(format!(
         "gaze frames valid={} invalid={}",
@@ -460,9 +555,12 @@ fn every_bad_input_gets_its_exact_error_or_warning_and_the_rest_converts() {
         .iter()
         .map(|(d, e)| (d.as_path(), e))
         .collect();
+    // A session split at a long stall has reports `<id>_part<N>`: the first part's stands.
     let report = |id: &str| -> Option<serde_json::Value> {
         let p = out.join("reports").join(format!("{id}.json"));
+        let p1 = out.join("reports").join(format!("{id}_part1.json"));
         std::fs::read_to_string(p)
+            .or_else(|_| std::fs::read_to_string(p1))
             .ok()
             .map(|t| serde_json::from_str(&t).unwrap())
     };
@@ -488,8 +586,8 @@ fn every_bad_input_gets_its_exact_error_or_warning_and_the_rest_converts() {
         );
         if got != c.expect {
             wrong.push(format!(
-                "{}:\n  expected {:?}\n  got      {:?}",
-                c.id, c.expect, got
+                "{} ({}):\n  expected {:?}\n  got      {:?}",
+                c.id, c.why, c.expect, got
             ));
         }
     }
@@ -503,8 +601,15 @@ fn every_bad_input_gets_its_exact_error_or_warning_and_the_rest_converts() {
     // Every session that converted is a complete, verified episode.
     let v = gazeline_pipeline::verify::verify(&out).unwrap();
     assert!(v.ok(), "{v}");
-    assert_eq!(
-        summary.episodes.len() + summary.failures.len(),
-        cases.len() + 1
-    );
+    // Every session converted (into one episode, or parts) or failed; none went missing.
+    let converted: std::collections::BTreeSet<&str> = summary
+        .episodes
+        .iter()
+        .map(|e| e.session_id.as_str())
+        .collect();
+    assert_eq!(converted.len() + summary.failures.len(), cases.len() + 1);
+    // The split session's second part: the ticks after the stall, on a fresh grid.
+    let part2 = report("camera_stall_1500ms_part2").unwrap();
+    assert_eq!(part2["sync"]["part"], serde_json::json!([2, 2]));
+    assert_eq!(part2["sync"]["frames"], 5, "ticks 2.6 s to 3.4 s");
 }
