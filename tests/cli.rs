@@ -234,3 +234,45 @@ fn a_closed_stdout_ends_quietly_and_cuda_without_the_feature_is_explained() {
         assert!(err.contains("expected cpu, cuda or cuda:N"), "{err}");
     }
 }
+
+/// Arguments out of range are usage errors (exit code 2) that name the option and the range,
+/// refused before any folder is made or any session read.
+#[test]
+fn out_of_range_val_and_fps_are_refused_before_anything_is_written() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("ds");
+    for val in ["1.5", "-0.1", "nan"] {
+        // `--val=X`: a value that starts with '-' would be read as an option otherwise.
+        let o = gazeline(&["split", p(&ds), &format!("--val={val}")]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(2), "--val {val}: {err}");
+        assert!(
+            err.contains(&format!("invalid value '{val}' for '--val <VAL>'"))
+                && err.contains("expected a fraction of the episodes in [0, 1]"),
+            "{err}"
+        );
+    }
+    assert!(!ds.exists(), "split made the folder before refusing --val");
+    // The bounds themselves are fractions: 0 and 1 get past the argument check (and then fail
+    // on the folder, which has no episodes).
+    for val in ["0", "1"] {
+        let o = gazeline(&["split", p(&ds), "--val", val]);
+        assert_eq!(o.status.code(), Some(1), "--val {val}: {}", stderr(&o));
+        assert!(!stderr(&o).contains("--val"), "{}", stderr(&o));
+    }
+    std::fs::remove_dir_all(&ds).unwrap();
+
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_logs/replace_s7_0000");
+    let o = gazeline(&["ingest", p(&sample), "--out", p(&ds), "--fps", "0"]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    // A grid of 0 frames per second has no ticks: the option and its range are named.
+    assert!(
+        err.contains("invalid value '0' for '--fps <FPS>'") && err.contains("0 is not in 1.."),
+        "{err}"
+    );
+    assert!(
+        !ds.exists(),
+        "the output folder was made before the usage error"
+    );
+}

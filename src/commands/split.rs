@@ -12,13 +12,22 @@ use anyhow::Context;
 )]
 pub struct Args {
     dataset: PathBuf,
-    #[arg(long, default_value_t = 0.1)]
+    /// Fraction of the episodes in val, in [0, 1].
+    #[arg(long, default_value_t = 0.1, value_parser = fraction)]
     val: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Stratify by an episode key (`green_plate` for Replace).
     #[arg(long)]
     stratify: Option<String>,
+}
+
+/// `--val`: refused before the dataset's lock is taken (or its folder made).
+fn fraction(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        _ => Err("expected a fraction of the episodes in [0, 1], e.g. 0.1 for a tenth".into()),
+    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {

@@ -168,9 +168,20 @@ impl Quat {
 
     /// Roll, pitch, yaw (rad) in the convention written to `dataset.json`:
     /// `R = Rz(yaw) * Ry(pitch) * Rx(roll)` (intrinsic z-y'-x'', the ROS `RPY` convention).
+    ///
+    /// At gimbal lock (pitch = +-90 deg) roll and yaw are not separable (only yaw - roll, or
+    /// yaw + roll, is defined) and the usual `atan2`s read rounding noise: roll is then 0 and
+    /// the whole turn about the vertical is yaw, so the three angles still give this rotation.
     pub fn to_rpy(self) -> Vec3 {
         let m = self.to_matrix();
         let pitch = (-m[2][0]).clamp(-1.0, 1.0).asin();
+        // cos(pitch) from the first column; below this, m[2][1], m[2][2], m[1][0] and m[0][0]
+        // are rounding noise (~1e-16) against a signal of this size.
+        const GIMBAL_LOCK_COS: f64 = 1e-7;
+        if m[0][0].hypot(m[1][0]) < GIMBAL_LOCK_COS {
+            // With roll = 0: m[0][1] = -sin(yaw), m[1][1] = cos(yaw), for either sign of pitch.
+            return [0.0, pitch, (-m[0][1]).atan2(m[1][1])];
+        }
         let roll = m[2][1].atan2(m[2][2]);
         let yaw = m[1][0].atan2(m[0][0]);
         [roll, pitch, yaw]
@@ -375,6 +386,29 @@ mod tests {
         let down = q.rotate([0.0, 0.0, 1.0]);
         assert!(close(&down, &[0.0, 0.0, -1.0], 1e-12));
         assert!((q.to_rpy()[0].abs() - std::f64::consts::PI).abs() < 1e-9);
+    }
+
+    #[test]
+    fn rpy_at_gimbal_lock_still_gives_the_rotation() {
+        // Pitch +-90 deg with a roll and a yaw: the angles read back may differ (only yaw -
+        // roll or yaw + roll is defined there), the rotation they give may not.
+        let h = std::f64::consts::FRAC_PI_2;
+        for rpy in [
+            [0.4, h, 0.0],
+            [0.0, h, 0.0],
+            [0.3, -h, 0.6],
+            [-2.0, h, 1.0],
+            [1.0, -h, -3.0],
+        ] {
+            let q = Quat::from_rpy(rpy);
+            let back = Quat::from_rpy(q.to_rpy());
+            let dot: f64 = q.0.iter().zip(back.0).map(|(a, b)| a * b).sum();
+            assert!(
+                (dot.abs() - 1.0).abs() < 1e-12,
+                "{rpy:?} -> {:?}",
+                q.to_rpy()
+            );
+        }
     }
 
     #[test]

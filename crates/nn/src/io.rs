@@ -85,7 +85,7 @@ pub fn load_weights(cfg: &ModelConfig, file: &Path, dev: &Device) -> Result<Mode
             return Err(Error::invalid(
                 file,
                 format!(
-                    "tensor {name}: {:?} {:?}, expected F32 {shape:?}",
+                    "tensor {name}: {:?} {:?}, expected F32 {shape:?}; the weights must be float32 in the shapes config.json implies (from PyTorch: save `model.float().state_dict()` with the same config)",
                     t.dtype(),
                     t.dims()
                 ),

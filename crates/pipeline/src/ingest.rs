@@ -237,7 +237,10 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
     summary.episodes.sort_by(|a, b| a.id.cmp(&b.id));
 
     // A share of a sharded run leaves the split to `gazeline split` over the merged folder.
-    if opts.shard.is_none() {
+    // When no session converted and the folder had none, there is nothing to split: the
+    // summary's failures are the answer, not "no episodes".
+    let has_entries = dataset::load_episode_entries(out).is_ok_and(|e| !e.is_empty());
+    if opts.shard.is_none() && has_entries {
         let assigned = crate::split::run(
             out,
             opts.val_fraction,
@@ -248,7 +251,7 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
             ep.split = assigned.get(&ep.id).copied();
         }
         summary.split_assigned = true;
-    } else {
+    } else if has_entries {
         let settings = dataset::load_manifest(out)
             .map(|m| m.split)
             .unwrap_or_default();
@@ -367,8 +370,16 @@ fn ingest_session(
             frames: episode.frames.len() as u64,
             split,
             // The session's raw records, counted once: on its first part.
-            raw_records: if p == 0 { reports.iter().map(|r| r.records).sum() } else { 0 },
-            raw_dropped: if p == 0 { reports.iter().map(|r| r.dropped_total()).sum() } else { 0 },
+            raw_records: if p == 0 {
+                reports.iter().map(|r| r.records).sum()
+            } else {
+                0
+            },
+            raw_dropped: if p == 0 {
+                reports.iter().map(|r| r.dropped_total()).sum()
+            } else {
+                0
+            },
             sync_warnings: sync_report.warnings.clone(),
             ticks_dropped: sync_report.ticks_dropped.values().sum(),
             frames_camera_stale: sync_report.frames_camera_stale,
@@ -542,7 +553,9 @@ pub fn render_summary(s: &IngestSummary) -> String {
         .iter()
         .filter(|e| e.split == Some(Side::Val))
         .count();
-    if s.split_assigned {
+    if s.episodes.is_empty() {
+        // Nothing converted: no split to speak of; the failures below say why.
+    } else if s.split_assigned {
         let _ = writeln!(
             o,
             "split    {} train, {} val",

@@ -450,12 +450,15 @@ pub fn synchronize_parts(
             ..Default::default()
         };
         if dropped_here > 0 {
-            report.ticks_dropped.insert(TickDrop::LongStall, dropped_here);
+            report
+                .ticks_dropped
+                .insert(TickDrop::LongStall, dropped_here);
         }
-        let (ta, tb) = (tick_time(k0.min(prev_end)), tick_time(next.saturating_sub(1)));
+        // Each stall in exactly one report: the part its first stale tick is in, or (a split
+        // one, whose ticks are dropped) the part it ends.
         report.stalls = stalls
             .iter()
-            .filter(|(s, _)| s.t_after_session_s >= ta && s.t_before_session_s <= tb)
+            .filter(|(_, (s0, _))| (prev_end..next).contains(s0))
             .map(|(s, _)| s.clone())
             .collect();
         if p == 0 {

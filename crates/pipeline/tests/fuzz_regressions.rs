@@ -1,7 +1,9 @@
 //! Every file under `fuzz/corpus/<target>/` and `fuzz/regressions/<target>/` (the inputs that
 //! once crashed a parser, kept after the fix) goes through its target's parser, the same code
 //! the fuzz targets run (`gazeline_pipeline::fuzzing`), plus the generated seeds. Each must give `Ok` or
-//! a typed error; a panic fails the test and names the file.
+//! a typed error; a panic fails the test and names the file. The seeds are written into
+//! `fuzz/corpus/` by an example, not a test:
+//! `cargo run -p gazeline-pipeline --example write_fuzz_seeds`.
 
 use std::path::{Path, PathBuf};
 
@@ -81,20 +83,5 @@ fn the_generated_mcap_seed_is_valid_and_indexed() {
     assert_eq!(check.episode_metadata.unwrap()["split"], "train");
     for (target, _, bytes) in &seeds {
         fuzzing::run(*target, bytes).unwrap();
-    }
-}
-
-/// `GAZELINE_WRITE_FUZZ_SEEDS=1 cargo test -p gazeline-pipeline --test pipeline fuzz_regressions` writes the generated seeds
-/// into `fuzz/corpus/` (to start a fuzzing campaign from them).
-#[test]
-fn write_generated_seeds_when_asked() {
-    if std::env::var_os("GAZELINE_WRITE_FUZZ_SEEDS").is_none() {
-        return;
-    }
-    let root = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../..")).join("fuzz/corpus");
-    for (target, name, bytes) in fuzzing::generated_seeds() {
-        let dir = root.join(target.name());
-        std::fs::create_dir_all(&dir).unwrap();
-        std::fs::write(dir.join(name), bytes).unwrap();
     }
 }

@@ -109,7 +109,7 @@ fn shards_merged_by_copying_equal_one_run() {
 }
 
 #[test]
-fn undecodable_frames_drop_their_ticks_and_are_counted() {
+fn undecodable_frames_are_passed_over_and_counted() {
     let tmp = tempfile::tempdir().unwrap();
     let sessions = tmp.path().join("sessions");
     let dirs = gazeline_synth::generate(&sessions, 1, 14).unwrap();
@@ -128,14 +128,16 @@ fn undecodable_frames_drop_their_ticks_and_are_counted() {
         &std::fs::read_to_string(out.join("reports").join(format!("{id}.json"))).unwrap(),
     )
     .unwrap();
-    let dropped = report["sync"]["ticks_dropped"]["undecodable_image"]
+    // The ticks nearest the cut frames take the next nearest decodable one: no tick is lost.
+    let passed_over = report["sync"]["camera_frames_undecodable"]
         .as_u64()
-        .unwrap_or(0);
-    assert!(dropped >= 1, "{}", report["sync"]);
-    assert_eq!(s.episodes[0].ticks_dropped, dropped);
+        .unwrap();
+    assert!((1..=4).contains(&passed_over), "{}", report["sync"]);
+    assert_eq!(s.episodes[0].ticks_dropped, 0);
+    assert_eq!(report["sync"]["frames"], report["sync"]["ticks"]);
     let warning = report["sync"]["warnings"][0].as_str().unwrap();
     assert!(warning.contains("camera/left/0000"), "{warning}");
-    // Frames stay contiguous: timestamps are frame_index / fps even after the drop.
+    // Frames stay contiguous: timestamps are frame_index / fps, none uses a cut frame.
     let table = gazeline_formats::frame_table::read_episode_with(
         &out.join("episodes").join(format!("{id}.parquet")),
         gazeline_formats::frame_table::Images::Skip,
@@ -143,6 +145,7 @@ fn undecodable_frames_drop_their_ticks_and_are_counted() {
     .unwrap();
     for (i, f) in table.frames.iter().enumerate() {
         assert_eq!(f.frame_index as usize, i);
+        assert!(!(30..34).contains(&f.camera_frame_index), "frame {i}");
     }
 }
 
@@ -220,4 +223,55 @@ fn mcap_and_parquet_read_back_with_the_report_counts() {
         );
     }
     assert_eq!(rows as u64, frames);
+}
+
+/// Two folders that claim one `session_id` would write the same output files. Each of them
+/// fails with an error naming its own `session.toml` and the other folder; the session with
+/// its own id is written as usual.
+#[test]
+fn a_duplicate_session_id_fails_those_sessions_alone() {
+    let tmp = tempfile::tempdir().unwrap();
+    let first = tmp.path().join("first");
+    let second = tmp.path().join("second");
+    crate::common::small_session(&first, "solo", 1.5);
+    let a = crate::common::small_session(&first, "twin", 1.5);
+    let b = crate::common::small_session(&second, "twin", 1.5);
+    let out = tmp.path().join("ds");
+    let s = ingest::run(&[first, second], &out, &IngestOptions::default()).unwrap();
+
+    let written: Vec<&str> = s.episodes.iter().map(|e| e.id.as_str()).collect();
+    assert_eq!(written, ["solo"], "the session with its own id is written");
+    assert!(out.join("episodes/solo.parquet").is_file());
+    assert!(
+        !out.join("episodes/twin.parquet").exists(),
+        "neither twin is written"
+    );
+    let mut failed: Vec<(&Path, String)> = s
+        .failures
+        .iter()
+        .map(|(d, e)| (d.as_path(), e.to_string()))
+        .collect();
+    failed.sort();
+    assert_eq!(failed.len(), 2, "{failed:?}");
+    for ((dir, msg), other) in failed.iter().zip([&b, &a]) {
+        let own_toml = dir.join("session.toml");
+        assert!(
+            msg.starts_with(&format!("{}: ", own_toml.display())),
+            "names its session.toml: {msg}"
+        );
+        assert!(
+            msg.contains(&format!(
+                "session_id \"twin\" is also used by {}",
+                other.display()
+            )),
+            "names the other folder: {msg}"
+        );
+        assert!(
+            msg.contains("give each session its own session_id"),
+            "says what to do: {msg}"
+        );
+    }
+    assert_eq!(failed[0].0, a.as_path());
+    let text = ingest::render_summary(&s);
+    assert!(text.contains("1 written, 2 failed"), "{text}");
 }

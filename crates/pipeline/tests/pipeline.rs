@@ -1,5 +1,6 @@
 //! Integration tests of the pipeline crate: ingest, export, the bad-input corpus, schemas,
-//! fuzz regressions. One test binary (see `docs/ARCHITECTURE.md`).
+//! fuzz regressions, the named errors of a session folder, hand-computed state and action
+//! oracles. One test binary (see `docs/ARCHITECTURE.md`).
 
 #[path = "../../../tests/common/mod.rs"]
 mod common;
@@ -8,5 +9,8 @@ mod bad_inputs;
 mod export;
 mod fuzz_regressions;
 mod ingest;
+mod named_errors;
 mod schemas;
+mod state_oracles;
+mod sync_contract;
 mod synth_to_dataset;

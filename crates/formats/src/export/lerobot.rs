@@ -12,7 +12,7 @@
 //! - `observation.images.left|right` (image, `[H, W, 3]`), `observation.state` and `action`
 //!   (float32 `[10]`, names declared): what policies take.
 //! - `gaze.left_px`, `gaze.valid` (and the right eye's when the dataset has it),
-//!   `aux.action_is_pad` and the raw clock times `aux.*`: outside `observation.*`/`action*`,
+//!   `aux.action_is_pad`, the raw clock times and the stale flags `aux.*`: outside `observation.*`/`action*`,
 //!   so LeRobot policies never take them as inputs. Invalid gaze is written as (0, 0) with
 //!   `gaze.valid = false` (LeRobot columns cannot be null).
 //! - v2.1 only: `annotation.human.subtask` (GR00T style, an index into `tasks.jsonl`).
@@ -100,6 +100,10 @@ enum Source {
     CameraFrameIndex,
     TCameraDevice,
     TCameraSession,
+    CameraFrameAge,
+    CameraStale,
+    StateAge,
+    StateStale,
     Subtask,
     Timestamp,
     FrameIndex,
@@ -258,6 +262,15 @@ fn features(manifest: &DatasetManifest, version: ExportFormat) -> Vec<Feature> {
             Kind::F64,
             None,
         ),
+        f(
+            "aux.camera_frame_age_s",
+            Source::CameraFrameAge,
+            Kind::F64,
+            None,
+        ),
+        f("aux.camera_stale", Source::CameraStale, Kind::Bool, None),
+        f("aux.state_age_s", Source::StateAge, Kind::F64, None),
+        f("aux.state_stale", Source::StateStale, Kind::Bool, None),
     ]);
     if version == ExportFormat::LerobotV21 {
         out.push(f(
@@ -344,6 +357,10 @@ fn numeric(source: Source, f: &Frame, ctx: &RowContext, row: usize) -> (Vec<f64>
         Source::CameraFrameIndex => (vec![f.camera_frame_index as f64], true),
         Source::TCameraDevice => (vec![f.t_camera_device_s], true),
         Source::TCameraSession => (vec![f.t_camera_session_s], true),
+        Source::CameraFrameAge => (vec![f.camera_frame_age_s], true),
+        Source::CameraStale => (vec![b(f.camera_stale)], true),
+        Source::StateAge => (vec![f.state_age_s], true),
+        Source::StateStale => (vec![b(f.state_stale)], true),
         Source::Subtask | Source::TaskIndex => (vec![task_index(f) as f64], true),
         // The column holds float32: the statistics are of the stored value.
         Source::Timestamp => (vec![f64::from(f.timestamp_s(ctx.fps) as f32)], true),
@@ -407,6 +424,12 @@ fn column(feature: &Feature, ctx: &RowContext, rows: std::ops::Range<usize>) -> 
         )),
         (Source::TCameraSession, _) => Arc::new(Float64Array::from_iter_values(
             frames.iter().map(|f| f.t_camera_session_s),
+        )),
+        (Source::CameraFrameAge, _) => Arc::new(Float64Array::from_iter_values(
+            frames.iter().map(|f| f.camera_frame_age_s),
+        )),
+        (Source::StateAge, _) => Arc::new(Float64Array::from_iter_values(
+            frames.iter().map(|f| f.state_age_s),
         )),
         (Source::CameraFrameIndex, _) => Arc::new(Int64Array::from_iter_values(
             frames.iter().map(|f| f.camera_frame_index as i64),

@@ -56,6 +56,8 @@ pub mod col {
     pub const GAZE_RIGHT_PX: &str = "gaze_right_px";
     pub const GAZE_VALID: &str = "gaze_valid";
     pub const GAZE_RIGHT_VALID: &str = "gaze_right_valid";
+    pub const CAMERA_STALE: &str = "camera_stale";
+    pub const STATE_STALE: &str = "state_stale";
     pub const IMAGE_LEFT: &str = "image_left";
     pub const IMAGE_RIGHT: &str = "image_right";
     pub const GLOBAL_LEFT: &str = "global_left";
@@ -152,6 +154,18 @@ pub fn shard_schema() -> Schema {
             DataType::Boolean,
             false,
             "gaze_right_px is not null.",
+        ),
+        f(
+            col::CAMERA_STALE,
+            DataType::Boolean,
+            false,
+            "No camera frame within the tolerance of the tick (a stall): the image is the nearest one.",
+        ),
+        f(
+            col::STATE_STALE,
+            DataType::Boolean,
+            false,
+            "No robot or gripper sample within the tolerance of the tick: state (and the actions next to it) interpolate across a gap.",
         ),
         f(
             col::IMAGE_LEFT,
@@ -678,6 +692,12 @@ fn batch(
         )),
         Arc::new(BooleanArray::from_iter(
             frames.iter().map(|f| Some(f.gaze_right_px.is_some())),
+        )),
+        Arc::new(BooleanArray::from_iter(
+            frames.iter().map(|f| Some(f.camera_stale)),
+        )),
+        Arc::new(BooleanArray::from_iter(
+            frames.iter().map(|f| Some(f.state_stale)),
         )),
         Arc::new(BinaryArray::from_iter_values(
             frames.iter().map(|f| f.image_left.as_slice()),

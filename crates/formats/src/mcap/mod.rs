@@ -604,7 +604,7 @@ impl<'a> Plan<'a> {
         };
         let data = std::fs::read(path).at(path)?;
         // The raw log keeps the bytes as recorded, even a frame that is not an image
-        // (the frame table drops its tick; the sync report names it).
+        // (the grid takes the next nearest frame instead; the sync report names it).
         let format = ImageEncoding::sniff(&data).map_or("unknown", |f| f.as_str());
         if eye == self.gaze_eye {
             *overlay_dims = Some((item.idx, image_dims(path, &data, self.episode)));
