@@ -125,6 +125,12 @@ fn write_episode(path: &Path, edit: &Edit) {
 fn session(dir: &Path, edit: &Edit) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
     write_episode(&dir.join("Pick_0.h5"), edit);
+    write_session_toml(dir);
+    dir.to_path_buf()
+}
+
+/// The session of `dir/Pick_0.h5`: all three streams from it, the right arm, the left eye.
+fn write_session_toml(dir: &Path) {
     std::fs::write(
         dir.join("session.toml"),
         r#"format_version = 1
@@ -155,7 +161,6 @@ closed_raw = 8.18
 "#,
     )
     .unwrap();
-    dir.to_path_buf()
 }
 
 #[test]
@@ -411,8 +416,10 @@ fn the_hdf5_fuzz_target_reads_its_seeds_and_kept_inputs() {
 }
 
 /// A file that crashes libhdf5 1.10 itself (kept in `fuzz/known-libhdf5-1.10/`) fails its own
-/// session, read first in a child process by `ingest`, and the other session is written. With
-/// a libhdf5 that refuses the file instead, the session fails with that error: the same outcome.
+/// session, read first in a child process by `ingest`, and the other session is written. Which of
+/// the two ways it failed is asserted from the library's version: 1.10 crashes in the child
+/// (signal), 1.14 and later refuse the file with an error (a crash there would be news, and so
+/// would a refusal on 1.10: the child would then test nothing); the test prints which it saw.
 #[test]
 fn an_h5_that_crashes_libhdf5_fails_alone_in_ingest() {
     let tmp = tempfile::tempdir().unwrap();
@@ -452,4 +459,164 @@ fn an_h5_that_crashes_libhdf5_fails_alone_in_ingest() {
     );
     assert!(out.join("episodes/pick_0.mcap").is_file(), "{err}");
     assert!(!out.join("episodes/pick_1.mcap").exists());
+
+    let crashed = err.contains("the HDF5 library crashed reading this file (signal");
+    let version = hdf5::library_version();
+    if crashed {
+        eprintln!(
+            "libhdf5 {version:?} crashed on the file in the child process; ingest isolated it"
+        );
+    } else {
+        eprintln!("libhdf5 {version:?} refused the file instead of crashing: {err}");
+    }
+    match version {
+        (1, 10, _) => assert!(
+            crashed,
+            "libhdf5 1.10 is expected to crash on this file (the child's reason to exist): {err}"
+        ),
+        (1, minor, _) if minor >= 14 => assert!(
+            !crashed,
+            "libhdf5 {version:?} is expected to refuse this file, not crash: {err}"
+        ),
+        // 1.12: not seen yet; either outcome is isolated, and the message above says which.
+        _ => {}
+    }
+}
+
+// ------------------------------------------------ files written by h5py, not by gazeline
+
+/// `tests/fixtures/h5py_episodes/NAME`, written by its `make_h5.py` (which states the values).
+fn h5py_fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/h5py_episodes")
+        .join(name)
+}
+
+/// Pixel (x, y) of row k on `side` in `pick_gzip_chunked.h5`: (40k, 25 (x / 40), 25 (y / 40) + side).
+fn h5py_px(k: usize, side: u8, x: usize, y: usize) -> [u8; 3] {
+    [
+        40 * k as u8,
+        25 * (x / 40) as u8,
+        25 * (y / 40) as u8 + side,
+    ]
+}
+
+#[test]
+fn h5py_gzip_chunked_episode_reads_into_a_session() {
+    let src = h5py_fixture("pick_gzip_chunked.h5");
+    assert_eq!(detect(&src).unwrap(), DetectedFormat::Hdf5);
+    let summary = hdf5_episode::summary(&src).unwrap();
+    assert_eq!(summary.rows, 6);
+    assert_eq!(summary.instruction.as_deref(), Some(INSTRUCTION));
+    assert_eq!(summary.datasets.len(), 11);
+
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("s");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(&src, dir.join("Pick_0.h5")).unwrap();
+    write_session_toml(&dir);
+    let s = load_session(&dir).unwrap();
+    assert_eq!(s.config.instruction.as_deref(), Some(INSTRUCTION));
+    // Images: gzip + shuffle, one chunk per row.
+    assert_eq!(s.camera.frames.len(), 6);
+    assert_eq!(s.camera.frames[5].t_session_s, 1.0);
+    let img = image::open(&s.camera.frames[3].right_path)
+        .unwrap()
+        .to_rgb8();
+    assert_eq!((img.width(), img.height()), (256, 144));
+    assert_eq!(img.get_pixel(200, 100).0, h5py_px(3, 1, 200, 100));
+    assert_eq!(img.get_pixel(200, 100).0, [120, 125, 51]);
+    // Gaze (left eye): row k = (700 + 10k, 300 + 5k) px of 1280 x 720; row 2 is NaN.
+    assert_eq!(s.gaze.samples.len(), 6);
+    assert_eq!(s.gaze.samples[2].point, None);
+    let p = s.gaze.samples[1].point.unwrap().in_norm;
+    assert_eq!(p, [710.0 / 1280.0, 305.0 / 720.0]);
+    // Right arm: row 5 (1-based) has a NaN joint, dropped; its gripper is kept.
+    assert_eq!((s.robot.report.records, s.robot.report.kept), (6, 5));
+    assert_eq!(s.robot.report.dropped.get(&DropReason::NonFinite), Some(&1));
+    assert!(
+        s.robot.report.warnings[0].contains(":5: right_state row 5"),
+        "{:?}",
+        s.robot.report.warnings
+    );
+    assert_eq!(s.robot.samples[0].joints_rad.unwrap()[0], 1.089f32 as f64);
+    let grip: Vec<f64> = s.gripper.samples.iter().map(|g| g.raw).collect();
+    assert_eq!(grip.len(), 6);
+    assert_eq!(grip[5], (-11.82f32 + 5.0) as f64);
+
+    // The foveated images and the left arm of the same file.
+    let scratch = tmp.path().join("fov");
+    let cam = hdf5_episode::read_camera(
+        &src,
+        Hdf5Images::Foveated,
+        ChannelOrder::Rgb,
+        5.0,
+        &gazeline_base::clock::ClockMap::IDENTITY,
+        &scratch,
+    )
+    .unwrap();
+    let img = image::open(&cam.frames[1].left_path).unwrap().to_rgb8();
+    assert_eq!((img.width(), img.height()), (360, 320));
+    assert_eq!(img.get_pixel(300, 310).0, [40, 175, 175]);
+    let (left, grip) = hdf5_episode::read_robot(
+        &src,
+        Arm::Left,
+        5.0,
+        &gazeline_base::clock::ClockMap::IDENTITY,
+    )
+    .unwrap();
+    assert_eq!(left.samples.len(), 6);
+    assert_eq!(
+        left.samples[3].joints_rad.unwrap()[0],
+        (0.1f32 * 3.0) as f64
+    );
+    assert_eq!(grip.samples[3].raw, 6.0);
+}
+
+/// What plain h5py calls write: float64 arrays (read as f32, as the reader documents), contiguous
+/// storage, a 12 x 16 image, and `desc` as a variable-length string.
+#[test]
+fn h5py_defaults_float64_and_a_variable_length_desc() {
+    let src = h5py_fixture("pick_h5py_defaults.h5");
+    let summary = hdf5_episode::summary(&src).unwrap();
+    assert_eq!(summary.rows, 4);
+    // A variable-length `desc` is not read (the sample's is fixed-length): no instruction.
+    assert_eq!(summary.instruction, None);
+    let clock = gazeline_base::clock::ClockMap::IDENTITY;
+    let gaze =
+        hdf5_episode::read_gaze(&src, DisplayedImage::Right, [1280, 720], 5.0, &clock).unwrap();
+    assert_eq!(gaze.samples.len(), 4);
+    assert_eq!(
+        gaze.samples[2].point.unwrap().in_norm,
+        [602.0 / 1280.0, 350.0 / 720.0]
+    );
+    let (right, grip) = hdf5_episode::read_robot(&src, Arm::Right, 5.0, &clock).unwrap();
+    assert_eq!(right.samples.len(), 4);
+    // float64 -pi/2 arrives through f32: the reader's documented type.
+    assert_eq!(
+        right.samples[0].joints_rad.unwrap(),
+        [
+            0.5,
+            -std::f64::consts::FRAC_PI_2 as f32 as f64,
+            0.0,
+            0.0,
+            0.0,
+            0.0
+        ]
+    );
+    assert_eq!(grip.samples[3].raw, 150.0);
+    let tmp = tempfile::tempdir().unwrap();
+    let cam = hdf5_episode::read_camera(
+        &src,
+        Hdf5Images::Global,
+        ChannelOrder::Rgb,
+        5.0,
+        &clock,
+        tmp.path(),
+    )
+    .unwrap();
+    assert_eq!(cam.frames.len(), 4);
+    let img = image::open(&cam.frames[2].right_path).unwrap().to_rgb8();
+    assert_eq!((img.width(), img.height()), (16, 12));
+    assert_eq!(img.get_pixel(5, 7).0, [2, 50, 71]);
 }

@@ -15,6 +15,9 @@ use gazeline_readers::{
 };
 use gazeline_session::{DropReason, ImageEncoding, StreamReport};
 
+mod real_recordings;
+mod rosbags_bag;
+
 const ID: ClockMap = ClockMap::IDENTITY;
 
 fn fixture(name: &str) -> PathBuf {

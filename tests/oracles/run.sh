@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# The real-library oracles (tests/oracles/README.md): ingest with the gazeline binary that
+# `cargo test` built, then check every MCAP with the Python mcap / mcap-ros2-support reader.
+# Usage: tests/oracles/run.sh [path/to/gazeline]   (default target/debug/gazeline)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+GAZELINE=${1:-target/debug/gazeline}
+PYTHON=${PYTHON:-python3}
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+failed=0
+# The shipped sample sessions (image folder + Tobii G3 + RTDE record.py).
+"$GAZELINE" ingest sample_logs --out "$tmp/sample_ds" -q
+"$PYTHON" tests/oracles/check_mcap.py "$tmp/sample_ds" --sessions sample_logs || failed=1
+# A ROS 2 bag written by the rosbags package, not by gazeline, read as a session.
+"$GAZELINE" ingest tests/fixtures/ros2_bag_rosbags_writer --out "$tmp/bag_ds" -q
+"$PYTHON" tests/oracles/check_mcap.py "$tmp/bag_ds" --sessions tests/fixtures || failed=1
+exit $failed
