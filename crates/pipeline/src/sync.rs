@@ -845,6 +845,7 @@ impl Grid<'_, '_> {
         // Candidates outward from t: the two neighbours of t, then alternately by distance.
         let i = cam.partition_point(|f| f.t_session_s < t);
         let (mut before, mut after) = (i.checked_sub(1), (i < cam.len()).then_some(i));
+        let mut first_bad: Option<String> = None;
         loop {
             let pick = match (before, after) {
                 (Some(b), Some(a)) => {
@@ -867,7 +868,11 @@ impl Grid<'_, '_> {
                 (None, None) => {
                     return Err(Error::invalid(
                         &self.session.camera.report.file,
-                        "no camera frame's images decode; nothing to write",
+                        format!(
+                            "none of the {} camera frames' images decode (the first: {}); nothing to write: check the frames the timestamps point to",
+                            cam.len(),
+                            first_bad.as_deref().unwrap_or("see the earlier ticks")
+                        ),
                     ))
                 }
             };
@@ -879,6 +884,7 @@ impl Grid<'_, '_> {
                 Ok((left, right)) => return Ok((pick, left, right)),
                 Err(e) => {
                     self.undecodable.insert(pick);
+                    first_bad.get_or_insert_with(|| e.to_string());
                     if report.warnings.len() < gazeline_session::MAX_WARNINGS_KEPT {
                         report.warnings.push(format!(
                             "tick {k}: camera frame {} passed over for the next nearest: {e}",

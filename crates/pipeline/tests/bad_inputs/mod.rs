@@ -325,6 +325,16 @@ fn cases() -> Vec<Case> {
             "ok frames=15; gaze frames valid=15 invalid=0; sync warning \"<S>/robot/robot_data.csv:2: the robot stream starts at session time 0.532 s, 0.532 s after the camera's first frame: the episode starts there\"", why: "the episode can only start when the robot log does: say that it starts late and by how much" },
         Case { id: "gaze_clock_outside_the_episode", mutate: |d| session_toml(d, |s| s.replace("offset_s = -1.32802", "offset_s = 100.0")), expect:
             "ok frames=18; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gazedata.gz: the gaze stream spans session time 100.008 s to 104.828 s, entirely outside the episode's 0.000 s to 3.466 s: every frame's gaze is invalid; check gaze.clock in session.toml\"; sync warning \"<S>/gaze/gazedata.gz: no valid gaze in any frame (483 records, 468 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"", why: "a gaze clock offset that puts every sample outside the episode is a configuration mistake: convert (the rest is good) and say which setting to check" },
+        Case { id: "streams_do_not_overlap", mutate: |d| session_toml(d, |s| s.replace("offset_s = -1753164398.140153", "offset_s = -1753160398.140153")), expect:
+            "FAILED <S>: the streams do not overlap in session time (camera 4000.000..4003.466 s, robot -0.420..3.492 s, gripper -0.420..3.492 s); check the clock offsets in session.toml", why: "a camera clock offset 4000 s off leaves no time where camera and robot both recorded, the commonest misconfiguration: fail with every stream's span and the setting to check" },
+        Case { id: "camera_no_image_decodes", mutate: |d| {
+            for side in ["left", "right"] {
+                for e in std::fs::read_dir(d.join("camera").join(side)).unwrap() {
+                    std::fs::write(e.unwrap().path(), b"not an image\n").unwrap();
+                }
+            }
+        }, expect:
+            "FAILED <S>/camera/timestamps.csv: none of the 53 camera frames' images decode (the first: <S>/camera/left/000000.jpg: expected a JPEG (ff d8 ff) or PNG (89 50 4e 47) image, file starts with 6e 6f 74 20 61 6e 20 69); nothing to write: check the frames the timestamps point to", why: "with no image that decodes there is no frame to put on any tick: fail, naming the camera's file" },
         // Camera: frames and timestamps.csv
         Case { id: "camera_truncated_jpeg", mutate: |d| {
             let p = first_image(d, "left");
@@ -449,7 +459,10 @@ fn outcome(
     };
     let mut parts = vec![format!("ok frames={}", report["sync"]["frames"])];
     if let Some(part) = report["sync"]["part"].as_array() {
-        parts[0] = format!("ok part {}/{} frames={}", part[0], part[1], report["sync"]["frames"]);
+        parts[0] = format!(
+            "ok part {}/{} frames={}",
+            part[0], part[1], report["sync"]["frames"]
+        );
     }
     for stream in ["camera", "gaze", "robot"] {
         let s = &report["streams"][stream];
