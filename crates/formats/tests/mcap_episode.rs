@@ -243,6 +243,8 @@ fn counts_per_channel_equal_the_raw_samples() {
         ("/episode/action", "sensor_msgs/msg/JointState", 2),
         ("/episode/gaze", "geometry_msgs/msg/PointStamped", 2),
         ("/episode/subtask", "std_msgs/msg/String", 2),
+        // One per frame: ages and stale flags.
+        ("/episode/staleness", "std_msgs/msg/Float64MultiArray", 2),
     ];
     assert_eq!(s.channels.len(), expect.len());
     for (topic, schema, n) in expect {
@@ -256,7 +258,8 @@ fn counts_per_channel_equal_the_raw_samples() {
         assert_eq!(c.message_count, n, "{topic}");
         assert_eq!(stats.messages_per_topic[topic], n, "{topic}");
     }
-    assert_eq!(s.message_count, 32);
+    // 3 + 3 + 3 images and overlays, 4 + 4 robot, 2 gripper, 5 gaze, 5 x 2 episode topics.
+    assert_eq!(s.message_count, 34);
     // Origin -1 s: the first samples (left frame 0, gaze 0 at -0.5 s) are at 0.5 s, the last
     // (robot row 3 at -0.15 s) at 0.85 s.
     assert_eq!(s.log_time_range_ns, Some((500_000_000, 850_000_000)));
@@ -419,6 +422,7 @@ fn summarize_reads_a_file_without_summary_section() {
     std::fs::write(&bare, &out).unwrap();
     let s = summarize(&bare).unwrap();
     assert!(!s.has_summary_section);
-    assert_eq!(s.message_count, 32);
+    // 3 + 3 + 3 images and overlays, 4 + 4 robot, 2 gripper, 5 gaze, 5 x 2 episode topics.
+    assert_eq!(s.message_count, 34);
     assert_eq!(s.channel("/gaze/raw").unwrap().message_count, 5);
 }
