@@ -1,7 +1,7 @@
 //! `gazeline demo`: the whole flow on the shipped `sample_logs/` with the shipped models, as a
 //! new user would run it by hand: ingest, split, segment, export (shards and LeRobot v3),
-//! analyze with the Transformer and the two baselines; then where each output is and how to
-//! open it.
+//! analyze with the Transformer and the two baselines; a few closed-loop trials of the shipped
+//! Transformer system in the simulator; then where each output is and how to open it.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -15,6 +15,11 @@ use gazeline_pipeline::ingest::{self, IngestOptions};
 /// The shipped models, under `sample_logs/models/`.
 pub const MODEL: &str = "gaze_transformer";
 pub const BASELINES: [&str; 2] = ["gaze_lstm", "gaze_nonseq"];
+/// The policy of the closed-loop trials (with [`MODEL`] as its gaze predictor).
+pub const POLICY: &str = "policy_transformer";
+/// Closed-loop trials the demo runs: a taste of `gazeline sim`, within the demo's minute (a
+/// success rate needs `gazeline sim --trials 50`).
+pub const SIM_TRIALS: usize = 3;
 
 /// With three sample sessions the usual 10 % rounds to no validation episode; the demo holds
 /// one of three out so the split shows. Ingest decides the split (sides never change once
@@ -23,7 +28,7 @@ pub const DEMO_VAL_FRACTION: f64 = 1.0 / 3.0;
 
 pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
     let models = sample_logs.join("models");
-    for m in std::iter::once(MODEL).chain(BASELINES) {
+    for m in [MODEL, POLICY].into_iter().chain(BASELINES) {
         if !models
             .join(m)
             .join(gazeline_nn::config::CONFIG_FILE)
@@ -98,16 +103,55 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
     let report = analysis::run(&dataset, &opts)?;
     s.push('\n');
     s.push_str(&analysis::render_table(&report));
+
+    let sim = out.join("sim");
+    let config = gazeline_sim::Config::default();
+    let agent = gazeline_sim::agent::ModelAgent::load(
+        &models.join(MODEL),
+        &models.join(POLICY),
+        candle_core::Device::Cpu,
+        config.exclusion,
+        config.threshold,
+    )
+    .map_err(|e| sim_error(e, &models))?;
+    let run = gazeline_sim::system::SystemRun {
+        name: "transformer",
+        gaze_model: models.join(MODEL).display().to_string(),
+        policy_model: models.join(POLICY).display().to_string(),
+        seed: 1,
+        trials: SIM_TRIALS,
+        config: &config,
+        progress,
+        keep_sessions: false,
+    };
+    let system = gazeline_sim::system::run_system(&agent, &run, &sim.join(run.name))
+        .map_err(|e| sim_error(e, &models))?;
+    let sim_report = gazeline_sim::report::SimReport::new(1, SIM_TRIALS, config, vec![system]);
+    sim_report.write(&sim).map_err(|e| sim_error(e, &models))?;
+    let _ = writeln!(
+        s,
+        "\nClosed loop: {SIM_TRIALS} simulated Replace trials of the shipped Transformer system (gazeline sim; 50+ trials for a rate):"
+    );
+    s.push_str(&sim_report.table());
     let _ = write!(
         s,
-        "\nOpen the outputs:\n  rerun {}                      # attention, gaze and subtasks per episode (Rerun 0.36 viewer)\n  {}/episodes/*.mcap            # Foxglove: open the file; ROS 2: ros2 bag info\n  {}/episodes/*.parquet         # pandas.read_parquet / duckdb\n  {}                            # training shards (manifest.json, train/, val/)\n  {}                            # LeRobotDataset(repo_id, root=...)\n  {}/                           # PNG figures\n  {}                            # every number above as JSON\n",
+        "\nOpen the outputs:\n  rerun {}                      # attention, gaze and subtasks per episode (Rerun 0.36 viewer)\n  {}/episodes/*.mcap            # Foxglove: open the file; ROS 2: ros2 bag info\n  {}/episodes/*.parquet         # pandas.read_parquet / duckdb\n  {}                            # training shards (manifest.json, train/, val/)\n  {}                            # LeRobotDataset(repo_id, root=...)\n  {}/                           # PNG figures\n  {}                            # every number above as JSON\n  {}/                           # closed-loop rollouts: report.json, success.png, transformer/dataset\n",
         rrd.display(),
         dataset.display(),
         dataset.display(),
         shards.display(),
         lerobot.display(),
         figures.display(),
-        report_path.display()
+        report_path.display(),
+        sim.display()
     );
     Ok(s)
+}
+
+/// The simulator's error as the demo's: a network failure names the shipped models.
+fn sim_error(e: gazeline_sim::SimError, models: &Path) -> Error {
+    match e {
+        gazeline_sim::SimError::Base(b) => b,
+        other => Error::invalid(models, other.to_string()),
+    }
 }

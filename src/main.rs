@@ -59,6 +59,7 @@ enum Command {
     #[command(name = "__probe-hdf5", hide = true)]
     ProbeHdf5(commands::probe_hdf5::Args),
     Verify(commands::verify::Args),
+    Sim(commands::sim::Args),
 }
 
 fn main() -> ExitCode {
@@ -114,5 +115,6 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Evaluate(args) => commands::evaluate::run(args),
         Command::ProbeHdf5(args) => commands::probe_hdf5::run(args),
         Command::Verify(args) => commands::verify::run(args),
+        Command::Sim(args) => commands::sim::run(args, progress),
     }
 }

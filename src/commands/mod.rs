@@ -9,6 +9,7 @@ pub mod ingest;
 pub mod inspect;
 pub mod probe_hdf5;
 pub mod segment;
+pub mod sim;
 pub mod split;
 pub mod synth;
 pub mod train;

@@ -28,7 +28,9 @@ pub struct GazeOutput {
     pub attention: Vec<Tensor>,
 }
 
-/// Incremental inference over one sequence batch: feed one step at a time.
+/// Incremental inference over one sequence batch: feed one step at a time. Cloning is cheap
+/// (tensors are shared), which is how a closed loop undoes a step Algorithm 1 excludes.
+#[derive(Debug, Clone)]
 pub struct GazeStream {
     state: TemporalState,
     position: usize,

@@ -44,6 +44,41 @@ pub struct ExecutionTrace {
     pub position: Vec<usize>,
 }
 
+/// Incremental state of a live episode under Algorithm 1: the temporal block's state (KV cache
+/// or LSTM cell), the position the next kept step takes, and d and p of the last kept step
+/// (what r_t and the exclusion test compare against). Cloning is cheap (tensors are shared).
+#[derive(Debug, Clone)]
+pub struct PolicyStream {
+    state: TemporalState,
+    position: usize,
+    prev: Option<(Tensor, f32)>,
+}
+
+impl PolicyStream {
+    /// The positional index the next kept step runs at (= steps kept so far).
+    pub fn position(&self) -> usize {
+        self.position
+    }
+}
+
+/// What one incremental step gave.
+#[derive(Debug, Clone)]
+pub struct PolicyStep {
+    /// The predicted action, normalized (z-scored as in training).
+    pub action: [f32; 10],
+    /// p_t, the predicted r_{t+1}.
+    pub p: f32,
+    /// r_t = mean_k |d_t - d_prev| against the last kept step (`None` on the first step).
+    pub r: Option<f32>,
+    /// The step was deleted from the sequences (r_t < C p_{t-1}); its action is still the
+    /// one executed, as in the paper's Algorithm 1.
+    pub excluded: bool,
+    /// The positional index this step ran at.
+    pub position: usize,
+    /// Per Transformer layer, the head-averaged attention row `[1, position + 1]`.
+    pub attention: Vec<Tensor>,
+}
+
 impl PolicyPredictor {
     pub fn new(cfg: &ModelConfig, vb: VarBuilder) -> Result<PolicyPredictor> {
         if cfg.net != Net::Policy {
@@ -134,6 +169,80 @@ impl PolicyPredictor {
         Ok((action_loss, trans_loss))
     }
 
+    /// A fresh incremental state for one live episode (`like`: any tensor on the device).
+    pub fn start(&self, like: &Tensor) -> Result<PolicyStream> {
+        Ok(PolicyStream {
+            state: self.temporal.start(1, like)?,
+            position: 0,
+            prev: None,
+        })
+    }
+
+    /// One step of a live episode: `crops_t` [2, 3, S, S] in [0, 1], `gaze_t` [2] (normalized),
+    /// `state_t` [10] (z-scored). With `threshold` `Some(C)` this is one iteration of
+    /// Algorithm 1, exactly as [`PolicyPredictor::execute`] runs it offline: if r_t < C p_{t-1}
+    /// the step is deleted (the stream is left as it was). With `None` every step is kept.
+    pub fn step(
+        &self,
+        crops_t: &Tensor,
+        gaze_t: &Tensor,
+        state_t: &Tensor,
+        stream: &mut PolicyStream,
+        threshold: Option<f32>,
+    ) -> Result<PolicyStep> {
+        let one = |t: &Tensor| -> Result<Tensor> { t.unsqueeze(0)?.unsqueeze(0) };
+        let e_t = self
+            .embedding(&one(crops_t)?, &one(gaze_t)?, &one(state_t)?)?
+            .squeeze(0)?; // [1, d]
+        let p_t = self
+            .transition
+            .forward(&e_t)?
+            .flatten_all()?
+            .to_vec1::<f32>()?[0];
+        let mut x = e_t;
+        if self.temporal.is_sequential() {
+            x = x.broadcast_add(&positional_encoding(
+                &[stream.position],
+                self.cfg.d_model,
+                self.cfg.pe_base,
+                x.device(),
+            )?)?;
+        }
+        let mut st = stream.state.clone();
+        let (d_t, attention) = self.temporal.step(&x, &mut st)?;
+        let a: Vec<f32> = self.head.forward(&d_t)?.flatten_all()?.to_vec1()?;
+        let r_t = match &stream.prev {
+            Some((d_prev, _)) => Some(
+                mean_abs_diff(&d_t, d_prev)?
+                    .flatten_all()?
+                    .to_vec1::<f32>()?[0],
+            ),
+            None => None,
+        };
+        let excluded = match (threshold, &stream.prev, r_t) {
+            (Some(c), Some((_, p_prev)), Some(r)) => r < c * p_prev,
+            _ => false,
+        };
+        let mut action = [0f32; 10];
+        for (o, v) in action.iter_mut().zip(&a) {
+            *o = *v;
+        }
+        let position = stream.position;
+        if !excluded {
+            stream.state = st;
+            stream.prev = Some((d_t, p_t));
+            stream.position += 1;
+        }
+        Ok(PolicyStep {
+            action,
+            p: p_t,
+            r: r_t,
+            excluded,
+            position,
+            attention,
+        })
+    }
+
     /// The paper's Algorithm 1 over one recorded episode (`crops` [L, 2, 3, S, S], `gaze`
     /// [L, 2], `state` [L, 10]): steps run one at a time with the incremental state; after step
     /// t, if r_t < C p_{t-1}, the step is deleted (the state is rolled back and the position
@@ -202,5 +311,72 @@ impl PolicyPredictor {
             }
         }
         Ok(trace)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device};
+    use candle_nn::VarMap;
+
+    /// The live step API makes the same decisions as the offline `execute`.
+    #[test]
+    fn step_matches_execute() {
+        let mut cfg = ModelConfig::paper(Net::Policy, crate::config::Arch::Transformer);
+        // A high threshold, so that untrained weights exclude some steps and keep others.
+        cfg.transition_threshold = 3.0;
+        let dev = Device::Cpu;
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+        let model = PolicyPredictor::new(&cfg, vb).unwrap();
+        let s = cfg.image_size;
+        let l = 12;
+        // A still scene for a few steps, then motion: some steps are excluded.
+        let mut crops = Vec::new();
+        for t in 0..l {
+            let v = if t < 5 {
+                0.5
+            } else {
+                (t as f32 * 0.37).sin().abs()
+            };
+            crops.push((Tensor::ones((2, 3, s, s), DType::F32, &dev).unwrap() * v as f64).unwrap());
+        }
+        let crops = Tensor::stack(&crops, 0).unwrap();
+        let gaze = Tensor::zeros((l, 2), DType::F32, &dev).unwrap();
+        let state = Tensor::arange(0f32, (l * 10) as f32, &dev)
+            .unwrap()
+            .reshape((l, 10))
+            .unwrap()
+            .affine(0.01, 0.0)
+            .unwrap();
+        let trace = model.execute(&crops, &gaze, &state).unwrap();
+        let mut stream = model.start(&state).unwrap();
+        let mut excluded = Vec::new();
+        for t in 0..l {
+            let out = model
+                .step(
+                    &crops.get(t).unwrap(),
+                    &gaze.get(t).unwrap(),
+                    &state.get(t).unwrap(),
+                    &mut stream,
+                    Some(cfg.transition_threshold as f32),
+                )
+                .unwrap();
+            if out.excluded {
+                excluded.push(t);
+            }
+            assert_eq!(out.position, trace.position[t]);
+            for (a, b) in out.action.iter().zip(&trace.action[t]) {
+                assert!((a - b).abs() < 1e-4, "step {t}: {a} vs {b}");
+            }
+        }
+        assert_eq!(excluded, trace.excluded);
+        // Both branches ran: some steps excluded (the still start), some kept.
+        assert!(
+            !trace.excluded.is_empty() && trace.excluded.len() < l,
+            "{:?}",
+            trace.excluded
+        );
     }
 }
