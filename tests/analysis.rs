@@ -64,22 +64,32 @@ fn analyze_writes_a_recording_figures_and_a_report() {
     assert_eq!(report.table_i.len(), 2);
     assert_eq!(report.table_i[0].name, "transformer");
     assert_eq!(report.table_i[1].name, "lstm");
-    // The sanity check on the human gaze holds on the sample sessions.
-    assert_eq!(report.table_i[0].metrics.human_success_rate, Some(1.0));
-    assert_eq!(report.table_i[0].metrics.success_episodes, 3);
-    assert_eq!(report.table_i[0].metrics.first_look_episodes, 3);
+    // Table I's check at the paper's frame, and the two other frames, in all three episodes.
+    let m0 = &report.table_i[0].metrics;
+    assert_eq!(m0.success_episodes, 3);
+    assert_eq!(m0.nearest_episodes, 3);
+    assert_eq!(m0.first_look_episodes, 3);
+    // The operator looks at the green apple's old plate when the gripper closes on the red apple,
+    // in every sample session: a property of synth's operator (the saccade to the destination
+    // starts 0.05-0.2 s before the grasp) and of the sync's gaze, not of how t* is chosen.
+    assert_eq!((m0.human_success_episodes, m0.human_success_count), (3, 3));
     for ep in &report.episodes {
-        // The first-look check: the first red_place frame where the human looks at the green
-        // apple's plate, so inside red_place, on that plate, and not after t*.
         let red_place = ep.subtask_starts.as_ref().unwrap()[3];
         for m in &ep.models {
-            let (first, nearest) = (m.first_look.as_ref().unwrap(), m.success.as_ref().unwrap());
-            assert!(
-                red_place <= first.frame && first.frame <= nearest.frame,
+            let grasp = m.success.as_ref().unwrap();
+            let nearest = m.nearest.as_ref().unwrap();
+            let first = m.first_look.as_ref().unwrap();
+            // t* is the grasp: red_place's first frame, where the human is already on the plate,
+            // so the human's first look there is t* itself and the nearest frame is not before it.
+            assert_eq!(grasp.frame, red_place, "{}", ep.id);
+            assert_eq!(
+                grasp.human_plate.as_deref(),
+                Some(grasp.green_plate.as_str()),
                 "{}",
                 ep.id
             );
-            assert_eq!(first.human_plate, first.green_plate, "{}", ep.id);
+            assert_eq!(first.frame, grasp.frame, "{}", ep.id);
+            assert!(grasp.frame <= nearest.frame, "{}", ep.id);
         }
         // Causal attention: no step attends to a later one.
         assert_eq!(ep.most_attended.len(), ep.frames);
@@ -205,6 +215,8 @@ fn shipped_models_load_and_record_how_they_were_made() {
         ("gaze_lstm", "gaze", "lstm"),
         ("gaze_nonseq", "gaze", "nonseq"),
         ("policy_transformer", "policy", "transformer"),
+        ("policy_lstm", "policy", "lstm"),
+        ("policy_nonseq", "policy", "nonseq"),
     ] {
         let dir = models.join(name);
         let m = gazeline::inspect::artifacts::inspect_model(&dir)
@@ -212,7 +224,8 @@ fn shipped_models_load_and_record_how_they_were_made() {
         assert_eq!((m.net.as_str(), m.arch.as_str()), (net, arch));
         let t = m.training.expect("training record");
         assert!(t.command.starts_with("gazeline train "), "{}", t.command);
-        assert_eq!(t.train_episodes + t.val_episodes, 200);
+        // `synth --sessions 300 --seed 2026`, ingested 270 train / 30 val.
+        assert_eq!((t.train_episodes, t.val_episodes), (270, 30), "{name}");
         assert!(
             m.weights_bytes < 3_000_000,
             "{name}: {} bytes",

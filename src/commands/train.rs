@@ -56,6 +56,14 @@ pub struct Args {
     /// cpu, or cuda / cuda:N in a build with `--features cuda`.
     #[arg(long, default_value = "cpu")]
     device: gazeline_nn::DeviceSpec,
+    /// Policy only: SD in metres of the noise injected into the demonstrations' TCP position,
+    /// with the action target corrected back to the demonstration (0 = none).
+    #[arg(long, default_value_t = 0.0)]
+    state_noise_m: f64,
+    /// Start from this model folder's weights (same net, arch and sizes) instead of the seeded
+    /// initialisation: fine-tuning. The optimizer starts fresh.
+    #[arg(long)]
+    init: Option<PathBuf>,
 }
 
 // gazeline-nn knows no clap: the possible values are its names, listed here.
@@ -68,6 +76,15 @@ fn arch_parser() -> impl TypedValueParser<Value = Arch> {
 }
 
 pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
+    if !(args.state_noise_m.is_finite() && args.state_noise_m >= 0.0) {
+        anyhow::bail!(
+            "--state-noise-m {}: expected a standard deviation in metres, 0 or more",
+            args.state_noise_m
+        );
+    }
+    if args.state_noise_m > 0.0 && args.net != Net::Policy {
+        anyhow::bail!("--state-noise-m is for --net policy: the gaze predictor has no state input");
+    }
     let _lock = super::lock(&args.out, "train")?;
     let opts = options(&args, progress);
     let summary = gazeline_learn::train::train(&args.input, &args.out, &opts)
@@ -94,6 +111,8 @@ fn options(args: &Args, progress: bool) -> TrainOptions {
     opts.show_progress = progress;
     opts.device = args.device;
     opts.command = command_line();
+    opts.state_noise_m = args.state_noise_m;
+    opts.init = args.init.clone();
     opts
 }
 

@@ -1,6 +1,7 @@
 //! Running a gaze predictor over recorded episodes and the paper's Table I metrics
 //! (`docs/model.md`, "Gaze metrics"): Euclidean distance to the human gaze in pixels of
-//! the stored left frame, and the successful-gaze rate in red_place.
+//! the stored left frame, and the successful-gaze rate at the red apple's grasp (with the two
+//! other check frames gazeline reported, [`CheckFrame`]).
 
 use candle_core::{Device, Tensor};
 use serde::Serialize;
@@ -63,38 +64,71 @@ pub fn predict(
     })
 }
 
-/// Successful-gaze outcome of one episode.
+/// Successful-gaze outcome of one episode at one check frame.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SuccessCheck {
-    /// The red_place frame where the human gaze is nearest the green apple's plate.
+    /// The judged frame ([`CheckFrame`]).
     pub frame: usize,
     pub green_plate: String,
-    /// The source plate nearest the model's gaze at that frame, and the human's.
+    /// The source plate nearest the model's gaze at that frame.
     pub model_plate: String,
-    pub human_plate: String,
+    /// The source plate nearest the human's gaze at that frame; `None` when the human gaze is
+    /// invalid there (a blink, a lost sample), which only [`CheckFrame::Grasp`] can meet.
+    pub human_plate: Option<String>,
+}
+
+impl SuccessCheck {
+    /// The model looks at the green apple's plate.
+    pub fn succeeded(&self) -> bool {
+        self.model_plate == self.green_plate
+    }
 }
 
 fn dist(a: [f32; 2], b: [f64; 2]) -> f64 {
     ((a[0] as f64 - b[0]).powi(2) + (a[1] as f64 - b[1]).powi(2)).sqrt()
 }
 
-/// Which red_place frame the successful-gaze check judges.
+/// Which frame the successful-gaze check judges.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CheckFrame {
-    /// t*: the frame where the human gaze is nearest the green apple's plate (`docs/model.md`).
+    /// Table I's t*, as the paper defines it ("properly gazing at the previous green apple
+    /// plate position when the robot grasped the red apple"): the frame where the gripper
+    /// closes on the red apple, i.e. the first frame of red_place. The arm is still at the red
+    /// apple there, so the current frame does not show where it will go: only memory does.
+    Grasp,
+    /// The red_place frame where the human gaze is nearest the green apple's plate (gazeline's
+    /// t* until 2026-12). It can fall late in the carry, where the arm's heading shows the
+    /// destination, so a model without memory can pass it.
     Nearest,
-    /// The first frame where the human gaze is nearer that plate than any other source plate:
-    /// the first look there, before the arm has carried the red apple far. A stricter test of
-    /// memory where the carry itself shows the destination (`docs/model.md`).
+    /// The first red_place frame where the human gaze is nearer that plate than any other
+    /// source plate: the human's first look there.
     FirstLook,
 }
 
-/// The successful-gaze check for one episode, when it has the scene annotation and a
-/// red_place segment with valid human gaze.
-pub fn success_check(ep: &TrainEpisode, model_gaze_px: &[[f32; 2]]) -> Option<SuccessCheck> {
-    success_check_at(ep, model_gaze_px, CheckFrame::Nearest)
+impl CheckFrame {
+    pub const ALL: [CheckFrame; 3] = [
+        CheckFrame::Grasp,
+        CheckFrame::Nearest,
+        CheckFrame::FirstLook,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CheckFrame::Grasp => "grasp",
+            CheckFrame::Nearest => "nearest",
+            CheckFrame::FirstLook => "first_look",
+        }
+    }
 }
 
+/// The successful-gaze check of Table I for one episode, at the paper's frame
+/// ([`CheckFrame::Grasp`]), when it has the scene annotation and a red_place segment.
+pub fn success_check(ep: &TrainEpisode, model_gaze_px: &[[f32; 2]]) -> Option<SuccessCheck> {
+    success_check_at(ep, model_gaze_px, CheckFrame::Grasp)
+}
+
+/// The successful-gaze check at `at`. `None` when the episode has no scene annotation, no
+/// red_place segment, or (for the two checks placed by the human gaze) no frame that qualifies.
 pub fn success_check_at(
     ep: &TrainEpisode,
     model_gaze_px: &[[f32; 2]],
@@ -110,23 +144,28 @@ pub fn success_check_at(
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(n, _)| n.clone())
     };
-    let mut human = ep
-        .segment(RED_PLACE)?
+    let red_place = ep.segment(RED_PLACE)?;
+    let mut human = red_place
+        .clone()
         .filter_map(|t| ep.gaze_px.get(t).copied().flatten().map(|g| (t, g)));
     let frame = match at {
+        CheckFrame::Grasp => red_place.start,
         CheckFrame::Nearest => {
-            human.min_by(|a, b| dist(a.1, green).total_cmp(&dist(b.1, green)))?
+            human
+                .min_by(|a, b| dist(a.1, green).total_cmp(&dist(b.1, green)))?
+                .0
         }
         CheckFrame::FirstLook => {
-            human.find(|(_, g)| nearest(*g).as_deref() == Some(scene.green_plate.as_str()))?
+            human
+                .find(|(_, g)| nearest(*g).as_deref() == Some(scene.green_plate.as_str()))?
+                .0
         }
-    }
-    .0;
+    };
     Some(SuccessCheck {
         frame,
         green_plate: scene.green_plate.clone(),
         model_plate: nearest(*model_gaze_px.get(frame)?)?,
-        human_plate: nearest(ep.gaze_px[frame]?)?,
+        human_plate: ep.gaze_px.get(frame).copied().flatten().and_then(nearest),
     })
 }
 
@@ -139,12 +178,22 @@ pub struct GazeMetrics {
     pub distance_mean_px: f64,
     /// Population standard deviation over those frames.
     pub distance_sd_px: f64,
-    /// Episodes with the annotation and a red_place segment.
+    /// Table I's successful gaze, at the paper's frame ([`CheckFrame::Grasp`]): episodes with
+    /// the annotation and a red_place segment, those where the model looks at the green
+    /// apple's plate, and the rate.
     pub success_episodes: usize,
     pub success_count: usize,
     pub success_rate: Option<f64>,
-    /// The same check made with the human gaze (a sanity check: should be 1).
+    /// The same check with the human gaze, over the episodes whose human gaze is valid at that
+    /// frame: it says whether the operator looked at the plate by the grasp.
+    pub human_success_episodes: usize,
+    pub human_success_count: usize,
     pub human_success_rate: Option<f64>,
+    /// The check at the red_place frame where the human gaze is nearest the green apple's
+    /// plate ([`CheckFrame::Nearest`], gazeline's Table I frame until 2026-12).
+    pub nearest_episodes: usize,
+    pub nearest_count: usize,
+    pub nearest_rate: Option<f64>,
     /// The check at the human's first look at the green plate ([`CheckFrame::FirstLook`]).
     pub first_look_episodes: usize,
     pub first_look_count: usize,
@@ -160,66 +209,85 @@ pub fn distances(ep: &TrainEpisode, pred: &[[f32; 2]]) -> Vec<Option<f64>> {
         .collect()
 }
 
+fn rate(count: usize, of: usize) -> Option<f64> {
+    (of > 0).then(|| count as f64 / of as f64)
+}
+
 pub fn gaze_metrics(eps: &[&TrainEpisode], preds: &[Vec<[f32; 2]>]) -> GazeMetrics {
     let mut all = Vec::new();
-    let (mut n_succ_eps, mut n_succ, mut n_human) = (0, 0, 0);
-    let (mut n_first_eps, mut n_first) = (0, 0);
+    // Per check frame (in `CheckFrame::ALL` order): episodes checked, model successes.
+    let mut checked = [0usize; 3];
+    let mut passed = [0usize; 3];
+    let (mut human_eps, mut human_ok) = (0, 0);
     for (ep, pred) in eps.iter().zip(preds) {
         all.extend(distances(ep, pred).into_iter().flatten());
-        if let Some(c) = success_check(ep, pred) {
-            n_succ_eps += 1;
-            n_succ += usize::from(c.model_plate == c.green_plate);
-            n_human += usize::from(c.human_plate == c.green_plate);
-        }
-        if let Some(c) = success_check_at(ep, pred, CheckFrame::FirstLook) {
-            n_first_eps += 1;
-            n_first += usize::from(c.model_plate == c.green_plate);
+        for (k, at) in CheckFrame::ALL.into_iter().enumerate() {
+            let Some(c) = success_check_at(ep, pred, at) else {
+                continue;
+            };
+            checked[k] += 1;
+            passed[k] += usize::from(c.succeeded());
+            if at == CheckFrame::Grasp {
+                if let Some(h) = &c.human_plate {
+                    human_eps += 1;
+                    human_ok += usize::from(*h == c.green_plate);
+                }
+            }
         }
     }
     let n = all.len().max(1) as f64;
     let mean = all.iter().sum::<f64>() / n;
     let sd = (all.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n).sqrt();
-    let rate = |k: usize| (n_succ_eps > 0).then(|| k as f64 / n_succ_eps as f64);
     GazeMetrics {
         episodes: eps.len(),
         frames: all.len(),
         distance_mean_px: mean,
         distance_sd_px: sd,
-        success_episodes: n_succ_eps,
-        success_count: n_succ,
-        success_rate: rate(n_succ),
-        human_success_rate: rate(n_human),
-        first_look_episodes: n_first_eps,
-        first_look_count: n_first,
-        first_look_rate: (n_first_eps > 0).then(|| n_first as f64 / n_first_eps as f64),
+        success_episodes: checked[0],
+        success_count: passed[0],
+        success_rate: rate(passed[0], checked[0]),
+        human_success_episodes: human_eps,
+        human_success_count: human_ok,
+        human_success_rate: rate(human_ok, human_eps),
+        nearest_episodes: checked[1],
+        nearest_count: passed[1],
+        nearest_rate: rate(passed[1], checked[1]),
+        first_look_episodes: checked[2],
+        first_look_count: passed[2],
+        first_look_rate: rate(passed[2], checked[2]),
     }
 }
 
-/// Table I's rows as a Markdown table (model, successful gaze, distance, and the check at the
-/// human's first look), then the human-gaze sanity check; shared by `evaluate`, `analyze` and
-/// the Rerun summary.
+/// Table I's rows as a Markdown table (model, successful gaze at the paper's frame, distance,
+/// then the two other check frames, named), then the human-gaze check; shared by `evaluate`,
+/// `analyze` and the Rerun summary.
 pub fn table_i_markdown(rows: &[(String, &GazeMetrics)]) -> String {
     let mut s = String::from(
-        "| model | successful gaze | distance px, mean (SD) | successful gaze at first look |\n\
-         |---|---|---|---|\n",
+        "| model | successful gaze (t* = red grasp) | distance px, mean (SD) | \
+         successful gaze at nearest frame | successful gaze at first look |\n\
+         |---|---|---|---|---|\n",
     );
     let pct = |rate: Option<f64>, k: usize, n: usize| {
         rate.map_or("-".into(), |v| format!("{:.1} % ({k}/{n})", 100.0 * v))
     };
     for (name, m) in rows {
         s.push_str(&format!(
-            "| {name} | {} | {:.2} ({:.2}) | {} |\n",
+            "| {name} | {} | {:.2} ({:.2}) | {} | {} |\n",
             pct(m.success_rate, m.success_count, m.success_episodes),
             m.distance_mean_px,
             m.distance_sd_px,
+            pct(m.nearest_rate, m.nearest_count, m.nearest_episodes),
             pct(m.first_look_rate, m.first_look_count, m.first_look_episodes),
         ));
     }
-    if let Some(h) = rows.first().and_then(|(_, m)| m.human_success_rate) {
+    if let Some((_, m)) = rows.first() {
         s.push_str(&format!(
-            "\nHuman gaze, same check: {:.1} % (sanity check). First look: the same check at the \
-             first red_place frame where the human looks at the green apple's plate.\n",
-            100.0 * h
+            "\nHuman gaze at t*: {} (is the operator on the plate at the grasp?).\n\
+             t* (Table I, as the paper defines it): the frame where the gripper closes on the red \
+             apple, the first of red_place. Nearest frame: the red_place frame where the human gaze \
+             is nearest the green apple's plate (gazeline's t* until 2026-12). First look: the \
+             first red_place frame where the human looks at that plate.\n",
+            pct(m.human_success_rate, m.human_success_count, m.human_success_episodes),
         ));
     }
     s

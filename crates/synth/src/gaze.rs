@@ -39,6 +39,32 @@ pub struct LostEye {
     pub eye: usize,
 }
 
+/// When the saccade from the grasped apple to its destination starts, relative to the grasp
+/// event (the gripper's closing command, `Grasp::t_close_s`, which is where the segmentation
+/// starts green_place and red_place): uniform in this range, one draw per carry from the
+/// session's `gaze` stream.
+///
+/// Why here: in pick-and-place the eyes leave an object at about the moment it is grasped and
+/// reach the destination while the hand is still lifting, 0.3-1 s ahead of it (Johansson et al.
+/// 2001, Land and Hayhoe 2001); through a teleoperation headset the operator commands the close
+/// and looks on while the gripper closes slowly. The range ends 50 ms before the closing
+/// command so that the saccade (30-50 ms) has landed by then: the first frame of the next
+/// subtask (at or up to one frame period after the command) sees the gaze on the destination,
+/// with the whole 0.1 s window the sync takes the median over. The arm is then still at the
+/// apple (it lifts straight up about 0.3 s after the close and carries from about 0.9 s), so at
+/// that frame only the memory of the scene tells where the red apple goes: the paper's Table I
+/// check frame.
+pub const DESTINATION_SHIFT_S: (f64, f64) = (-0.2, -0.05);
+
+/// No blink within this many seconds of a grasp or release event.
+pub const BLINK_FREE_S: f64 = 0.3;
+
+/// The start of the saccade to a destination for the grasp whose closing command is at
+/// `t_close_s` ([`DESTINATION_SHIFT_S`]).
+pub fn destination_shift_start_s(t_close_s: f64, rng: &mut Rng) -> f64 {
+    t_close_s + rng.uniform(DESTINATION_SHIFT_S.0, DESTINATION_SHIFT_S.1)
+}
+
 #[derive(Debug, Clone)]
 pub struct GazeModel {
     /// In time order; the first one is in place before the recording starts.
@@ -50,7 +76,8 @@ pub struct GazeModel {
 
 impl GazeModel {
     /// Plan the gaze for a trajectory: look at the apple to pick 0.3-0.6 s before the hand is
-    /// above it, and at the destination shortly after each carry starts (gaze leads the hand).
+    /// above it, and leave it for the destination around the grasp ([`DESTINATION_SHIFT_S`]):
+    /// gaze leads the hand, so the eyes are on the destination before the arm moves there.
     pub fn sample(scene: &Scene, traj: &Trajectory, t_end_s: f64, rng: &mut Rng) -> GazeModel {
         let mut fix = Vec::new();
         let mut push = |t_start_s: f64, target: GazeTarget, rng: &mut Rng| {
@@ -79,18 +106,20 @@ impl GazeModel {
             }
         }
         let lead = |rng: &mut Rng| rng.uniform(0.3, 0.6);
-        // Green place: the destination on the target plate, soon after the carry starts.
+        // Green place: the destination on the target plate, as the gripper closes.
         push(
-            traj.t_carry_start_s[0] + rng.uniform(0.1, 0.25),
+            destination_shift_start_s(traj.grasps[0].t_close_s, rng),
             GazeTarget::Point(scene.green_goal_in_base),
             rng,
         );
         // Red pick: the red apple, leading the hand (but not before the green one is let go).
         let t_red = (traj.t_above_s[2] - lead(rng)).max(traj.grasps[0].t_open_s + 0.1);
         push(t_red, GazeTarget::Apple(Apple::Red), rng);
-        // Red place: the plate where the green apple was — the memory part of the task.
+        // Red place: the plate where the green apple was — the memory part of the task. The
+        // eyes are there at the first red_place frame, while the arm still holds still at the
+        // red apple: at that frame only a memory of the green apple's start tells the plate.
         push(
-            traj.t_carry_start_s[1] + rng.uniform(0.1, 0.25),
+            destination_shift_start_s(traj.grasps[1].t_close_s, rng),
             GazeTarget::Point(scene.green_start_in_base),
             rng,
         );
@@ -101,10 +130,26 @@ impl GazeModel {
             rng,
         );
 
+        // Blinks, held back near each grasp and release (people rarely blink at a contact
+        // event): a blink that would touch [event - BLINK_FREE_S, event + BLINK_FREE_S] is
+        // moved to start just after that window. The number of draws does not change.
+        let events: Vec<f64> = traj
+            .grasps
+            .iter()
+            .flat_map(|g| [g.t_close_s, g.t_open_s])
+            .collect();
         let mut blinks = Vec::new();
         let mut t = rng.uniform(0.8, 3.0);
         while t < t_end_s {
             let d = rng.uniform(0.1, 0.25);
+            for &e in &events {
+                if t < e + BLINK_FREE_S && t + d > e - BLINK_FREE_S {
+                    t = e + BLINK_FREE_S;
+                }
+            }
+            if t >= t_end_s {
+                break;
+            }
             blinks.push((t, t + d));
             t += d + rng.uniform(2.5, 5.0);
         }

@@ -297,6 +297,77 @@ fn g3_gazedata() {
     assert!(text.contains("\"gaze2d\":[0.") && text.matches("0000000").count() > 100);
 }
 
+/// The saccade to each destination starts 0.05-0.2 s before the grasp event (the gripper's
+/// closing command): at the grasp the eyes are on the destination while the TCP is still at
+/// the apple, and 0.25 s before it they are on the apple. Checked on 40 sessions, with the
+/// draws spread over the documented range.
+#[test]
+fn gaze_shifts_to_the_destination_at_the_grasp() {
+    use crate::gaze::{GazeTarget, BLINK_FREE_S, DESTINATION_SHIFT_S};
+    let (lo, hi) = DESTINATION_SHIFT_S;
+    assert_eq!((lo, hi), (-0.2, -0.05));
+    let dist = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+    let mut shifts = Vec::new();
+    for index in 0..40 {
+        let plan = plan_session(SEED, index);
+        let traj = &plan.trajectory;
+        let goals = [
+            plan.scene.green_goal_in_base,
+            plan.scene.green_start_in_base,
+        ];
+        for (k, goal) in goals.into_iter().enumerate() {
+            let t_close = traj.grasps[k].t_close_s;
+            // The fixation on the destination, found by its target.
+            let f = plan
+                .gaze
+                .fixations
+                .iter()
+                .rfind(|f| matches!(f.target, GazeTarget::Point(p) if p == goal))
+                .unwrap();
+            let shift = f.t_start_s - t_close;
+            assert!(
+                (lo..hi).contains(&shift),
+                "session {index} carry {k}: {shift}"
+            );
+            shifts.push(shift);
+            // Landed by the grasp: the noise-free gaze is on the destination at t_close (no
+            // blink there), the TCP still at the apple, far from the destination in the image.
+            let g = plan.gaze_target_left_px(t_close).unwrap();
+            let spot = plan.left_px_of(goal).unwrap();
+            assert!(
+                dist(g, spot) < 1.0,
+                "session {index} carry {k}: {g:?} vs {spot:?}"
+            );
+            let apple = traj.grasps[k].start_in_base;
+            let tcp = plan.tcp_at(t_close).0;
+            assert!(gazeline_base::geometry::norm(gazeline_base::geometry::sub(tcp, apple)) < 0.01);
+            assert!(dist(plan.left_px_of(tcp).unwrap(), spot) > 20.0);
+            // Before the shift the eyes are on the apple to pick.
+            let t = t_close - 0.25;
+            if let Some(g) = plan.gaze_target_left_px(t) {
+                let a = plan.left_px_of(plan.apple_in_base(k == 0, t)).unwrap();
+                assert!(
+                    dist(g, a) < 1.0,
+                    "session {index} carry {k}: {g:?} vs apple {a:?}"
+                );
+            }
+            // No blink near the grasp or the release.
+            for e in [t_close, traj.grasps[k].t_open_s] {
+                for &(b0, b1) in &plan.gaze.blinks {
+                    assert!(
+                        b1 <= e - BLINK_FREE_S || b0 >= e + BLINK_FREE_S,
+                        "{b0}..{b1} at {e}"
+                    );
+                }
+            }
+        }
+    }
+    // The draws cover the range: both ends are reached within 0.03 s.
+    let min = shifts.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = shifts.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    assert!(min < lo + 0.03 && max > hi - 0.03, "shifts {min}..{max}");
+}
+
 #[test]
 fn gaze_leads_the_hand() {
     let plan = plan_session(SEED, 0);

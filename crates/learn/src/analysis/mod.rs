@@ -73,7 +73,11 @@ pub struct NamedModel {
 pub struct ModelEpisode {
     pub model: String,
     pub distance_mean_px: f64,
+    /// Table I's check at the paper's frame, the red apple's grasp (`eval::CheckFrame::Grasp`).
     pub success: Option<SuccessCheck>,
+    /// The same check at the red_place frame where the human gaze is nearest the green plate
+    /// (`eval::CheckFrame::Nearest`, gazeline's Table I frame until 2026-12).
+    pub nearest: Option<SuccessCheck>,
     /// The same check at the human's first look at the green plate (`eval::CheckFrame`).
     pub first_look: Option<SuccessCheck>,
 }
@@ -311,6 +315,7 @@ fn model_episode(name: &str, ep: &TrainEpisode, p: &EpisodePrediction) -> ModelE
         model: name.to_string(),
         distance_mean_px: d.iter().sum::<f64>() / d.len().max(1) as f64,
         success: eval::success_check(ep, &p.gaze_px),
+        nearest: eval::success_check_at(ep, &p.gaze_px, eval::CheckFrame::Nearest),
         first_look: eval::success_check_at(ep, &p.gaze_px, eval::CheckFrame::FirstLook),
     }
 }

@@ -33,8 +33,33 @@ fn push_chw(hwc: &[u8], side: usize, out: &mut Vec<f32>) {
     }
 }
 
+/// Noise injected into the policy's demonstrations ("DART"-style, Laskey et al. 2017): each
+/// real frame's TCP position in the state input moves by an independent N(0, sigma) per axis
+/// (m), and the action target becomes the step back to the demonstrated next state
+/// (a_t - delta). The images still show the demonstrated arm, so the net learns to correct a
+/// position error that the state reports: what a closed loop needs once its own actions have
+/// drifted off the demonstrations. The gripper and the orientation are left alone.
+pub struct StateNoise<'a> {
+    pub sigma_m: f64,
+    pub rng: &'a mut gazeline_base::rng::Rng,
+}
+
+/// The TCP position's dimensions in the state and action (`tcp_x_m, tcp_y_m, tcp_z_m`).
+const TCP_DIMS: usize = 3;
+
 impl Batch {
     pub fn new(eps: &[&TrainEpisode], cfg: &ModelConfig, dev: &Device) -> Result<Batch> {
+        Batch::with_noise(eps, cfg, dev, None)
+    }
+
+    /// [`Batch::new`] with [`StateNoise`] on the state input and action target (policy only;
+    /// the draws are made frame by frame in episode order, so a seed gives one batch).
+    pub fn with_noise(
+        eps: &[&TrainEpisode],
+        cfg: &ModelConfig,
+        dev: &Device,
+        mut noise: Option<StateNoise<'_>>,
+    ) -> Result<Batch> {
         let b = eps.len();
         let l = eps.iter().map(|e| e.len()).max().unwrap_or(0);
         let s = cfg.image_size;
@@ -85,9 +110,16 @@ impl Batch {
                     }
                 }
                 gaze_input.extend_from_slice(&last_gaze);
+                let mut delta = [0f32; TCP_DIMS];
+                if let (true, Some(nz)) = (real && cfg.net == Net::Policy, noise.as_mut()) {
+                    for d in delta.iter_mut() {
+                        *d = (nz.sigma_m * nz.rng.normal()) as f32;
+                    }
+                }
                 for k in 0..10 {
                     let (sv, av) = if real {
-                        (ep.state[t][k], ep.action[t][k])
+                        let d = delta.get(k).copied().unwrap_or(0.0);
+                        (ep.state[t][k] + d, ep.action[t][k] - d)
                     } else {
                         (0.0, 0.0)
                     };

@@ -61,6 +61,16 @@ pub struct TrainOptions {
     pub device: DeviceSpec,
     /// The command line, recorded in `config.json`.
     pub command: String,
+    /// Policy only: SD (m) of the noise injected into the TCP position of the demonstrations'
+    /// states, with the action target corrected to match (`batch::StateNoise`); 0 = none.
+    /// Drawn from its own seeded stream per epoch, so the gaze models and a noise-free run
+    /// are unchanged by it. Recorded in `config.json` through the command line.
+    pub state_noise_m: f64,
+    /// Start from this model folder's weights instead of the seeded initialisation (same net,
+    /// arch and sizes; every tensor must be there with its shape). The optimizer starts fresh.
+    /// Recorded in `config.json` through the command line. Ignored when `--resume` finds a
+    /// checkpoint (the checkpoint's weights win).
+    pub init: Option<PathBuf>,
 }
 
 impl TrainOptions {
@@ -78,6 +88,8 @@ impl TrainOptions {
             show_progress: false,
             device: DeviceSpec::Cpu,
             command: String::new(),
+            state_noise_m: 0.0,
+            init: None,
         }
     }
 }
@@ -202,6 +214,36 @@ fn cerr(path: &Path) -> impl Fn(candle_core::Error) -> Error + '_ {
     move |e| Error::invalid(path, format!("training: {e}"))
 }
 
+/// Overwrites the freshly initialised parameters with a model folder's weights (`--init`):
+/// the file must hold exactly the parameters this config builds, with their shapes.
+fn init_from_model(dir: &Path, params: &Params, dev: &Device) -> Result<()> {
+    let path = dir.join(gazeline_nn::config::WEIGHTS_FILE);
+    let tensors = candle_core::safetensors::load(&path, dev)
+        .map_err(|e| Error::invalid(&path, format!("reading the --init weights: {e}")))?;
+    let names: Vec<String> = params.sorted().into_iter().map(|(n, _)| n).collect();
+    let extra: Vec<&String> = tensors.keys().filter(|k| !names.contains(k)).collect();
+    if !extra.is_empty() {
+        return Err(Error::invalid(
+            &path,
+            format!(
+                "--init: tensors this model does not have: {extra:?}; expected a model of the \
+                 same net, arch and sizes as the one being trained"
+            ),
+        ));
+    }
+    params.set_from(&tensors).map_err(|e| {
+        Error::invalid(
+            &path,
+            format!(
+                "--init: {e}; expected a model of the same net, arch and sizes as the one \
+                 being trained"
+            ),
+        )
+    })?;
+    tracing::info!("initialised from {}", dir.display());
+    Ok(())
+}
+
 /// Trains on `input` (a dataset folder or training shards) and writes the model to `out`.
 pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSummary> {
     let dev = opts.device.open()?;
@@ -224,6 +266,8 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
     if opts.resume && ckpt_dir.join(STATE_FILE).is_file() {
         trainer.resume(&ckpt_dir, &params)?;
         resumed_from_epoch = Some(trainer.epochs_done);
+    } else if let Some(init) = &opts.init {
+        init_from_model(init, &params, &dev)?;
     }
     let stopped = trainer.run_epochs(&train_eps, &val_eps, &ckpt_dir)?;
 
@@ -509,13 +553,19 @@ impl<'a> Trainer<'a> {
         for i in (1..order.len()).rev() {
             order.swap(i, rng.below(i as u64 + 1) as usize);
         }
+        let mut noise_rng = Rng::stream(mix64(opts.seed ^ mix64(epoch as u64 + 1)), "state_noise");
         let mut sums = EpochSums::default();
         for chunk in order.chunks(opts.batch_size.max(1)) {
             if self.step_limit_reached() {
                 break;
             }
             let eps: Vec<&TrainEpisode> = chunk.iter().map(|&i| train_eps[i]).collect();
-            let b = Batch::new(&eps, &self.cfg, self.dev).map_err(cerr(self.input))?;
+            let noise = (opts.state_noise_m > 0.0).then(|| batch::StateNoise {
+                sigma_m: opts.state_noise_m,
+                rng: &mut noise_rng,
+            });
+            let b =
+                Batch::with_noise(&eps, &self.cfg, self.dev, noise).map_err(cerr(self.input))?;
             let pe_base = rng.uniform(w_lo, w_hi);
             let mut dropout = Some(Dropout {
                 p: self.cfg.dropout,
