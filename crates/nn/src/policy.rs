@@ -320,19 +320,18 @@ mod tests {
     use candle_core::{DType, Device};
     use candle_nn::VarMap;
 
-    /// The live step API makes the same decisions as the offline `execute`.
+    /// The live step API makes the same decisions as the offline `execute`, at thresholds that
+    /// keep every step (C = 0), exclude every step after the first (C huge) and one between.
+    /// (The weights are candle's unseeded random init, so only the extremes are sure to take
+    /// each branch.)
     #[test]
     fn step_matches_execute() {
-        let mut cfg = ModelConfig::paper(Net::Policy, crate::config::Arch::Transformer);
-        // A high threshold, so that untrained weights exclude some steps and keep others.
-        cfg.transition_threshold = 3.0;
+        let base = ModelConfig::paper(Net::Policy, crate::config::Arch::Transformer);
         let dev = Device::Cpu;
         let vm = VarMap::new();
-        let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
-        let model = PolicyPredictor::new(&cfg, vb).unwrap();
-        let s = cfg.image_size;
+        let s = base.image_size;
         let l = 12;
-        // A still scene for a few steps, then motion: some steps are excluded.
+        // A still scene for a few steps, then motion.
         let mut crops = Vec::new();
         for t in 0..l {
             let v = if t < 5 {
@@ -350,33 +349,41 @@ mod tests {
             .unwrap()
             .affine(0.01, 0.0)
             .unwrap();
-        let trace = model.execute(&crops, &gaze, &state).unwrap();
-        let mut stream = model.start(&state).unwrap();
-        let mut excluded = Vec::new();
-        for t in 0..l {
-            let out = model
-                .step(
-                    &crops.get(t).unwrap(),
-                    &gaze.get(t).unwrap(),
-                    &state.get(t).unwrap(),
-                    &mut stream,
-                    Some(cfg.transition_threshold as f32),
-                )
-                .unwrap();
-            if out.excluded {
-                excluded.push(t);
+        let mut seen = Vec::new();
+        for threshold in [0.0, 3.0, 1e9] {
+            let cfg = ModelConfig {
+                transition_threshold: threshold,
+                ..base.clone()
+            };
+            // The same VarMap: the same weights for every threshold.
+            let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+            let model = PolicyPredictor::new(&cfg, vb).unwrap();
+            let trace = model.execute(&crops, &gaze, &state).unwrap();
+            let mut stream = model.start(&state).unwrap();
+            let mut excluded = Vec::new();
+            for t in 0..l {
+                let out = model
+                    .step(
+                        &crops.get(t).unwrap(),
+                        &gaze.get(t).unwrap(),
+                        &state.get(t).unwrap(),
+                        &mut stream,
+                        Some(threshold as f32),
+                    )
+                    .unwrap();
+                if out.excluded {
+                    excluded.push(t);
+                }
+                assert_eq!(out.position, trace.position[t], "C = {threshold}");
+                for (a, b) in out.action.iter().zip(&trace.action[t]) {
+                    assert!((a - b).abs() < 1e-4, "C = {threshold}, step {t}: {a} vs {b}");
+                }
             }
-            assert_eq!(out.position, trace.position[t]);
-            for (a, b) in out.action.iter().zip(&trace.action[t]) {
-                assert!((a - b).abs() < 1e-4, "step {t}: {a} vs {b}");
-            }
+            assert_eq!(excluded, trace.excluded, "C = {threshold}");
+            seen.push(excluded.len());
         }
-        assert_eq!(excluded, trace.excluded);
-        // Both branches ran: some steps excluded (the still start), some kept.
-        assert!(
-            !trace.excluded.is_empty() && trace.excluded.len() < l,
-            "{:?}",
-            trace.excluded
-        );
+        // r_t < 0 * p never holds; r_t < 1e9 * p_{t-1} holds at every step after the first.
+        assert_eq!(seen[0], 0);
+        assert_eq!(seen[2], l - 1);
     }
 }
