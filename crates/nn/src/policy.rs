@@ -321,9 +321,9 @@ mod tests {
     use candle_nn::VarMap;
 
     /// The live step API makes the same decisions as the offline `execute`, at thresholds that
-    /// keep every step (C = 0), exclude every step after the first (C huge) and one between.
-    /// (The weights are candle's unseeded random init, so only the extremes are sure to take
-    /// each branch.)
+    /// keep every step (C = 0), exclude step 1 (C = +1e9 or -1e9, by the sign of p_0) and one
+    /// between. (The weights are candle's unseeded random init, so only the extremes are sure
+    /// to take each branch.)
     #[test]
     fn step_matches_execute() {
         let base = ModelConfig::paper(Net::Policy, crate::config::Arch::Transformer);
@@ -350,7 +350,7 @@ mod tests {
             .affine(0.01, 0.0)
             .unwrap();
         let mut seen = Vec::new();
-        for threshold in [0.0, 3.0, 1e9] {
+        for threshold in [0.0, 3.0, 1e9, -1e9] {
             let cfg = ModelConfig {
                 transition_threshold: threshold,
                 ..base.clone()
@@ -376,14 +376,18 @@ mod tests {
                 }
                 assert_eq!(out.position, trace.position[t], "C = {threshold}");
                 for (a, b) in out.action.iter().zip(&trace.action[t]) {
-                    assert!((a - b).abs() < 1e-4, "C = {threshold}, step {t}: {a} vs {b}");
+                    assert!(
+                        (a - b).abs() < 1e-4,
+                        "C = {threshold}, step {t}: {a} vs {b}"
+                    );
                 }
             }
             assert_eq!(excluded, trace.excluded, "C = {threshold}");
             seen.push(excluded.len());
         }
-        // r_t < 0 * p never holds; r_t < 1e9 * p_{t-1} holds at every step after the first.
-        assert_eq!(seen[0], 0);
-        assert_eq!(seen[2], l - 1);
+        // r_t >= 0 (a mean absolute difference): with C = 0 no step is excluded; with C = +-1e9
+        // step 1 is, for p_0 > 0 or p_0 < 0 (whatever sign the random head gives).
+        assert_eq!(seen[0], 0, "{seen:?}");
+        assert!(seen[2] > 0 || seen[3] > 0, "{seen:?}");
     }
 }
