@@ -110,8 +110,9 @@ pub fn wilson(successes: usize, trials: usize) -> Rate {
         successes,
         trials,
         rate: p,
-        ci95_low: (centre - half).max(0.0),
-        ci95_high: (centre + half).min(1.0),
+        // At 0 or N successes the bound is exactly 0 or 1 (the formula leaves rounding there).
+        ci95_low: if successes == 0 { 0.0 } else { (centre - half).max(0.0) },
+        ci95_high: if successes == trials { 1.0 } else { (centre + half).min(1.0) },
     }
 }
 
@@ -139,6 +140,9 @@ mod tests {
         assert!((r.rate - 0.6667).abs() < 1e-3);
         assert!((r.ci95_low - 0.4537).abs() < 2e-3, "{r:?}");
         assert!((r.ci95_high - 0.8281).abs() < 2e-3, "{r:?}");
+        // Exactly 0 and 1 at the ends (the formula alone gives 7e-18 at 0 of 50).
+        assert_eq!(wilson(0, 50).ci95_low, 0.0);
+        assert_eq!(wilson(50, 50).ci95_high, 1.0);
         let z = wilson(0, 10);
         assert_eq!(z.ci95_low, 0.0);
         assert!((z.ci95_high - 0.2775).abs() < 2e-3, "{z:?}");
