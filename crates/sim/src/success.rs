@@ -111,8 +111,16 @@ pub fn wilson(successes: usize, trials: usize) -> Rate {
         trials,
         rate: p,
         // At 0 or N successes the bound is exactly 0 or 1 (the formula leaves rounding there).
-        ci95_low: if successes == 0 { 0.0 } else { (centre - half).max(0.0) },
-        ci95_high: if successes == trials { 1.0 } else { (centre + half).min(1.0) },
+        ci95_low: if successes == 0 {
+            0.0
+        } else {
+            (centre - half).max(0.0)
+        },
+        ci95_high: if successes == trials {
+            1.0
+        } else {
+            (centre + half).min(1.0)
+        },
     }
 }
 
