@@ -23,8 +23,7 @@ use gazeline_pipeline::ingest::{self, IngestOptions, IngestSummary};
 use gazeline_pipeline::sync::SyncOptions;
 use gazeline_session::annotations::SceneFacts;
 use gazeline_session::config::{
-    CameraConfig, CameraFormat, DisplayedImage, GazeConfig, GazeFormat, GazeUnits, GripperConfig,
-    RobotConfig, RobotFormat, SESSION_FORMAT_VERSION,
+    DisplayedImage, GazeConfig, GazeFormat, GazeUnits, SESSION_FORMAT_VERSION,
 };
 use gazeline_session::{Annotations, SessionConfig, ANNOTATIONS_FILE, SESSION_FILE};
 use gazeline_synth::formats::{micros_6dp, push_rtde_row, py_repr, rtde_header, RtdeRow};
@@ -136,30 +135,14 @@ fn session_config(run: &TrialRun, episode: &str) -> SessionConfig {
         format_version: SESSION_FORMAT_VERSION,
         session_id: episode.to_string(),
         task: "replace".to_string(),
-        instruction: Some(
-            "Put the green apple on the right plate, then put the red apple where the green one was."
-                .to_string(),
-        ),
-        camera: CameraConfig {
-            format: CameraFormat::ImageFolder,
-            left: Some(PathBuf::from(LEFT_DIR)),
-            right: Some(PathBuf::from(RIGHT_DIR)),
-            timestamps: Some(PathBuf::from(TIMESTAMPS_CSV)),
-            bag: None,
-            left_topic: None,
-            right_topic: None,
-            stamp: None,
-            file: None,
-            images: None,
-            channel_order: None,
-            clock: ClockMap {
+        instruction: Some(gazeline_synth::plan::INSTRUCTION.to_string()),
+        camera: gazeline_synth::plan::camera_config(
+            &rig,
+            ClockMap {
                 offset_s: -(HOST_EPOCH_US as f64 / 1e6),
                 drift_ppm: 0.0,
             },
-            intrinsics: rig.intrinsics,
-            base_from_left_camera: Some(rig.pose_config()),
-            baseline_m: Some(rig.baseline_m),
-        },
+        ),
         gaze: GazeConfig {
             format: GazeFormat::PlainCsv,
             file: PathBuf::from(GAZE_FILE),
@@ -176,28 +159,13 @@ fn session_config(run: &TrialRun, episode: &str) -> SessionConfig {
             topic: None,
             stamp: None,
         },
-        robot: RobotConfig {
-            format: RobotFormat::RtdeCsv,
-            file: PathBuf::from(ROBOT_FILE),
-            clock: ClockMap {
+        robot: gazeline_synth::plan::robot_config(
+            ROBOT_FILE,
+            ClockMap {
                 offset_s: 0.0,
                 drift_ppm: 0.0,
             },
-            gripper: GripperConfig {
-                column: "output_int_register_24".to_string(),
-                file: None,
-                clock: None,
-                open_raw: 0.0,
-                closed_raw: 255.0,
-            },
-            rate_hz: None,
-            tcp: Default::default(),
-            topic: None,
-            tcp_topic: None,
-            joint_names: None,
-            stamp: None,
-            arm: None,
-        },
+        ),
         annotations: Some(PathBuf::from(ANNOTATIONS_FILE)),
     }
 }

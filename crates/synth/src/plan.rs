@@ -42,6 +42,56 @@ pub const RIGHT_DIR: &str = "camera/right";
 pub const TIMESTAMPS_CSV: &str = "camera/timestamps.csv";
 pub const GAZE_FILE: &str = "gaze/gazedata.gz";
 pub const ROBOT_FILE: &str = "robot/robot_data.csv";
+/// The language instruction of every synthetic Replace session (and of the simulator's
+/// rollouts, which are the same task).
+pub const INSTRUCTION: &str =
+    "Put the green apple on the right plate, then put the red apple where the green one was.";
+
+/// The camera section of a synthetic session's `session.toml`: stereo JPEG folders with a
+/// timestamps CSV, seen through `rig`, on `clock`.
+pub fn camera_config(rig: &crate::scene::StereoRig, clock: ClockMap) -> CameraConfig {
+    CameraConfig {
+        format: CameraFormat::ImageFolder,
+        left: Some(PathBuf::from(LEFT_DIR)),
+        right: Some(PathBuf::from(RIGHT_DIR)),
+        timestamps: Some(PathBuf::from(TIMESTAMPS_CSV)),
+        bag: None,
+        left_topic: None,
+        right_topic: None,
+        stamp: None,
+        file: None,
+        images: None,
+        channel_order: None,
+        clock,
+        intrinsics: rig.intrinsics,
+        base_from_left_camera: Some(rig.pose_config()),
+        baseline_m: Some(rig.baseline_m),
+    }
+}
+
+/// The robot section of a synthetic session's `session.toml`: an RTDE CSV at `file` with the
+/// gripper in `output_int_register_24` (0 open, 255 closed), on `clock`.
+pub fn robot_config(file: &str, clock: ClockMap) -> RobotConfig {
+    RobotConfig {
+        format: RobotFormat::RtdeCsv,
+        file: PathBuf::from(file),
+        clock,
+        gripper: GripperConfig {
+            column: "output_int_register_24".to_string(),
+            file: None,
+            clock: None,
+            open_raw: 0.0,
+            closed_raw: 255.0,
+        },
+        rate_hz: None,
+        tcp: Default::default(),
+        topic: None,
+        tcp_topic: None,
+        joint_names: None,
+        stamp: None,
+        arm: None,
+    }
+}
 
 /// One stereo pair as the camera stamped it (host clock, whole microseconds of Unix time).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -399,27 +449,8 @@ impl SessionPlan {
             format_version: SESSION_FORMAT_VERSION,
             session_id: self.session_id(),
             task: "replace".to_string(),
-            instruction: Some(
-                "Put the green apple on the right plate, then put the red apple where the green one was."
-                    .to_string(),
-            ),
-            camera: CameraConfig {
-                format: CameraFormat::ImageFolder,
-                left: Some(PathBuf::from(LEFT_DIR)),
-                right: Some(PathBuf::from(RIGHT_DIR)),
-                timestamps: Some(PathBuf::from(TIMESTAMPS_CSV)),
-                bag: None,
-                left_topic: None,
-                right_topic: None,
-                stamp: None,
-                file: None,
-                images: None,
-                channel_order: None,
-                clock: self.camera_clock,
-                intrinsics: rig.intrinsics,
-                base_from_left_camera: Some(rig.pose_config()),
-                baseline_m: Some(rig.baseline_m),
-            },
+            instruction: Some(INSTRUCTION.to_string()),
+            camera: camera_config(rig, self.camera_clock),
             gaze: GazeConfig {
                 format: GazeFormat::TobiiG3,
                 file: PathBuf::from(GAZE_FILE),
@@ -433,25 +464,7 @@ impl SessionPlan {
                 topic: None,
                 stamp: None,
             },
-            robot: RobotConfig {
-                format: RobotFormat::RtdeCsv,
-                file: PathBuf::from(ROBOT_FILE),
-                clock: self.robot_clock,
-                gripper: GripperConfig {
-                    column: "output_int_register_24".to_string(),
-                    file: None,
-                    clock: None,
-                    open_raw: 0.0,
-                    closed_raw: 255.0,
-                },
-                rate_hz: None,
-                tcp: Default::default(),
-                topic: None,
-                tcp_topic: None,
-                joint_names: None,
-                stamp: None,
-                arm: None,
-            },
+            robot: robot_config(ROBOT_FILE, self.robot_clock),
             annotations: Some(PathBuf::from(ANNOTATIONS_FILE)),
         }
     }
