@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use gazeline_base::error::Error;
 use gazeline_base::fsutil::write_bytes_atomic;
+use gazeline_learn::analysis::figures::{draw_text, fill_rect, png_bytes};
 
 use crate::success::{rates, subtask_names, Outcome, Rate};
 use crate::{Config, Result};
@@ -155,8 +156,8 @@ pub fn figure(report: &SimReport) -> RgbImage {
     for k in 0..=5u32 {
         let v = f64::from(k) * 0.2;
         let y = y_of(v);
-        fill(&mut img, left, y, 4 * group_w, 1, [225, 225, 225]);
-        text(
+        fill_rect(&mut img, left, y, 4 * group_w, 1, [225, 225, 225]);
+        draw_text(
             &mut img,
             8,
             y.saturating_sub(5),
@@ -165,8 +166,8 @@ pub fn figure(report: &SimReport) -> RgbImage {
             [60, 60, 60],
         );
     }
-    fill(&mut img, left, top, 1, plot_h + 1, [0, 0, 0]);
-    fill(&mut img, left, top + plot_h, 4 * group_w, 1, [0, 0, 0]);
+    fill_rect(&mut img, left, top, 1, plot_h + 1, [0, 0, 0]);
+    fill_rect(&mut img, left, top + plot_h, 4 * group_w, 1, [0, 0, 0]);
     for (g, name) in report.subtasks.iter().enumerate() {
         let gx = left + (group_w - n_sys * bar_w) / 2 + g as u32 * group_w;
         for (k, sys) in report.systems.iter().enumerate() {
@@ -176,16 +177,16 @@ pub fn figure(report: &SimReport) -> RgbImage {
             let x = gx + k as u32 * bar_w;
             let colour = SYSTEM_COLOURS[k % SYSTEM_COLOURS.len()];
             let y = y_of(r.rate);
-            fill(&mut img, x + 2, y, bar_w - 4, top + plot_h - y, colour);
+            fill_rect(&mut img, x + 2, y, bar_w - 4, top + plot_h - y, colour);
             // Whisker: the 95 % interval.
             let (ylo, yhi) = (y_of(r.ci95_low), y_of(r.ci95_high));
             let cx = x + bar_w / 2;
-            fill(&mut img, cx, yhi, 1, ylo - yhi + 1, [0, 0, 0]);
-            fill(&mut img, cx - 4, yhi, 9, 1, [0, 0, 0]);
-            fill(&mut img, cx - 4, ylo, 9, 1, [0, 0, 0]);
+            fill_rect(&mut img, cx, yhi, 1, ylo - yhi + 1, [0, 0, 0]);
+            fill_rect(&mut img, cx - 4, yhi, 9, 1, [0, 0, 0]);
+            fill_rect(&mut img, cx - 4, ylo, 9, 1, [0, 0, 0]);
             let label = format!("{:.0}", 100.0 * r.rate);
             let lx = cx.saturating_sub(4 * label.len() as u32);
-            text(
+            draw_text(
                 &mut img,
                 lx,
                 yhi.saturating_sub(14).max(2),
@@ -198,7 +199,7 @@ pub fn figure(report: &SimReport) -> RgbImage {
         let centre = left + g as u32 * group_w + group_w / 2;
         for (line, word) in name.to_uppercase().split('_').enumerate() {
             let lx = centre.saturating_sub(4 * word.len() as u32);
-            text(
+            draw_text(
                 &mut img,
                 lx,
                 top + plot_h + 8 + 14 * line as u32,
@@ -210,7 +211,7 @@ pub fn figure(report: &SimReport) -> RgbImage {
     }
     for (k, sys) in report.systems.iter().enumerate() {
         let y = top + plot_h + 44 + 16 * k as u32;
-        fill(
+        fill_rect(
             &mut img,
             left,
             y,
@@ -219,96 +220,13 @@ pub fn figure(report: &SimReport) -> RgbImage {
             SYSTEM_COLOURS[k % SYSTEM_COLOURS.len()],
         );
         let label = format!("{} N={}", sys.name.to_uppercase(), report.trials);
-        text(&mut img, left + 18, y, &label, 2, [0, 0, 0]);
+        draw_text(&mut img, left + 18, y, &label, 2, [0, 0, 0]);
     }
     img
 }
 
 pub fn figure_png(report: &SimReport) -> Result<Vec<u8>, String> {
-    let img = figure(report);
-    let mut out = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut out, image::ImageFormat::Png)
-        .map_err(|e| format!("encoding the figure: {e}"))?;
-    Ok(out.into_inner())
-}
-
-fn fill(img: &mut RgbImage, x: u32, y: u32, w: u32, h: u32, colour: [u8; 3]) {
-    for yy in y..(y + h).min(img.height()) {
-        for xx in x..(x + w).min(img.width()) {
-            img.put_pixel(xx, yy, Rgb(colour));
-        }
-    }
-}
-
-/// Draw `s` in a 3x5 pixel font scaled by `scale` (upper case, digits, `% . - = /`).
-fn text(img: &mut RgbImage, x: u32, y: u32, s: &str, scale: u32, colour: [u8; 3]) {
-    let mut cx = x;
-    for c in s.chars() {
-        if let Some(rows) = glyph(c) {
-            for (ry, row) in rows.iter().enumerate() {
-                for rx in 0..3u32 {
-                    if row >> (2 - rx) & 1 == 1 {
-                        fill(
-                            img,
-                            cx + rx * scale,
-                            y + ry as u32 * scale,
-                            scale,
-                            scale,
-                            colour,
-                        );
-                    }
-                }
-            }
-        }
-        cx += 4 * scale;
-    }
-}
-
-fn glyph(c: char) -> Option<[u8; 5]> {
-    Some(match c {
-        '0' => [0b111, 0b101, 0b101, 0b101, 0b111],
-        '1' => [0b010, 0b110, 0b010, 0b010, 0b111],
-        '2' => [0b111, 0b001, 0b111, 0b100, 0b111],
-        '3' => [0b111, 0b001, 0b111, 0b001, 0b111],
-        '4' => [0b101, 0b101, 0b111, 0b001, 0b001],
-        '5' => [0b111, 0b100, 0b111, 0b001, 0b111],
-        '6' => [0b111, 0b100, 0b111, 0b101, 0b111],
-        '7' => [0b111, 0b001, 0b010, 0b010, 0b010],
-        '8' => [0b111, 0b101, 0b111, 0b101, 0b111],
-        '9' => [0b111, 0b101, 0b111, 0b001, 0b111],
-        'A' => [0b010, 0b101, 0b111, 0b101, 0b101],
-        'B' => [0b110, 0b101, 0b110, 0b101, 0b110],
-        'C' => [0b011, 0b100, 0b100, 0b100, 0b011],
-        'D' => [0b110, 0b101, 0b101, 0b101, 0b110],
-        'E' => [0b111, 0b100, 0b110, 0b100, 0b111],
-        'F' => [0b111, 0b100, 0b110, 0b100, 0b100],
-        'G' => [0b011, 0b100, 0b101, 0b101, 0b011],
-        'H' => [0b101, 0b101, 0b111, 0b101, 0b101],
-        'I' => [0b111, 0b010, 0b010, 0b010, 0b111],
-        'J' => [0b001, 0b001, 0b001, 0b101, 0b010],
-        'K' => [0b101, 0b110, 0b100, 0b110, 0b101],
-        'L' => [0b100, 0b100, 0b100, 0b100, 0b111],
-        'M' => [0b101, 0b111, 0b111, 0b101, 0b101],
-        'N' => [0b110, 0b101, 0b101, 0b101, 0b101],
-        'O' => [0b010, 0b101, 0b101, 0b101, 0b010],
-        'P' => [0b110, 0b101, 0b110, 0b100, 0b100],
-        'Q' => [0b010, 0b101, 0b101, 0b110, 0b011],
-        'R' => [0b110, 0b101, 0b110, 0b101, 0b101],
-        'S' => [0b011, 0b100, 0b010, 0b001, 0b110],
-        'T' => [0b111, 0b010, 0b010, 0b010, 0b010],
-        'U' => [0b101, 0b101, 0b101, 0b101, 0b111],
-        'V' => [0b101, 0b101, 0b101, 0b101, 0b010],
-        'W' => [0b101, 0b101, 0b111, 0b111, 0b101],
-        'X' => [0b101, 0b101, 0b010, 0b101, 0b101],
-        'Y' => [0b101, 0b101, 0b010, 0b010, 0b010],
-        'Z' => [0b111, 0b001, 0b010, 0b100, 0b111],
-        '%' => [0b101, 0b001, 0b010, 0b100, 0b101],
-        '.' => [0b000, 0b000, 0b000, 0b000, 0b010],
-        '-' => [0b000, 0b000, 0b111, 0b000, 0b000],
-        '=' => [0b000, 0b111, 0b000, 0b111, 0b000],
-        '/' => [0b001, 0b001, 0b010, 0b100, 0b100],
-        _ => return None,
-    })
+    png_bytes(&figure(report)).map_err(|e| format!("encoding the figure: {e}"))
 }
 
 #[cfg(test)]
