@@ -918,19 +918,11 @@ impl Grid<'_, '_> {
             |s| s.t_session_s,
             |s| s.raw,
         );
-        let rpy = rot.to_rpy();
-        [
-            pos[0] as f32,
-            pos[1] as f32,
-            pos[2] as f32,
-            rpy[0].cos() as f32,
-            rpy[0].sin() as f32,
-            rpy[1].cos() as f32,
-            rpy[1].sin() as f32,
-            rpy[2].cos() as f32,
-            rpy[2].sin() as f32,
-            self.session.config.robot.gripper.closure(raw) as f32,
-        ]
+        gazeline_session::episode::encode_state(
+            pos,
+            rot.to_rpy(),
+            self.session.config.robot.gripper.closure(raw),
+        )
     }
 
     /// The gaze at `t`: the per-axis median of the valid samples in the window around it,

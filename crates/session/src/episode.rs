@@ -20,6 +20,25 @@ pub const STATE_NAMES: [&str; 10] = [
     "gripper_closure",
 ];
 
+/// The state vector of [`STATE_NAMES`] from a TCP position (m, robot base), its roll, pitch and
+/// yaw (rad, R = Rz(yaw) Ry(pitch) Rx(roll)) and the gripper closure: angles as cos/sin pairs
+/// so that nothing wraps at +-pi. The one encoding, for the sync and the simulator alike.
+pub fn encode_state(tcp_in_base_m: [f64; 3], rpy_rad: [f64; 3], closure: f64) -> [f32; 10] {
+    let [roll, pitch, yaw] = rpy_rad;
+    [
+        tcp_in_base_m[0] as f32,
+        tcp_in_base_m[1] as f32,
+        tcp_in_base_m[2] as f32,
+        roll.cos() as f32,
+        roll.sin() as f32,
+        pitch.cos() as f32,
+        pitch.sin() as f32,
+        yaw.cos() as f32,
+        yaw.sin() as f32,
+        closure as f32,
+    ]
+}
+
 /// One frame of the fixed-rate grid.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Frame {

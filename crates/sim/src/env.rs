@@ -137,22 +137,9 @@ impl Trial {
     }
 }
 
-/// Encode a pose and closure as the dataset's 10-d state (`docs/session-format.md`): TCP xyz,
-/// cos/sin of roll, pitch, yaw, gripper closure.
-pub fn encode_state(tcp_in_base: Vec3, rpy_rad: Vec3, closure: f64) -> [f32; 10] {
-    [
-        tcp_in_base[0] as f32,
-        tcp_in_base[1] as f32,
-        tcp_in_base[2] as f32,
-        rpy_rad[0].cos() as f32,
-        rpy_rad[0].sin() as f32,
-        rpy_rad[1].cos() as f32,
-        rpy_rad[1].sin() as f32,
-        rpy_rad[2].cos() as f32,
-        rpy_rad[2].sin() as f32,
-        closure as f32,
-    ]
-}
+/// Encode a pose and closure as the dataset's 10-d state (`docs/session-format.md`): the
+/// session crate's encoding, the one the sync writes.
+pub use gazeline_session::episode::encode_state;
 
 /// The pose and closure a 10-d state stands for: angles by `atan2(sin, cos)` (so a pair that
 /// drifted off the unit circle still gives an angle), closure clamped to [0, 1].
