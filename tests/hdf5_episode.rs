@@ -249,6 +249,7 @@ fn foveated_images_bgr_and_the_left_arm() {
         &h5,
         Hdf5Images::Foveated,
         ChannelOrder::Bgr,
+        None,
         5.0,
         &gazeline_base::clock::ClockMap::IDENTITY,
         &scratch,
@@ -550,6 +551,7 @@ fn h5py_gzip_chunked_episode_reads_into_a_session() {
         &src,
         Hdf5Images::Foveated,
         ChannelOrder::Rgb,
+        None,
         5.0,
         &gazeline_base::clock::ClockMap::IDENTITY,
         &scratch,
@@ -610,6 +612,7 @@ fn h5py_defaults_float64_and_a_variable_length_desc() {
         &src,
         Hdf5Images::Global,
         ChannelOrder::Rgb,
+        None,
         5.0,
         &clock,
         tmp.path(),
@@ -619,4 +622,209 @@ fn h5py_defaults_float64_and_a_variable_length_desc() {
     let img = image::open(&cam.frames[2].right_path).unwrap().to_rgb8();
     assert_eq!((img.width(), img.height()), (16, 12));
     assert_eq!(img.get_pixel(5, 7).0, [2, 50, 71]);
+}
+
+// ------------------------------------- the sample's real layout: LZF, frames in MP4 files
+
+/// `pick_lzf/` copied into a session folder: `Pick_0.h5` (LZF, no image datasets) with its two
+/// videos beside it, and the session file of the other tests.
+fn lzf_session(dir: &Path) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    for f in ["Pick_0.h5", "Pick_0_global.mp4", "Pick_0_foveated.mp4"] {
+        std::fs::copy(h5py_fixture("pick_lzf").join(f), dir.join(f)).unwrap();
+    }
+    write_session_toml(dir);
+    dir.to_path_buf()
+}
+
+/// Mean colour of an image (the fixture's halves are flat).
+fn mean_rgb(img: &image::RgbImage) -> [f64; 3] {
+    let mut m = [0f64; 3];
+    for p in img.pixels() {
+        for c in 0..3 {
+            m[c] += p.0[c] as f64;
+        }
+    }
+    m.map(|v| v / (img.width() * img.height()) as f64)
+}
+
+fn assert_near(got: [f64; 3], want: [f64; 3], what: &str) {
+    // MPEG-4 Part 2 at -q:v 2 on flat colour, through yuv420p: within a few levels.
+    assert!(
+        got.iter().zip(want).all(|(g, w)| (g - w).abs() < 4.0),
+        "{what}: {got:?}, want {want:?}"
+    );
+}
+
+#[test]
+fn h5py_lzf_episode_with_mp4_frames_reads_into_a_session() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = lzf_session(&tmp.path().join("s"));
+    let h5 = dir.join("Pick_0.h5");
+
+    // inspect: the nine LZF datasets, 11 rows, the two videos with their frame counts.
+    let report = inspect(&h5).unwrap();
+    let text = report.to_string();
+    let InspectReport::Hdf5(r) = report else {
+        panic!()
+    };
+    assert_eq!(r.summary.rows, 11);
+    assert_eq!(r.summary.datasets.len(), 9);
+    assert_eq!(r.summary.instruction.as_deref(), Some(INSTRUCTION));
+    let videos: Vec<(String, u64, u32, u32, String)> = r
+        .summary
+        .videos
+        .iter()
+        .map(|v| {
+            let i = v.info.as_ref().unwrap();
+            (
+                v.images.as_str().to_string(),
+                i.frames,
+                i.width,
+                i.height,
+                i.codec_tag.clone().unwrap_or_default(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        videos,
+        [
+            ("global".into(), 11, 512, 144, "mp4v".into()),
+            ("foveated".into(), 11, 720, 320, "mp4v".into())
+        ]
+    );
+    assert!(
+        text.contains("Pick_0_global.mp4        11 frames, 512 x 144 px"),
+        "{text}"
+    );
+    assert!(text.contains("robot dataset right_state"), "{text}");
+
+    // The session: frames from the global MP4, split into the two eyes.
+    let s = load_session(&dir).unwrap();
+    assert_eq!(s.camera.frames.len(), 11);
+    assert_eq!(s.camera.report.records, 11);
+    assert_eq!(s.camera.frames[10].t_session_s, 2.0);
+    for k in [0usize, 5, 10] {
+        let left = image::open(&s.camera.frames[k].left_path)
+            .unwrap()
+            .to_rgb8();
+        let right = image::open(&s.camera.frames[k].right_path)
+            .unwrap()
+            .to_rgb8();
+        assert_eq!((left.width(), left.height()), (256, 144));
+        let v = 20.0 * k as f64 + 10.0;
+        assert_near(
+            mean_rgb(&left),
+            [v, 200.0, 60.0],
+            &format!("left frame {k}"),
+        );
+        assert_near(
+            mean_rgb(&right),
+            [60.0, v, 200.0],
+            &format!("right frame {k}"),
+        );
+    }
+    // LZF-compressed gaze, state and gripper, exact.
+    let p = s.gaze.samples[3].point.unwrap().in_norm;
+    assert_eq!(p, [723.0 / 1280.0, 386.0 / 720.0]);
+    assert_eq!(s.robot.samples.len(), 11);
+    assert_eq!(s.robot.samples[0].joints_rad.unwrap()[0], 1.089f32 as f64);
+    assert_eq!(
+        s.gripper.samples[10].raw,
+        (-11.82f32 + 0.7f32 * 10.0) as f64
+    );
+
+    // The foveated video: 360 x 320 per eye.
+    let cam = hdf5_episode::read_camera(
+        &h5,
+        Hdf5Images::Foveated,
+        ChannelOrder::Rgb,
+        None,
+        5.0,
+        &gazeline_base::clock::ClockMap::IDENTITY,
+        &tmp.path().join("fov"),
+    )
+    .unwrap();
+    let right = image::open(&cam.frames[2].right_path).unwrap().to_rgb8();
+    assert_eq!((right.width(), right.height()), (360, 320));
+    assert_near(
+        mean_rgb(&right),
+        [60.0, 50.0, 200.0],
+        "foveated right frame 2",
+    );
+
+    // An episode of 11 frames.
+    let opts = gazeline_pipeline::sync::SyncOptions {
+        fps: 5,
+        ..Default::default()
+    };
+    let (episode, _) = gazeline_pipeline::sync::synchronize(&s, &opts).unwrap();
+    assert_eq!(episode.frames.len(), 11);
+    assert_eq!(episode.instruction.as_deref(), Some(INSTRUCTION));
+}
+
+#[test]
+fn h5_videos_that_do_not_fit_are_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = lzf_session(&tmp.path().join("s"));
+    let h5 = dir.join("Pick_0.h5");
+    let id = gazeline_base::clock::ClockMap::IDENTITY;
+    let read = |video: Option<&Path>| {
+        hdf5_episode::read_camera(
+            &h5,
+            Hdf5Images::Global,
+            ChannelOrder::Rgb,
+            video,
+            5.0,
+            &id,
+            &tmp.path().join("frames"),
+        )
+    };
+    // One frame short of the rows (named with camera.video).
+    let short = h5py_fixture("pick_lzf").join("short_global.mp4");
+    let err = read(Some(&short)).unwrap_err().to_string();
+    assert!(
+        err.contains("short_global.mp4")
+            && err.contains("10 frames, but")
+            && err.contains("has 11 rows"),
+        "{err}"
+    );
+    // No image datasets and no video beside the file.
+    std::fs::remove_file(dir.join("Pick_0_global.mp4")).unwrap();
+    let err = read(None).unwrap_err().to_string();
+    assert!(
+        err.contains("missing datasets left_global_img and right_global_img")
+            && err.contains("Pick_0_global.mp4")
+            && err.contains("camera.video"),
+        "{err}"
+    );
+    // Not a video at all.
+    let fake = dir.join("fake.mp4");
+    std::fs::write(&fake, b"not a video").unwrap();
+    let err = read(Some(&fake)).unwrap_err().to_string();
+    assert!(
+        err.contains("fake.mp4") && err.contains("not a readable video"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_filter_the_library_lacks_is_named_with_the_way_to_get_it() {
+    let src = h5py_fixture("pick_zstd.h5");
+    let err = hdf5_episode::read_gaze(
+        &src,
+        DisplayedImage::Left,
+        hdf5_episode::GAZE_IMAGE_SIZE_PX,
+        5.0,
+        &gazeline_base::clock::ClockMap::IDENTITY,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("pick_zstd.h5")
+            && err.contains("dataset gaze is compressed with Zstandard (HDF5 filter id 32015)")
+            && err.contains("HDF5_PLUGIN_PATH")
+            && err.contains("pip install hdf5plugin"),
+        "{err}"
+    );
 }

@@ -224,6 +224,8 @@ pub struct CameraFrameStats {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RobotColumns {
     pub columns: usize,
+    /// The one dataset the stream is read from, for HDF5 episodes (`right_state`).
+    pub dataset: Option<String>,
     pub has_joints: bool,
     pub has_gripper: bool,
     /// Where the sample times come from (a `timestamp` column or a given rate).
@@ -715,6 +717,7 @@ fn gaze_inspect(stream: &GazeStream, format: DetectedFormat, in_session: bool) -
 }
 
 fn robot_inspect(stream: &RobotStream, format: DetectedFormat, in_session: bool) -> StreamInspect {
+    let hdf5 = matches!(format, DetectedFormat::Hdf5);
     let t = Timeline {
         device: stream.samples.iter().map(|r| r.t_device_s).collect(),
         session: stream.samples.iter().map(|r| r.t_session_s).collect(),
@@ -730,6 +733,7 @@ fn robot_inspect(stream: &RobotStream, format: DetectedFormat, in_session: bool)
     }
     s.robot = Some(RobotColumns {
         columns: stream.columns.len(),
+        dataset: hdf5.then(|| stream.columns.first().cloned()).flatten(),
         has_joints: stream
             .samples
             .first()
@@ -791,6 +795,37 @@ impl fmt::Display for InspectReport {
                 }
                 for (name, shape) in &h.summary.datasets {
                     writeln!(f, "  {name:<24} {shape:?}")?;
+                }
+                for v in &h.summary.videos {
+                    let name = v.path.file_name().unwrap_or_default().to_string_lossy();
+                    match &v.info {
+                        Ok(i) => {
+                            writeln!(
+                            f,
+                            "  {name:<24} {} frames, {} x {} px ({} eyes side by side, {} x {} \
+                             each), {}{}{}",
+                            i.frames,
+                            i.width,
+                            i.height,
+                            v.images.as_str(),
+                            i.width / 2,
+                            i.height,
+                            i.codec,
+                            i.codec_tag.as_ref().map_or(String::new(), |t| format!(" ({t})")),
+                            i.fps.map_or(String::new(), |r| format!(", {r} fps")),
+                        )?
+                        }
+                        Err(e) => writeln!(f, "  {name:<24} does not read: {e}")?,
+                    }
+                }
+                if h.summary.videos.is_empty()
+                    && !h.summary.datasets.iter().any(|(n, _)| n.ends_with("_img"))
+                {
+                    writeln!(
+                        f,
+                        "  (no images: no *_img datasets and no <stem>_global.mp4 / \
+                         <stem>_foveated.mp4 beside the file)"
+                    )?;
                 }
                 write_stream_table(f, &h.streams)?;
                 let problems: Vec<String> = h
@@ -933,10 +968,13 @@ fn write_stream_table(f: &mut fmt::Formatter<'_>, streams: &[StreamInspect]) -> 
                 TcpFrom::PoseColumns => "",
                 TcpFrom::ForwardKinematics => ", TCP from UR5 forward kinematics",
             };
+            let columns = match &r.dataset {
+                Some(d) => format!("dataset {d}"),
+                None => format!("columns: {}", r.columns),
+            };
             writeln!(
                 f,
-                "  robot columns: {}{}{}{time}{tcp}",
-                r.columns,
+                "  robot {columns}{}{}{time}{tcp}",
                 if r.has_joints { ", joints" } else { "" },
                 if r.has_gripper { ", gripper" } else { "" }
             )?;

@@ -34,6 +34,31 @@ pub struct EpisodeSummary {
     pub instruction: Option<String>,
     /// Every dataset with its shape.
     pub datasets: Vec<(String, Vec<usize>)>,
+    /// The videos beside the file (`<stem>_global.mp4`, `<stem>_foveated.mp4`) that exist.
+    pub videos: Vec<VideoSummary>,
+}
+
+/// One video beside an episode file.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct VideoSummary {
+    pub images: Hdf5Images,
+    pub path: std::path::PathBuf,
+    /// What ffprobe read, or why it could not.
+    pub info: std::result::Result<crate::video::VideoInfo, String>,
+}
+
+/// The videos beside `path` that exist, each probed.
+pub fn videos_beside(path: &Path) -> Vec<VideoSummary> {
+    [Hdf5Images::Global, Hdf5Images::Foveated]
+        .into_iter()
+        .map(|images| (images, video_beside(path, images)))
+        .filter(|(_, p)| p.is_file())
+        .map(|(images, p)| VideoSummary {
+            images,
+            info: crate::video::probe(&p).map_err(|e| e.to_string()),
+            path: p,
+        })
+        .collect()
 }
 
 #[cfg(not(feature = "hdf5"))]
@@ -55,6 +80,7 @@ mod imp {
         path: &Path,
         _: Hdf5Images,
         _: ChannelOrder,
+        _: Option<&Path>,
         _: f64,
         _: &ClockMap,
         _: &Path,
@@ -145,8 +171,79 @@ mod imp {
 
     fn read<T: hdf5::H5Type>(ds: &hdf5::Dataset, path: &Path, name: &str) -> Result<Vec<T>> {
         check_size(ds, path, name, std::mem::size_of::<T>())?;
-        ds.read_raw::<T>()
-            .map_err(|e| Error::invalid(path, format!("dataset {name} does not read: {e}")))
+        ds.read_raw::<T>().map_err(|e| {
+            // A filter the library lacks fails deep inside it ("can't open directory:
+            // .../plugins"): name the filter instead. (Asked only after a failure: an optional
+            // filter the writer skipped is listed but not needed.)
+            missing_filter(ds, path, name).unwrap_or_else(|| {
+                Error::invalid(path, format!("dataset {name} does not read: {e}"))
+            })
+        })
+    }
+
+    /// The registered ids of the compression filters h5py users meet, with how to get each.
+    const FILTERS: &[(i32, &str, &str)] = &[
+        (
+            32000,
+            "LZF",
+            "Debian: apt install hdf5-plugin-lzf (gazeline's own hdf5 builds include it)",
+        ),
+        (
+            32001,
+            "Blosc",
+            "Debian: apt install hdf5-filter-plugin-blosc-serial",
+        ),
+        (32004, "LZ4", "Debian: apt install hdf5-filter-plugin"),
+        (
+            32008,
+            "Bitshuffle",
+            "Debian: apt install hdf5-filter-plugin",
+        ),
+        (307, "bzip2", "Debian: apt install hdf5-filter-plugin"),
+        (
+            32013,
+            "ZFP",
+            "Debian: apt install hdf5-filter-plugin-zfp-serial",
+        ),
+        (
+            32015,
+            "Zstandard",
+            "pip install hdf5plugin, whose package folder plugins/ holds it",
+        ),
+        (1, "deflate (gzip)", "use a libhdf5 built with zlib"),
+        (4, "szip", "use a libhdf5 built with szip (libaec)"),
+    ];
+
+    /// The error for a dataset whose filter pipeline holds a filter this libhdf5 cannot
+    /// decode, naming it and how to get it; `None` when every filter is there.
+    fn missing_filter(ds: &hdf5::Dataset, path: &Path, name: &str) -> Option<Error> {
+        for f in ds.filters() {
+            if f.is_available() {
+                continue;
+            }
+            let id = f.id();
+            let (what, how) = FILTERS
+                .iter()
+                .find(|(i, _, _)| *i == id)
+                .map(|(_, w, h)| (w.to_string(), h.to_string()))
+                .unwrap_or_else(|| {
+                    (
+                        format!("filter {id}"),
+                        "find its plugin by this id in the HDF Group's registry of filters"
+                            .to_string(),
+                    )
+                });
+            return Some(Error::invalid(
+                path,
+                format!(
+                    "dataset {name} is compressed with {what} (HDF5 filter id {id}), which this \
+                     HDF5 library cannot decode: {how}, then point HDF5_PLUGIN_PATH at the \
+                     folder holding the plugin (Debian: /usr/lib/x86_64-linux-gnu/hdf5/serial/\
+                     plugins); or rewrite the file without it (h5repack -f NONE)"
+                ),
+            ));
+        }
+        None
     }
 
     /// The element count of the dataset's shape; `None` past 2^64.
@@ -207,16 +304,12 @@ mod imp {
                 datasets.push((name, ds.shape()));
             }
         }
-        let rows = datasets
-            .iter()
-            .find(|(n, _)| n == "gaze")
-            .and_then(|(_, s)| s.first())
-            .copied()
-            .unwrap_or(0) as u64;
+        let rows = rows(&file).unwrap_or(0) as u64;
         Ok(EpisodeSummary {
             rows,
             instruction: instruction(&file, path),
             datasets,
+            videos: videos_beside(path),
         })
     }
 
@@ -243,25 +336,169 @@ mod imp {
         instruction(&hdf5::File::open(path).ok()?, path)
     }
 
+    /// Rows of the episode: those of `gaze`, else of the first per-row dataset.
+    fn rows(file: &hdf5::File) -> Option<usize> {
+        if let Ok(ds) = file.dataset("gaze") {
+            return ds.shape().first().copied();
+        }
+        file.member_names()
+            .ok()?
+            .iter()
+            .filter(|n| *n != "desc")
+            .find_map(|n| file.dataset(n).ok()?.shape().first().copied())
+    }
+
     pub fn camera(
         path: &Path,
         images: Hdf5Images,
         order: ChannelOrder,
+        video: Option<&Path>,
         rate_hz: f64,
         clock: &ClockMap,
         scratch: &Path,
     ) -> Result<CameraStream> {
         let file = open(path)?;
-        let kind = match images {
-            Hdf5Images::Global => "global",
-            Hdf5Images::Foveated => "foveated",
-        };
+        let kind = images.as_str();
+        let names = [format!("left_{kind}_img"), format!("right_{kind}_img")];
+        let has_datasets = names.iter().all(|n| file.dataset(n).is_ok());
+        if video.is_none() && has_datasets {
+            return camera_from_datasets(&file, path, &names, order, rate_hz, clock, scratch);
+        }
+        let video = video
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| video_beside(path, images));
+        if !video.is_file() {
+            let have = file.member_names().unwrap_or_default().join(", ");
+            return Err(Error::invalid(
+                path,
+                format!(
+                    "no frames: missing datasets {} and {} (the file has {have}), and no video \
+                     {} beside it. The group's episodes keep their frames in <stem>_global.mp4 \
+                     and <stem>_foveated.mp4 next to the .h5: put them there, \
+                     or name the video with camera.video in session.toml",
+                    names[0],
+                    names[1],
+                    video.display()
+                ),
+            ));
+        }
+        let rows = rows(&file).unwrap_or(0);
+        camera_from_video(path, &video, rows, rate_hz, clock, scratch)
+    }
+
+    fn png(rgb: &[u8], w: usize, h: usize, file: &Path, what: &dyn Fn() -> String) -> Result<()> {
+        let mut png = Vec::new();
+        image::ImageEncoder::write_image(
+            image::codecs::png::PngEncoder::new(&mut png),
+            rgb,
+            w as u32,
+            h as u32,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| Error::invalid(file, format!("{}: PNG encoding failed: {e}", what())))?;
+        std::fs::write(file, png).at(file)
+    }
+
+    /// Frames from the episode's MP4: each decoded frame holds both eyes side by side (left
+    /// eye in the left half), one frame per HDF5 row.
+    fn camera_from_video(
+        path: &Path,
+        video: &Path,
+        rows: usize,
+        rate_hz: f64,
+        clock: &ClockMap,
+        scratch: &Path,
+    ) -> Result<CameraStream> {
+        let info = crate::video::probe(video)?;
+        if info.width % 2 != 0 {
+            return Err(Error::invalid(
+                video,
+                format!(
+                    "frames are {} x {} px: an odd width cannot hold two eyes side by side",
+                    info.width, info.height
+                ),
+            ));
+        }
+        if info.frames != rows as u64 {
+            return Err(Error::invalid(
+                video,
+                format!(
+                    "{} frames, but {} has {rows} rows: one frame per row is expected (is this \
+                     the video of another episode, or cut short?)",
+                    info.frames,
+                    path.display()
+                ),
+            ));
+        }
+        let mut report = StreamReport::new(video);
+        if let Some(fps) = info.fps.filter(|f| (f - rate_hz).abs() > 1e-6) {
+            report.warn(
+                0,
+                format!(
+                    "the video says {fps} fps, the episode's rows are at {rate_hz} Hz: frames \
+                     are timed by row"
+                ),
+            );
+        }
+        for side in ["left", "right"] {
+            std::fs::create_dir_all(scratch.join(side)).at(scratch)?;
+        }
+        let (w, h) = (info.width as usize / 2, info.height as usize);
+        let mut frames = Vec::with_capacity(rows);
+        let mut half = vec![0u8; w * h * 3];
+        let decoded = crate::video::decode_rgb(video, &info, |k, rgb| {
+            report.records += 1;
+            let mut paths = Vec::with_capacity(2);
+            for (i, side) in ["left", "right"].into_iter().enumerate() {
+                for y in 0..h {
+                    let row = &rgb[(y * 2 * w + i * w) * 3..(y * 2 * w + (i + 1) * w) * 3];
+                    half[y * w * 3..(y + 1) * w * 3].copy_from_slice(row);
+                }
+                let file = scratch.join(side).join(format!("{k}.png"));
+                png(&half, w, h, &file, &|| format!("frame {}", k + 1))?;
+                paths.push(file);
+            }
+            let t = k as f64 / rate_hz;
+            let right_path = paths.pop().expect("two sides");
+            let left_path = paths.pop().expect("two sides");
+            frames.push(CameraFrame {
+                frame_index: k,
+                line: k + 1,
+                t_left_device_s: t,
+                t_right_device_s: t,
+                t_session_s: clock.session_from_device(t),
+                left_path,
+                right_path,
+            });
+            Ok(())
+        })?;
+        if decoded != info.frames {
+            return Err(Error::invalid(
+                video,
+                format!(
+                    "the container lists {} frames but {decoded} decoded",
+                    info.frames
+                ),
+            ));
+        }
+        report.kept = frames.len() as u64;
+        Ok(CameraStream { frames, report })
+    }
+
+    fn camera_from_datasets(
+        file: &hdf5::File,
+        path: &Path,
+        names: &[String; 2],
+        order: ChannelOrder,
+        rate_hz: f64,
+        clock: &ClockMap,
+        scratch: &Path,
+    ) -> Result<CameraStream> {
         let mut report = StreamReport::new(path);
         let mut sides = Vec::new();
-        for side in ["left", "right"] {
-            let name = format!("{side}_{kind}_img");
-            let (ds, shape) = dataset(&file, path, &name, &[None, None, None, Some(3)])?;
-            sides.push((name.clone(), shape.clone(), read::<u8>(&ds, path, &name)?));
+        for (side, name) in ["left", "right"].into_iter().zip(names) {
+            let (ds, shape) = dataset(file, path, name, &[None, None, None, Some(3)])?;
+            sides.push((name.clone(), shape.clone(), read::<u8>(&ds, path, name)?));
             std::fs::create_dir_all(scratch.join(side)).at(scratch)?;
         }
         let (ln, ls, left) = &sides[0];
@@ -294,18 +531,7 @@ mod imp {
                     ChannelOrder::Bgr => px.chunks(3).flat_map(|c| [c[2], c[1], c[0]]).collect(),
                 };
                 let file = scratch.join(side).join(format!("{k}.png"));
-                let mut png = Vec::new();
-                image::ImageEncoder::write_image(
-                    image::codecs::png::PngEncoder::new(&mut png),
-                    &rgb,
-                    w as u32,
-                    h as u32,
-                    image::ExtendedColorType::Rgb8,
-                )
-                .map_err(|e| {
-                    Error::invalid(path, format!("row {}: PNG encoding failed: {e}", k + 1))
-                })?;
-                std::fs::write(&file, png).at(&file)?;
+                png(&rgb, w, h, &file, &|| format!("row {}", k + 1))?;
                 paths.push(file);
             }
             let [left_path, right_path]: [std::path::PathBuf; 2] = match paths.try_into() {
@@ -452,16 +678,25 @@ pub fn summary(path: &Path) -> Result<EpisodeSummary> {
     imp::summary(path)
 }
 
-/// The stereo frames (`<side>_<images>_img`), written as PNG files into `scratch`.
+/// The stereo frames, written as PNG files into `scratch`: from the `<side>_<images>_img`
+/// datasets when the file has them and no `video` is named, else from the video (`video`, or
+/// `<stem>_<images>.mp4` beside the file), split into its left and right halves.
 pub fn read_camera(
     path: &Path,
     images: Hdf5Images,
     order: ChannelOrder,
+    video: Option<&Path>,
     rate_hz: f64,
     clock: &ClockMap,
     scratch: &Path,
 ) -> Result<CameraStream> {
-    imp::camera(path, images, order, rate_hz, clock, scratch)
+    imp::camera(path, images, order, video, rate_hz, clock, scratch)
+}
+
+/// `<stem>_<images>.mp4` in the folder of `path`, where the group's episodes keep their frames.
+pub fn video_beside(path: &Path, images: Hdf5Images) -> std::path::PathBuf {
+    let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+    path.with_file_name(format!("{stem}_{}.mp4", images.as_str()))
 }
 
 /// The gaze of the eye whose image is displayed, normalized by `size_px` (1280x720).
@@ -513,7 +748,8 @@ pub fn probe(path: &Path, clock: &ClockMap) -> Result<()> {
     .enumerate()
     {
         let dir = scratch.path().join(format!("frames{i}"));
-        results.push(read_camera(path, images, order, DEFAULT_RATE_HZ, clock, &dir).map(drop));
+        results
+            .push(read_camera(path, images, order, None, DEFAULT_RATE_HZ, clock, &dir).map(drop));
     }
     for eye in [DisplayedImage::Left, DisplayedImage::Right] {
         results.push(read_gaze(path, eye, GAZE_IMAGE_SIZE_PX, DEFAULT_RATE_HZ, clock).map(drop));

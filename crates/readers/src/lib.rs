@@ -13,6 +13,7 @@ pub mod lines;
 pub mod ros2_bag;
 pub mod rtde;
 pub mod tobii_g3;
+pub mod video;
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -156,6 +157,7 @@ fn read_camera(
                 &dir.join(path),
                 cam.images.unwrap_or_default(),
                 cam.channel_order.unwrap_or_default(),
+                cam.video.as_ref().map(|v| dir.join(v)).as_deref(),
                 row_rate_hz(config),
                 &cam.clock,
                 scratch.unwrap_or(Path::new(".")),

@@ -70,9 +70,14 @@ pub struct CameraConfig {
     /// `hdf5_episode`: which images (default `global`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub images: Option<Hdf5Images>,
-    /// `hdf5_episode`: the channel order of the stored images (default `rgb`).
+    /// `hdf5_episode`: the channel order of the stored image datasets (default `rgb`; frames
+    /// decoded from a video are RGB whatever this says).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub channel_order: Option<ChannelOrder>,
+    /// `hdf5_episode`: the video holding the frames, both eyes side by side (default
+    /// `<stem>_<images>.mp4` beside the file, used when the file has no image datasets).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub video: Option<PathBuf>,
     pub clock: ClockMap,
     /// Intrinsics of each eye in pixels of the stored frames.
     pub intrinsics: Pinhole,
@@ -103,6 +108,16 @@ pub enum Hdf5Images {
     Global,
     /// `left/right_foveated_img` (T, 320, 360, 3): a crop centred on each eye's gaze.
     Foveated,
+}
+
+impl Hdf5Images {
+    /// The name in datasets (`left_global_img`) and videos (`Pick_0_global.mp4`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Hdf5Images::Global => "global",
+            Hdf5Images::Foveated => "foveated",
+        }
+    }
 }
 
 /// The byte order of the three channels of stored pixels.

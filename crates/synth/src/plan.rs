@@ -62,6 +62,7 @@ pub fn camera_config(rig: &crate::scene::StereoRig, clock: ClockMap) -> CameraCo
         file: None,
         images: None,
         channel_order: None,
+        video: None,
         clock,
         intrinsics: rig.intrinsics,
         base_from_left_camera: Some(rig.pose_config()),
