@@ -15,6 +15,20 @@ pub struct Args {
     sessions: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// SD in metres (per horizontal axis) of where the operator first arrives above each pick
+    /// and place spot before correcting onto it: demonstrations with recoveries, for training
+    /// policies that act in a closed loop (0 = on the spot every time)
+    #[arg(long, default_value_t = 0.0, value_parser = non_negative)]
+    approach_miss_m: f64,
+}
+
+fn non_negative(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!(
+            "expected a distance in metres, 0 or more; got {s:?}"
+        )),
+    }
 }
 
 /// Prints each session folder written; the count goes to stderr.
@@ -23,8 +37,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         out,
         sessions,
         seed,
+        approach_miss_m,
     } = args;
-    let dirs = gazeline_synth::generate(&out, sessions, seed)
+    let operator = gazeline_synth::Operator {
+        approach_miss_sd_m: approach_miss_m,
+    };
+    let dirs = gazeline_synth::generate_with(&out, sessions, seed, &operator)
         .with_context(|| format!("writing synthetic sessions to {}", out.display()))?;
     for d in &dirs {
         outln!("{}", d.display());

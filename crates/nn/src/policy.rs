@@ -28,6 +28,12 @@ pub struct PolicyOutput {
     pub transition: Tensor,
     /// `[B, L, d]`: the temporal block's outputs d_t.
     pub hidden: Tensor,
+    /// `[B, L, d]`, detached: d_t as inference computes it (no dropout, the configured
+    /// positional base), when this forward differed from inference. The transition target r
+    /// is taken from these: from the training pass, dropout's noise in d inflates
+    /// |d_{t+1} - d_t| and p learns to over-predict the r a live episode gives, so Algorithm 1
+    /// then excludes nearly every step.
+    pub inference_hidden: Option<Tensor>,
     pub attention: Vec<Tensor>,
 }
 
@@ -122,30 +128,45 @@ impl PolicyPredictor {
         dropout: &mut Option<Dropout<'_>>,
     ) -> Result<PolicyOutput> {
         let e = self.embedding(crops, gaze, state)?;
-        let (_, l, _) = e.dims3()?;
         let transition = self.transition.forward(&e)?.squeeze(D::Minus1)?;
-        let mut x = e;
-        if self.temporal.is_sequential() {
-            let positions: Vec<usize> = (0..l).collect();
-            x = x.broadcast_add(&positional_encoding(
-                &positions,
-                self.cfg.d_model,
-                pe_base,
-                x.device(),
-            )?)?;
-        }
+        let inference_hidden = if dropout.is_some() || pe_base != self.cfg.pe_base {
+            // Only the temporal block reruns (the conv encoder has no dropout); no gradient.
+            let mut none = None;
+            let x = self.with_positions(&e.detach(), self.cfg.pe_base)?;
+            Some(self.temporal.forward(&x, &mut none)?.hidden.detach())
+        } else {
+            None
+        };
+        let x = self.with_positions(&e, pe_base)?;
         let x = maybe_dropout(&x, dropout)?;
         let out = self.temporal.forward(&x, dropout)?;
         Ok(PolicyOutput {
             action: self.head.forward(&out.hidden)?,
             transition,
             hidden: out.hidden,
+            inference_hidden,
             attention: out.attention,
         })
     }
 
+    /// `e` [B, L, d] plus the positional encoding of positions 0..L (sequential blocks only).
+    fn with_positions(&self, e: &Tensor, pe_base: f64) -> Result<Tensor> {
+        if !self.temporal.is_sequential() {
+            return Ok(e.clone());
+        }
+        let (_, l, _) = e.dims3()?;
+        let positions: Vec<usize> = (0..l).collect();
+        e.broadcast_add(&positional_encoding(
+            &positions,
+            self.cfg.d_model,
+            pe_base,
+            e.device(),
+        )?)
+    }
+
     /// MSE(a) over steps where `action_mask` [B, L] is 1, plus MSE(p_t, r_{t+1}) with r
-    /// detached, over steps t where both t and t+1 are real (`step_mask` [B, L-1]).
+    /// detached and computed from d as inference computes it, over steps t where both t and
+    /// t+1 are real (`step_mask` [B, L-1]).
     pub fn loss(
         &self,
         out: &PolicyOutput,
@@ -161,7 +182,10 @@ impl PolicyPredictor {
             let zero = action_loss.zeros_like()?;
             return Ok((action_loss, zero));
         }
-        let d = out.hidden.detach();
+        let d = match &out.inference_hidden {
+            Some(d) => d.clone(),
+            None => out.hidden.detach(),
+        };
         let r_next = mean_abs_diff(&d.narrow(1, 1, l - 1)?, &d.narrow(1, 0, l - 1)?)?;
         let p = out.transition.narrow(1, 0, l - 1)?;
         let n_s = step_mask.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;

@@ -35,8 +35,8 @@ use gazeline_base::error::{Error, IoContext, Result};
 use gazeline_base::fsutil::{write_atomic, write_bytes_atomic};
 use gazeline_session::{ANNOTATIONS_FILE, SESSION_FILE};
 
-pub use plan::{plan_session, FrameTiming, SessionPlan};
-pub use trajectory::SUBTASKS;
+pub use plan::{plan_session, plan_session_with, FrameTiming, SessionPlan};
+pub use trajectory::{Operator, SUBTASKS};
 
 /// JPEG quality of the stored frames (IJG scale): 62 keeps a 14 s session near 2.4 MB, of which
 /// ~0.5 MB is the robot CSV (~4.6 KB per 4:2:0 frame, two eyes at 15 fps).
@@ -45,11 +45,21 @@ pub const JPEG_QUALITY: u8 = 62;
 /// Write `sessions` sessions `out/replace_s{seed}_{index:04}` in parallel; returns their folders
 /// in index order.
 pub fn generate(out: &Path, sessions: usize, seed: u64) -> Result<Vec<PathBuf>> {
+    generate_with(out, sessions, seed, &Operator::default())
+}
+
+/// [`generate`] with the given [`Operator`].
+pub fn generate_with(
+    out: &Path,
+    sessions: usize,
+    seed: u64,
+    operator: &Operator,
+) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).at(out)?;
     (0..sessions)
         .into_par_iter()
         .map(|index| {
-            let plan = plan_session(seed, index);
+            let plan = plan_session_with(seed, index, operator);
             let dir = out.join(plan.session_id());
             write_session(&plan, &dir)?;
             tracing::debug!(session = %plan.session_id(), "wrote synthetic session");

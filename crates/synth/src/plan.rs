@@ -24,7 +24,7 @@ use super::formats::RtdeRow;
 use super::gaze::{g3_fields, round_to, GazeData, GazeModel, GazeRecord, GazeTarget};
 use super::render::DynamicState;
 use super::scene::{Scene, PLATE_NAMES, TARGET_PLATE};
-use super::trajectory::{Apple, Trajectory, SUBTASKS};
+use super::trajectory::{Apple, Operator, Trajectory, SUBTASKS};
 use gazeline_base::rng::{session_seed, Rng};
 
 /// Nominal generator rates, also written into the ground truth.
@@ -91,6 +91,8 @@ pub fn robot_config(file: &str, clock: ClockMap) -> RobotConfig {
         joint_names: None,
         stamp: None,
         arm: None,
+        model: None,
+        tcp_offset: None,
     }
 }
 
@@ -126,10 +128,22 @@ pub struct SessionPlan {
 
 /// Plan session `index` of a run with `seed`; depends on nothing else.
 pub fn plan_session(seed: u64, index: usize) -> SessionPlan {
+    plan_session_with(seed, index, &Operator::default())
+}
+
+/// [`plan_session`] with an operator who may miss each approach and correct
+/// ([`Operator::approach_miss_sd_m`]); the misses have their own seeded stream, so the scene is
+/// the same as without them.
+pub fn plan_session_with(seed: u64, index: usize, operator: &Operator) -> SessionPlan {
     let s_seed = session_seed(seed, index);
     let mut scene_rng = Rng::stream(s_seed, "scene");
     let scene = Scene::sample(&mut scene_rng);
-    let trajectory = Trajectory::sample(&scene, &mut Rng::stream(s_seed, "trajectory"));
+    let mut misses = Rng::stream(s_seed, "approach_misses");
+    let trajectory = Trajectory::sample_with(
+        &scene,
+        &mut Rng::stream(s_seed, "trajectory"),
+        Some((operator, &mut misses)),
+    );
     let duration = trajectory.duration_s;
 
     // Clocks. Camera: host Unix time, session 0 = the first left frame.

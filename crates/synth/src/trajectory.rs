@@ -114,8 +114,44 @@ fn above(p: Vec3, h: f64) -> Vec3 {
     [p[0], p[1], p[2] + h]
 }
 
+/// How the synthetic operator moves beyond the plan.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Operator {
+    /// SD (m, per horizontal axis) of where each approach first arrives above its pick or place
+    /// spot; the operator then corrects onto the spot (0.35-0.55 s) before descending. 0: every
+    /// approach arrives on the spot (the default, and what `sample` gives). Demonstrations with
+    /// misses show the arm beside its target and the move that fixes it, the states a closed
+    /// loop reaches once its own errors build up (DART-style noise in the demonstrations, with
+    /// images, states and actions consistent).
+    pub approach_miss_sd_m: f64,
+}
+
 impl Trajectory {
     pub fn sample(scene: &Scene, rng: &mut Rng) -> Trajectory {
+        Self::sample_with(scene, rng, None)
+    }
+
+    /// [`Trajectory::sample`] with an [`Operator`] whose misses are drawn from `misses` (its own
+    /// stream, so the plan's other draws, and the scene, stay those of `sample`).
+    pub fn sample_with(
+        scene: &Scene,
+        rng: &mut Rng,
+        misses: Option<(&Operator, &mut Rng)>,
+    ) -> Trajectory {
+        let mut misses = misses.filter(|(o, _)| o.approach_miss_sd_m > 0.0);
+        // Arrive above `p` (maybe beside it first, then correct); returns the arrival on `p`.
+        let mut arrive = |b: &mut Builder, duration_s: f64, p: Vec3, yaw: f64| -> f64 {
+            match misses.as_mut() {
+                Some((o, r)) => {
+                    let sd = o.approach_miss_sd_m;
+                    let off = [p[0] + r.normal() * sd, p[1] + r.normal() * sd, p[2]];
+                    let fix_s = r.uniform(0.35, 0.55);
+                    b.go(duration_s, off, yaw);
+                    b.go(fix_s, p, yaw)
+                }
+                None => b.go(duration_s, p, yaw),
+            }
+        };
         let tempo = rng.uniform(0.9, 1.1);
         // Home: above and beyond the plates, so the camera sees the whole table under it.
         let home = [
@@ -157,7 +193,7 @@ impl Trajectory {
             } else {
                 rng.uniform(0.6, 0.9)
             };
-            t_above[2 * k] = b.go(approach_s, above(start, hover), yaw_pick);
+            t_above[2 * k] = arrive(&mut b, approach_s, above(start, hover), yaw_pick);
             let at = b.go(rng.uniform(0.6, 0.8), start, yaw_pick);
             let t_close = at + rng.uniform(0.05, 0.1);
             let closure = contact_closure(rng);
@@ -173,7 +209,8 @@ impl Trajectory {
             b.go(rng.uniform(0.5, 0.7), above(start, hover), yaw_pick);
             // Place: carry above the goal, descend, open, lift.
             t_carry[k] = b.now();
-            t_above[2 * k + 1] = b.go(rng.uniform(1.1, 1.5), above(goal, hover), yaw_place);
+            let carry_s = rng.uniform(1.1, 1.5);
+            t_above[2 * k + 1] = arrive(&mut b, carry_s, above(goal, hover), yaw_place);
             let at = b.go(rng.uniform(0.5, 0.7), goal, yaw_place);
             let t_open = at + rng.uniform(0.05, 0.1);
             gripper.push(GripperMove {
@@ -359,5 +396,51 @@ mod tests {
             let z_tool = q.rotate([0.0, 0.0, 1.0]);
             assert!(z_tool[2] < -0.99, "{z_tool:?}");
         }
+    }
+
+    /// An operator who misses each approach: the same scene and the same other draws, every
+    /// grasp and release still exactly on its spot, and the arm beside the spot just before
+    /// (the correction the policy is to learn), by about the SD asked for.
+    #[test]
+    fn approach_misses_land_beside_the_spot_and_are_corrected() {
+        let mut rng = Rng::new(11);
+        let scene = Scene::sample(&mut rng);
+        let base = Trajectory::sample(&scene, &mut rng.clone());
+        let none = Operator::default();
+        let same =
+            Trajectory::sample_with(&scene, &mut rng.clone(), Some((&none, &mut Rng::new(5))));
+        assert_eq!(format!("{base:?}"), format!("{same:?}"));
+        let op = Operator {
+            approach_miss_sd_m: 0.03,
+        };
+        let mut offsets = Vec::new();
+        for seed in 0..40 {
+            let t =
+                Trajectory::sample_with(&scene, &mut rng.clone(), Some((&op, &mut Rng::new(seed))));
+            for (k, g) in t.grasps.iter().enumerate() {
+                let at = t.tcp_at(g.t_contact_s).0;
+                assert!(norm(gazeline_base::geometry::sub(at, g.start_in_base)) < 1e-9);
+                // Where the first approach ended: the waypoint before the corrected arrival.
+                let i = t
+                    .waypoints
+                    .iter()
+                    .position(|w| w.t_s == t.t_above_s[2 * k])
+                    .unwrap();
+                let (miss, spot) = (t.waypoints[i - 1].tcp_in_base, t.waypoints[i].tcp_in_base);
+                assert_eq!(miss[2], spot[2]);
+                offsets.push(((miss[0] - spot[0]).powi(2) + (miss[1] - spot[1]).powi(2)).sqrt());
+            }
+            let green_end = t.apple_in_base(Apple::Green, t.duration_s);
+            assert!(
+                norm(gazeline_base::geometry::sub(
+                    green_end,
+                    scene.green_goal_in_base
+                )) < 1e-9
+            );
+        }
+        // |offset| of a 2-D normal with SD 3 cm per axis: mean 3.76 cm (sd * sqrt(pi / 2)).
+        let mean = offsets.iter().sum::<f64>() / offsets.len() as f64;
+        assert!((0.03..0.045).contains(&mean), "{mean}");
+        assert!(offsets.iter().all(|o| *o > 0.0));
     }
 }

@@ -134,8 +134,19 @@ pub struct TrainSummary {
     pub resumed_from_epoch: Option<usize>,
 }
 
-/// Mean and std per dimension, std floored so a constant dimension is left unscaled.
-fn mean_std(rows: impl Iterator<Item = [f32; 10]>) -> (Vec<f32>, Vec<f32>) {
+/// Smallest std the z-scoring divides by, per dimension of the 10-d state (x, y, z in m; cos,
+/// sin of roll, pitch, yaw; gripper closure): a physical scale below which variation is noise.
+/// Unfloored, a dimension the demonstrations barely move (the tool's roll: std 3e-5) turns a
+/// closed loop's harmless 4 degree drift into z-scores near 90, far outside anything trained.
+const STATE_STD_FLOOR: [f32; 10] = [0.01, 0.01, 0.01, 0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.05];
+/// The same for the per-step action: a target the demonstrations hold to within 1e-5 is not
+/// worth a tenth of the loss (it would be fitting numerical jitter).
+const ACTION_STD_FLOOR: [f32; 10] = [
+    0.002, 0.002, 0.002, 0.002, 0.002, 0.002, 0.002, 0.002, 0.002, 0.01,
+];
+
+/// Mean and std per dimension, std floored at `floor` (see [`STATE_STD_FLOOR`]).
+fn mean_std(rows: impl Iterator<Item = [f32; 10]>, floor: &[f32; 10]) -> (Vec<f32>, Vec<f32>) {
     let mut sum = [0f64; 10];
     let mut sq = [0f64; 10];
     let mut n = 0f64;
@@ -151,25 +162,27 @@ fn mean_std(rows: impl Iterator<Item = [f32; 10]>) -> (Vec<f32>, Vec<f32>) {
     let std = (0..10)
         .map(|k| {
             let v = (sq[k] / n - (sum[k] / n).powi(2)).max(0.0).sqrt();
-            if v < 1e-6 {
-                1.0
-            } else {
-                v as f32
-            }
+            (v as f32).max(floor[k])
         })
         .collect();
     (mean, std)
 }
 
 pub fn normalization(train: &[&TrainEpisode]) -> Normalization {
-    let (state_mean, state_std) = mean_std(train.iter().flat_map(|e| e.state.iter().copied()));
-    let (action_mean, action_std) = mean_std(train.iter().flat_map(|e| {
-        e.action
-            .iter()
-            .zip(&e.action_is_pad)
-            .filter(|(_, pad)| !**pad)
-            .map(|(a, _)| *a)
-    }));
+    let (state_mean, state_std) = mean_std(
+        train.iter().flat_map(|e| e.state.iter().copied()),
+        &STATE_STD_FLOOR,
+    );
+    let (action_mean, action_std) = mean_std(
+        train.iter().flat_map(|e| {
+            e.action
+                .iter()
+                .zip(&e.action_is_pad)
+                .filter(|(_, pad)| !**pad)
+                .map(|(a, _)| *a)
+        }),
+        &ACTION_STD_FLOOR,
+    );
     Normalization {
         state_mean,
         state_std,
