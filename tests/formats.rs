@@ -1279,3 +1279,105 @@ fn hdf5_episode_without_the_feature_says_how_to_get_it() {
         "{err}"
     );
 }
+
+/// An RTDE log of a moving arm: `rows` of joint angles and the TCP a `model` with `offset`
+/// gives for them (`record.py`'s space-separated layout, with or without the pose columns).
+fn write_arm_log(
+    path: &Path,
+    model: gazeline_base::kinematics::UrModel,
+    offset: &gazeline_base::kinematics::TcpOffset,
+    with_pose: bool,
+) -> Vec<[f64; 6]> {
+    let mut header = vec!["timestamp".to_string()];
+    header.extend((0..6).map(|i| format!("actual_q_{i}")));
+    if with_pose {
+        header.extend((0..6).map(|i| format!("actual_TCP_pose_{i}")));
+    }
+    let mut text = header.join(" ") + "\n";
+    let mut qs = Vec::new();
+    for k in 0..40 {
+        let t = k as f64 * 0.1;
+        let q = [
+            0.3 + 0.5 * t.sin(),
+            -1.4 + 0.3 * t,
+            1.2 - 0.2 * t,
+            -1.3 + 0.4 * (0.7 * t).cos(),
+            -1.57 + 0.1 * t,
+            0.2 * t,
+        ];
+        let (p, r) = gazeline_base::kinematics::forward_kinematics(model, offset, q);
+        let v = r.to_rotvec();
+        let mut row: Vec<String> = vec![format!("{}", 1000.0 + t)];
+        row.extend(q.iter().map(|x| format!("{x:?}")));
+        if with_pose {
+            row.extend(p.iter().chain(&v).map(|x| format!("{x:?}")));
+        }
+        text += &(row.join(" ") + "\n");
+        qs.push(q);
+    }
+    std::fs::write(path, text).unwrap();
+    qs
+}
+
+/// `inspect` names the arm and the tool offset that explain a log's joints and TCP poses, ready
+/// for session.toml; a session naming them gets a joint-only log's TCP from that arm and tool.
+#[test]
+fn inspect_names_the_arm_and_tcp_offset_and_a_session_uses_them() {
+    use gazeline_base::kinematics::{forward_kinematics, TcpOffset, UrModel};
+    let tmp = tempfile::tempdir().unwrap();
+    let offset = TcpOffset([0.0, 0.0, 0.162, 0.0, 0.0, 0.7854]);
+    for model in [UrModel::Ur10, UrModel::Ur16e] {
+        let log = tmp.path().join(format!("{}.csv", model.as_str()));
+        write_arm_log(&log, model, &offset, true);
+        let text = inspect(&log).unwrap().to_string();
+        let want = format!(
+            "arm fit over 40 rows: {} with TCP offset (0.0, 0.0, 162.0) mm, rotation vector \
+             (0.0000, 0.0000, 0.7854) rad; residual rms 0.000 mm, max 0.000 mm, 0.000 deg",
+            model.as_str()
+        );
+        assert!(text.contains(&want), "{text}");
+        assert!(
+            text.contains(&format!(
+                "for session.toml [robot]: model = \"{}\", tcp_offset = [0.00000, 0.00000, \
+                 0.16200, 0.00000, 0.00000, 0.78540]",
+                model.as_str()
+            )),
+            "{text}"
+        );
+    }
+    // At rest: no fit is claimed.
+    let rest = tmp.path().join("rest.csv");
+    std::fs::write(
+        &rest,
+        "timestamp actual_q_0 actual_q_1 actual_q_2 actual_q_3 actual_q_4 actual_q_5 \
+         actual_TCP_pose_0 actual_TCP_pose_1 actual_TCP_pose_2 actual_TCP_pose_3 \
+         actual_TCP_pose_4 actual_TCP_pose_5\n\
+         1.0 0 -1.5 1.2 -1.3 -1.57 0 0.1 0.2 0.3 0 3.1 0\n\
+         1.1 0 -1.5 1.2 -1.3 -1.57 0 0.1 0.2 0.3 0 3.1 0\n",
+    )
+    .unwrap();
+    let text = inspect(&rest).unwrap().to_string();
+    assert!(
+        text.contains("arm fit: not possible from these 2 rows"),
+        "{text}"
+    );
+
+    // A joint-only log read through a session's robot config with the model and offset.
+    let joints = tmp.path().join("joints.csv");
+    let qs = write_arm_log(&joints, UrModel::Ur16e, &offset, false);
+    let mut cfg = gazeline_synth::plan::robot_config("joints.csv", ID);
+    cfg.gripper.file = Some(PathBuf::from("gripper.csv"));
+    cfg.rate_hz = None;
+    let ur5 = gazeline_readers::read_robot(tmp.path(), &cfg).unwrap();
+    cfg.model = Some(UrModel::Ur16e);
+    cfg.tcp_offset = Some(offset.0);
+    let ur16e = gazeline_readers::read_robot(tmp.path(), &cfg).unwrap();
+    assert_eq!(ur16e.tcp, TcpFrom::ForwardKinematics);
+    for (k, q) in qs.iter().enumerate() {
+        let (p, r) = forward_kinematics(UrModel::Ur16e, &offset, *q);
+        assert_eq!(ur16e.samples[k].tcp_in_base_m, p);
+        assert_eq!(ur16e.samples[k].tcp_rotvec_rad, r.to_rotvec());
+        let (p5, _) = gazeline_base::geometry::ur5_forward_kinematics(*q);
+        assert_eq!(ur5.samples[k].tcp_in_base_m, p5);
+    }
+}

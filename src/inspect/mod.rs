@@ -233,6 +233,12 @@ pub struct RobotColumns {
     pub tcp: TcpFrom,
     /// How well the TCP pose and the joints agree, when the file has both.
     pub fk_check: Option<FkCheck>,
+    /// The UR model and TCP offset that best explain the joints and the TCP poses (when the
+    /// file has both), then the runner-up model.
+    pub arm_fit: Vec<gazeline_base::kinematics::ArmFit>,
+    /// The largest range (max - min, rad) of any joint over the fitted rows: with the arm at
+    /// rest every model fits with some TCP offset, so the fit tells nothing.
+    pub fit_joint_range_rad: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -731,9 +737,40 @@ fn robot_inspect(stream: &RobotStream, format: DetectedFormat, in_session: bool)
             "no timestamp column: the rate is unknown (times shown are row numbers); a session must give robot.rate_hz".into(),
         );
     }
+    let fit_rows: Vec<([f64; 6], [f64; 6])> = if stream.tcp == TcpFrom::PoseColumns {
+        stream
+            .samples
+            .iter()
+            .filter_map(|r| {
+                let (p, v) = (r.tcp_in_base_m, r.tcp_rotvec_rad);
+                r.joints_rad
+                    .map(|q| (q, [p[0], p[1], p[2], v[0], v[1], v[2]]))
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let mut arm_fit = gazeline_base::kinematics::fit_arm(&fit_rows);
+    arm_fit.truncate(2);
+    let fit_joint_range_rad = (0..6)
+        .map(|j| {
+            let (lo, hi) = fit_rows
+                .iter()
+                .fold((f64::MAX, f64::MIN), |(lo, hi), (q, _)| {
+                    (lo.min(q[j]), hi.max(q[j]))
+                });
+            if fit_rows.is_empty() {
+                0.0
+            } else {
+                hi - lo
+            }
+        })
+        .fold(0.0, f64::max);
     s.robot = Some(RobotColumns {
         columns: stream.columns.len(),
         dataset: hdf5.then(|| stream.columns.first().cloned()).flatten(),
+        arm_fit,
+        fit_joint_range_rad,
         has_joints: stream
             .samples
             .first()
@@ -985,6 +1022,57 @@ fn write_stream_table(f: &mut fmt::Formatter<'_>, streams: &[StreamInspect]) -> 
                     c.rows,
                     c.max_position_error_m * 1e3,
                     c.max_rotation_error_rad.to_degrees()
+                )?;
+            }
+            // Below 3 degrees of motion the models cannot be told apart.
+            let at_rest = r.fit_joint_range_rad < 0.05;
+            if let (Some(best), true) = (r.arm_fit.first(), at_rest) {
+                writeln!(
+                    f,
+                    "  arm fit: not possible from these {} rows: no joint moves more than {:.3} \
+                     deg, and at rest every UR model explains the TCP with some tool offset; a \
+                     log in which the arm moves names the model",
+                    best.rows,
+                    r.fit_joint_range_rad.to_degrees()
+                )?;
+            } else if let Some(best) = r.arm_fit.first() {
+                // No "-0.0" for a component that is zero to the digits shown.
+                let o = best.offset.0.map(|v| if v.abs() < 5e-7 { 0.0 } else { v });
+                let next = r.arm_fit.get(1).map_or(String::new(), |n| {
+                    format!(
+                        "; next best {}: {:.1} mm",
+                        n.model.as_str(),
+                        n.rms_position_error_m * 1e3
+                    )
+                });
+                writeln!(
+                    f,
+                    "  arm fit over {} rows: {} with TCP offset ({:.1}, {:.1}, {:.1}) mm, \
+                     rotation vector ({:.4}, {:.4}, {:.4}) rad; residual rms {:.3} mm, max {:.3} \
+                     mm, {:.3} deg{next}",
+                    best.rows,
+                    best.model.as_str(),
+                    o[0] * 1e3,
+                    o[1] * 1e3,
+                    o[2] * 1e3,
+                    o[3],
+                    o[4],
+                    o[5],
+                    best.rms_position_error_m * 1e3,
+                    best.max_position_error_m * 1e3,
+                    best.max_rotation_error_rad.to_degrees()
+                )?;
+                writeln!(
+                    f,
+                    "  for session.toml [robot]: model = \"{}\", tcp_offset = [{:.5}, {:.5}, \
+                     {:.5}, {:.5}, {:.5}, {:.5}]",
+                    best.model.as_str(),
+                    o[0],
+                    o[1],
+                    o[2],
+                    o[3],
+                    o[4],
+                    o[5]
                 )?;
             }
         }

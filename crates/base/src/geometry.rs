@@ -313,46 +313,11 @@ pub fn mat_vec(m: &[[f64; 3]; 3], v: Vec3) -> Vec3 {
     [dot(m[0], v), dot(m[1], v), dot(m[2], v)]
 }
 
-/// Standard UR5 Denavit-Hartenberg parameters (Universal Robots' published table): `d`, `a`
-/// (m) and `alpha` (rad) of joints 1..6 (base, shoulder, elbow, wrist 1, wrist 2, wrist 3).
-pub const UR5_DH_D_M: [f64; 6] = [0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823];
-pub const UR5_DH_A_M: [f64; 6] = [0.0, -0.425, -0.39225, 0.0, 0.0, 0.0];
-pub const UR5_DH_ALPHA_RAD: [f64; 6] = [
-    std::f64::consts::FRAC_PI_2,
-    0.0,
-    0.0,
-    std::f64::consts::FRAC_PI_2,
-    -std::f64::consts::FRAC_PI_2,
-    0.0,
-];
-
 /// The tool flange in the UR5 base frame (the frame of RTDE `actual_TCP_pose` with a zero TCP
-/// offset) from the six joint angles (rad), by the standard DH chain
-/// `Rz(theta) Tz(d) Tx(a) Rx(alpha)` per joint. Returns `(tcp_in_base_m, base_from_tcp)`.
+/// offset) from the six joint angles (rad): [`UrModel::Ur5`](crate::kinematics::UrModel)'s
+/// chain. Returns `(tcp_in_base_m, base_from_tcp)`.
 pub fn ur5_forward_kinematics(q_rad: [f64; 6]) -> (Vec3, Quat) {
-    let mut r = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    let mut p = [0.0; 3];
-    for i in 0..6 {
-        let (st, ct) = q_rad[i].sin_cos();
-        let (sa, ca) = UR5_DH_ALPHA_RAD[i].sin_cos();
-        let (a, d) = (UR5_DH_A_M[i], UR5_DH_D_M[i]);
-        let ri = [
-            [ct, -st * ca, st * sa],
-            [st, ct * ca, -ct * sa],
-            [0.0, sa, ca],
-        ];
-        let pi = [a * ct, a * st, d];
-        let moved = mat_vec(&r, pi);
-        p = add(p, moved);
-        let mut next = [[0.0; 3]; 3];
-        for (row, out) in r.iter().zip(next.iter_mut()) {
-            for (j, o) in out.iter_mut().enumerate() {
-                *o = row[0] * ri[0][j] + row[1] * ri[1][j] + row[2] * ri[2][j];
-            }
-        }
-        r = next;
-    }
-    (p, Quat::from_matrix(&r).canonical())
+    crate::kinematics::UrModel::Ur5.flange(q_rad)
 }
 
 #[cfg(test)]

@@ -6,6 +6,7 @@ pub mod clock;
 pub mod error;
 pub mod fsutil;
 pub mod geometry;
+pub mod kinematics;
 pub mod lock;
 pub mod progress;
 pub mod rng;

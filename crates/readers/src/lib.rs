@@ -294,6 +294,32 @@ pub fn read_gaze(
 
 /// Read the robot stream that `cfg` names (its file relative to `dir`).
 pub fn read_robot(dir: &Path, cfg: &RobotConfig) -> Result<RobotStream> {
+    let mut robot = read_robot_stream(dir, cfg)?;
+    apply_arm(&mut robot, cfg);
+    Ok(robot)
+}
+
+/// The readers give the TCP of a joint-only stream by UR5 kinematics with no tool; a session
+/// naming another `robot.model` or a `robot.tcp_offset` gets its TCP from those instead.
+fn apply_arm(robot: &mut RobotStream, cfg: &RobotConfig) {
+    use gazeline_base::kinematics::{forward_kinematics, TcpOffset, UrModel};
+    let model = cfg.model.unwrap_or_default();
+    let offset = TcpOffset(cfg.tcp_offset.unwrap_or_default());
+    if robot.tcp != gazeline_session::TcpFrom::ForwardKinematics
+        || (model == UrModel::Ur5 && offset.is_zero())
+    {
+        return;
+    }
+    for s in &mut robot.samples {
+        if let Some(q) = s.joints_rad {
+            let (p, r) = forward_kinematics(model, &offset, q);
+            s.tcp_in_base_m = p;
+            s.tcp_rotvec_rad = r.to_rotvec();
+        }
+    }
+}
+
+fn read_robot_stream(dir: &Path, cfg: &RobotConfig) -> Result<RobotStream> {
     if cfg.format == RobotFormat::Hdf5Episode {
         let rate = cfg
             .rate_hz

@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use gazeline_base::kinematics::UrModel;
+
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{Error, IoContext, Result};
 use gazeline_base::geometry::{Pinhole, PoseConfig};
@@ -285,6 +287,14 @@ pub struct RobotConfig {
     /// `hdf5_episode`: the arm whose state is the robot stream (required there).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub arm: Option<Arm>,
+    /// The Universal Robots model (default `ur5`), whose kinematics give the TCP wherever it
+    /// comes from the joints (joint-only logs, bags without a TCP topic, HDF5 episodes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<UrModel>,
+    /// The TCP offset set on the teach pendant, applied after the kinematics: `[x, y, z]` (m)
+    /// and a rotation vector `[rx, ry, rz]` (rad), in the flange frame (default none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tcp_offset: Option<[f64; 6]>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
