@@ -223,9 +223,21 @@ fn shipped_models_load_and_record_how_they_were_made() {
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!((m.net.as_str(), m.arch.as_str()), (net, arch));
         let t = m.training.expect("training record");
-        assert!(t.command.starts_with("gazeline train "), "{}", t.command);
-        // `synth --sessions 300 --seed 2026`, ingested 270 train / 30 val.
-        assert_eq!((t.train_episodes, t.val_episodes), (270, 30), "{name}");
+        // (Global flags such as `-q` may come before the subcommand.)
+        let words: Vec<&str> = t.command.split_whitespace().collect();
+        assert!(
+            words[0] == "gazeline" && words.iter().any(|w| *w == "train"),
+            "{}",
+            t.command
+        );
+        // `synth --sessions 300 --seed 2026`, ingested 270 train / 30 val; the Transformer and
+        // non-sequential policies last on those plus 300 sessions with approach misses
+        // (`--seed 2027 --approach-miss-m 0.03`), 540 train / 60 val.
+        let want = match name {
+            "policy_transformer" | "policy_nonseq" => (540, 60),
+            _ => (270, 30),
+        };
+        assert_eq!((t.train_episodes, t.val_episodes), want, "{name}");
         assert!(
             m.weights_bytes < 3_000_000,
             "{name}: {} bytes",
