@@ -754,17 +754,10 @@ fn robot_inspect(stream: &RobotStream, format: DetectedFormat, in_session: bool)
     arm_fit.truncate(2);
     let fit_joint_range_rad = (0..6)
         .map(|j| {
-            let (lo, hi) = fit_rows
-                .iter()
-                .fold((f64::MAX, f64::MIN), |(lo, hi), (q, _)| {
-                    (lo.min(q[j]), hi.max(q[j]))
-                });
-            if fit_rows.is_empty() {
-                0.0
-            } else {
-                hi - lo
-            }
+            let values = fit_rows.iter().map(|(q, _)| q[j]);
+            values.clone().fold(f64::MIN, f64::max) - values.fold(f64::MAX, f64::min)
         })
+        .filter(|r| r.is_finite())
         .fold(0.0, f64::max);
     s.robot = Some(RobotColumns {
         columns: stream.columns.len(),

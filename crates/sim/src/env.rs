@@ -19,7 +19,7 @@
 //! - A held apple is let go when the finger gap opens past its diameter; it falls straight
 //!   down onto the plate under its centre (within the plate's radius) or else onto the table.
 
-use gazeline_base::geometry::{norm, sub, Isometry, Quat, Vec3};
+use gazeline_base::geometry::{norm, sub, Quat, Vec3};
 use gazeline_base::rng::{session_seed, Rng};
 use gazeline_synth::render::{DynamicState, EyeRenderer};
 use gazeline_synth::scene::{Scene, PLATE_HEIGHT_M, PLATE_NAMES, PLATE_RADIUS_M, TARGET_PLATE};
@@ -330,15 +330,6 @@ impl Eyes {
         );
         [l, r]
     }
-}
-
-/// The stored-left-image pixel of a base-frame point (for the plate annotations).
-pub fn left_px_of(scene: &Scene, point_in_base: Vec3) -> Option<[f64; 2]> {
-    let camera_from_base: Isometry = scene.rig.base_from_left_camera.inverse();
-    scene
-        .rig
-        .intrinsics
-        .project(camera_from_base.transform(point_in_base))
 }
 
 #[cfg(test)]

@@ -29,7 +29,7 @@ use gazeline_session::{Annotations, SessionConfig, ANNOTATIONS_FILE, SESSION_FIL
 use gazeline_synth::formats::{micros_6dp, push_rtde_row, py_repr, rtde_header, RtdeRow};
 use gazeline_synth::scene::{PLATE_NAMES, TARGET_PLATE};
 
-use crate::env::{decode_state, left_px_of, Event};
+use crate::env::{decode_state, Event};
 use crate::rollout::TrialRun;
 use crate::success::Outcome;
 
@@ -174,7 +174,9 @@ fn annotations(run: &TrialRun) -> Annotations {
     let scene = &run.trial.scene;
     let plate_centers_left_px: BTreeMap<String, [f64; 2]> = (0..3)
         .filter_map(|i| {
-            left_px_of(scene, scene.plate_top_in_base(i)).map(|px| (PLATE_NAMES[i].to_string(), px))
+            scene
+                .left_px_of(scene.plate_top_in_base(i))
+                .map(|px| (PLATE_NAMES[i].to_string(), px))
         })
         .collect();
     Annotations {

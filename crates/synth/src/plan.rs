@@ -309,11 +309,7 @@ impl SessionPlan {
     /// `image_from_camera * camera_from_base * point_in_base` for the stored left image (px,
     /// origin top-left); `None` only behind the camera (points off the image are returned).
     pub fn left_px_of(&self, point_in_base: Vec3) -> Option<[f64; 2]> {
-        let camera_from_base = self.scene.rig.base_from_left_camera.inverse();
-        self.scene
-            .rig
-            .intrinsics
-            .project(camera_from_base.transform(point_in_base))
+        self.scene.left_px_of(point_in_base)
     }
 
     fn left_px_or_centre(&self, p: Vec3) -> [f64; 2] {

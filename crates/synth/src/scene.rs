@@ -82,6 +82,14 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// Where a base-frame point lands in the left image (px), if in front of the camera.
+    pub fn left_px_of(&self, point_in_base: Vec3) -> Option<[f64; 2]> {
+        let camera_from_base = self.rig.base_from_left_camera.inverse();
+        self.rig
+            .intrinsics
+            .project(camera_from_base.transform(point_in_base))
+    }
+
     /// Draw the per-session variation: positions jittered by a few cm, light, camera jitter.
     pub fn sample(rng: &mut Rng) -> Scene {
         let nominal = [[0.50, 0.18, 0.0], [0.50, 0.0, 0.0], [0.50, -0.18, 0.0]];
