@@ -1,6 +1,7 @@
 //! The floor every other gazeline crate stands on: typed errors that name the file and line,
-//! clock maps, geometry, exact statistics, the seeded RNG, atomic writes, the output lock and
-//! progress bars. Nothing here knows a file format, a session or a command.
+//! clock maps, geometry, exact statistics, the seeded RNG, atomic writes, the output lock,
+//! progress bars and video files through ffmpeg. Nothing here knows a dataset format, a session
+//! or a command.
 
 pub mod clock;
 pub mod error;
@@ -11,5 +12,6 @@ pub mod lock;
 pub mod progress;
 pub mod rng;
 pub mod stats;
+pub mod video;
 
 pub use error::{Error, IoContext, Result};

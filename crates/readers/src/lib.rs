@@ -13,7 +13,8 @@ pub mod lines;
 pub mod ros2_bag;
 pub mod rtde;
 pub mod tobii_g3;
-pub mod video;
+/// Video files through ffmpeg (moved to `gazeline_base::video`, which the exporters share).
+pub use gazeline_base::video;
 
 use std::io::Read;
 use std::path::{Path, PathBuf};

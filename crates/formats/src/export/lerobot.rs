@@ -1,6 +1,7 @@
-//! LeRobot datasets with camera frames as `image` features (the stored JPEG/PNG bytes in
-//! `struct<bytes: binary, path: string>`, no video): v3.0 for lerobot >= 0.4 and v2.1 for
-//! lerobot 0.3.x, openpi and GR00T's flavour. The rules are those LeRobot's loaders apply:
+//! LeRobot datasets, v3.0 for lerobot >= 0.4 and v2.1 for lerobot 0.3.x, openpi and GR00T's
+//! flavour, with camera frames as `image` features (the stored JPEG/PNG bytes in
+//! `struct<bytes: binary, path: string>`) or, with `--video`, as `video` features (MP4 files
+//! beside the data, written by [`super::video`]). The rules are those LeRobot's loaders apply:
 //! every column declared in `info.json` and every declared non-video feature a column of the
 //! exact Arrow type (an extra column fails the load), vectors as `fixed_size_list<float32>`,
 //! v2.1's `huggingface` schema metadata with datasets-3.6 `Sequence` features, v3's
@@ -9,18 +10,23 @@
 //! ones, and statistics for every feature (images per channel, shaped (3, 1, 1)).
 //!
 //! Features (`info.json`), in column order:
-//! - `observation.images.left|right` (image, `[H, W, 3]`), `observation.state` and `action`
-//!   (float32 `[10]`, names declared): what policies take.
-//! - `gaze.left_px`, `gaze.valid` (and the right eye's when the dataset has it),
-//!   `aux.action_is_pad`, the raw clock times and the stale flags `aux.*`: outside `observation.*`/`action*`,
-//!   so LeRobot policies never take them as inputs. Invalid gaze is written as (0, 0) with
-//!   `gaze.valid = false` (LeRobot columns cannot be null).
-//! - v2.1 only: `annotation.human.subtask` (GR00T style, an index into `tasks.jsonl`).
+//! - `observation.images.left|right` (image or video, `[H, W, 3]`), `observation.state` and
+//!   `action` (float32 `[10]`, names declared): what policies take.
+//! - `gaze.left_px`, `gaze.left_norm`, `gaze.valid` (and the right eye's when the dataset has
+//!   it), `aux.action_is_pad`, the raw clock times and the stale flags `aux.*`: outside
+//!   `observation.*`/`action*`, so LeRobot policies never take them as inputs. Invalid gaze is
+//!   written as (0, 0) with `gaze.valid = false` (LeRobot columns cannot be null). With
+//!   [`GazeNames::AvAloha`] the gaze is `left_eye`/`right_eye` instead, the AV-ALOHA layout.
+//! - Subtasks: `language_persistent`/`language_events` for lerobot >= 0.6, else
+//!   `annotation.human.subtask` (GR00T style, an index into the tasks).
 //! - The five required columns: `timestamp` (float32 = frame_index / fps), `frame_index`,
 //!   `episode_index`, `index`, `task_index`, contiguous across the dataset.
 //!
-//! Tasks: 0 is the dataset's task (frames of unsegmented episodes), 1.. the subtask names; each
-//! frame's `task_index` points at its subtask. Statistics are exact over all episodes (as
+//! Tasks: each episode's task is its instruction (`session.toml`), or the dataset's task name
+//! when it has none; every frame's `task_index` points at it, so `ds[i]["task"]` is the
+//! sentence a language-conditioned policy trains on. For releases without language columns
+//! the subtask names follow the instructions in the task list, for `annotation.human.subtask`
+//! to point at. Statistics are exact over all episodes (as
 //! LeRobot computes them): state, timestamps, indices over every frame; `action` over frames
 //! whose action is not padding; gaze over frames where it is valid; images per channel of
 //! pixel / 255 over every pixel of every frame.
@@ -40,15 +46,17 @@ use serde::Deserialize;
 use serde_json::{json, Value};
 
 use super::stats::{ExactStats, PixelStats};
+use super::video::{CameraVideo, VideoLayout, VideoLocation};
 use super::{
     load_episode, parquet_props, read_json, write_json, write_rolling, ExportFormat, ExportOptions,
-    LoadedEpisode, Ordered, PlannedEpisode, WrittenFile,
+    GazeNames, LerobotRelease, LoadedEpisode, Ordered, PlannedEpisode, WrittenFile,
 };
 use crate::dataset::{DatasetManifest, Split};
 use crate::frame_table::{GAZE_NAMES, STATE_DIM};
 use gazeline_base::error::{Error, Result};
 use gazeline_base::fsutil::write_atomic;
 use gazeline_base::stats::FeatureStats;
+use gazeline_base::video::{EncodeSettings, VideoCodec};
 use gazeline_session::episode::{Frame, STATE_NAMES};
 use gazeline_session::ImageEncoding;
 
@@ -58,6 +66,15 @@ pub const ROBOT_TYPE: &str = "ur5";
 pub const CHUNKS_SIZE: usize = 1000;
 /// The folder of the data files (`data/chunk-NNN/...`).
 pub const DATA_DIR: &str = "data";
+/// The folder of the video files (`--video`).
+pub const VIDEOS_DIR: &str = "videos";
+/// gazeline's side file: the dataset's task name, the release targeted, the gaze layout, and
+/// the video settings with the pixel error they gave.
+pub const GAZELINE_FILE: &str = "meta/gazeline.json";
+/// LeRobot's column of subtask, plan and memory rows, repeated on every frame of an episode.
+pub const LANGUAGE_PERSISTENT: &str = "language_persistent";
+/// LeRobot's column of rows that happen at one frame (none from gazeline).
+pub const LANGUAGE_EVENTS: &str = "language_events";
 /// The folder of the metadata files.
 pub const META_DIR: &str = "meta";
 /// The dataset's declaration: version, counts, fps, splits, features.
@@ -81,6 +98,8 @@ pub const PANDAS_METADATA_KEY: &str = "pandas";
 /// Schema-metadata key Hugging Face `datasets` reads the features from.
 pub const HF_METADATA_KEY: &str = "huggingface";
 const BATCH_ROWS: usize = 256;
+/// Names of a normalized gaze point's two values.
+const NORM_NAMES: [&str; 2] = ["x_norm", "y_norm"];
 const STAT_NAMES: [&str; 4] = ["min", "max", "mean", "std"];
 const QUANTILE_NAMES: [&str; 5] = ["q01", "q10", "q50", "q90", "q99"];
 
@@ -93,6 +112,11 @@ enum Source {
     Action,
     GazeLeft,
     GazeRight,
+    GazeLeftNorm,
+    GazeRightNorm,
+    /// AV-ALOHA: normalized, filled across invalid frames.
+    EyeLeft,
+    EyeRight,
     GazeValid,
     GazeRightValid,
     ActionIsPad,
@@ -105,6 +129,8 @@ enum Source {
     StateAge,
     StateStale,
     Subtask,
+    LanguagePersistent,
+    LanguageEvents,
     Timestamp,
     FrameIndex,
     EpisodeIndex,
@@ -116,6 +142,13 @@ enum Source {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Kind {
     Image,
+    /// A camera as MP4 files: declared in `info.json`, not a column.
+    Video,
+    /// `language_persistent` (rows with a timestamp) / `language_events` (without): lists of
+    /// rows, no statistics.
+    Language {
+        persistent: bool,
+    },
     Vector(usize),
     F32,
     F64,
@@ -132,9 +165,16 @@ struct Feature {
 }
 
 impl Kind {
+    /// A camera, stored as images or video: statistics per channel.
+    fn is_camera(self) -> bool {
+        matches!(self, Kind::Image | Kind::Video)
+    }
+
     fn dtype(self) -> &'static str {
         match self {
             Kind::Image => "image",
+            Kind::Video => "video",
+            Kind::Language { .. } => "language",
             Kind::Vector(_) | Kind::F32 => "float32",
             Kind::F64 => "float64",
             Kind::I64 => "int64",
@@ -145,6 +185,12 @@ impl Kind {
     fn arrow(self) -> DataType {
         match self {
             Kind::Image => DataType::Struct(image_fields()),
+            // Never a column; declared for completeness.
+            Kind::Video => DataType::Null,
+            Kind::Language { persistent } => DataType::List(Arc::new(Field::new_list_field(
+                DataType::Struct(language_row_fields(persistent)),
+                true,
+            ))),
             Kind::Vector(n) => DataType::FixedSizeList(Arc::new(list_item()), n as i32),
             Kind::F32 => DataType::Float32,
             Kind::F64 => DataType::Float64,
@@ -158,6 +204,10 @@ impl Kind {
     fn hf_feature(self) -> Value {
         match self {
             Kind::Image => json!({"_type": "Image"}),
+            Kind::Video => Value::Null,
+            Kind::Language { persistent } => {
+                json!({"feature": language_row_hf(persistent), "_type": "List"})
+            }
             Kind::Vector(n) => json!({
                 "feature": {"dtype": "float32", "_type": "Value"},
                 "length": n,
@@ -172,6 +222,47 @@ fn list_item() -> Field {
     Field::new_list_field(DataType::Float32, true)
 }
 
+/// LeRobot's language row: `role`, `content`, `style`, `timestamp` (persistent rows only),
+/// `camera`, `tool_calls` (a list of JSON values, Arrow's `arrow.json` extension type).
+fn language_row_fields(with_timestamp: bool) -> Fields {
+    let json_item = Field::new_list_field(DataType::Utf8, true).with_metadata(HashMap::from([
+        ("ARROW:extension:name".to_string(), "arrow.json".to_string()),
+        ("ARROW:extension:metadata".to_string(), String::new()),
+    ]));
+    let mut f = vec![
+        Field::new("role", DataType::Utf8, false),
+        Field::new("content", DataType::Utf8, true),
+        Field::new("style", DataType::Utf8, true),
+    ];
+    if with_timestamp {
+        f.push(Field::new("timestamp", DataType::Float32, false));
+    }
+    f.push(Field::new("camera", DataType::Utf8, true));
+    f.push(Field::new(
+        "tool_calls",
+        DataType::List(Arc::new(json_item)),
+        true,
+    ));
+    Fields::from(f)
+}
+
+fn language_row_hf(with_timestamp: bool) -> Value {
+    let v = |t: &str| json!({"dtype": t, "_type": "Value"});
+    let mut m = Ordered::default();
+    m.push("role", v("string"));
+    m.push("content", v("string"));
+    m.push("style", v("string"));
+    if with_timestamp {
+        m.push("timestamp", v("float32"));
+    }
+    m.push("camera", v("string"));
+    m.push(
+        "tool_calls",
+        json!({"feature": {"_type": "Json"}, "_type": "List"}),
+    );
+    json!(m)
+}
+
 /// Hugging Face `Image` storage: `struct<bytes: binary, path: string>`, in that order.
 fn image_fields() -> Fields {
     Fields::from(vec![
@@ -180,7 +271,75 @@ fn image_fields() -> Fields {
     ])
 }
 
-fn features(manifest: &DatasetManifest, version: ExportFormat) -> Vec<Feature> {
+/// What decides the features of an export.
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    version: ExportFormat,
+    release: LerobotRelease,
+    video: bool,
+    gaze: GazeNames,
+    right_gaze: bool,
+}
+
+impl Layout {
+    fn of(manifest: &DatasetManifest, opts: &ExportOptions) -> Layout {
+        Layout {
+            version: opts.format,
+            release: opts.lerobot_release,
+            video: opts.video.is_some(),
+            gaze: opts.gaze_names,
+            right_gaze: manifest
+                .stats
+                .contains_key(crate::frame_table::col::GAZE_RIGHT_PX),
+        }
+    }
+
+    /// Subtasks as language rows (lerobot >= 0.6, v3), else as `annotation.human.subtask`.
+    fn language_columns(self) -> bool {
+        self.version == ExportFormat::LerobotV3 && self.release.has_language_columns()
+    }
+}
+
+/// Gaze in [-1, 1] of the eye's image: `2 x / W - 1`, `2 y / H - 1` (AV-ALOHA's formula).
+fn normalize(px: [f32; 2], width: u32, height: u32) -> [f32; 2] {
+    [
+        (2.0 * f64::from(px[0]) / f64::from(width) - 1.0) as f32,
+        (2.0 * f64::from(px[1]) / f64::from(height) - 1.0) as f32,
+    ]
+}
+
+/// One eye's normalized gaze on every frame, filled across invalid frames as AV-ALOHA's
+/// recorder fills between eye samples: linearly between the valid frames around a gap, held
+/// before the first and after the last, the image centre (0, 0) when none is valid.
+fn filled_eye(values: &[Option<[f32; 2]>]) -> Vec<[f32; 2]> {
+    let valid: Vec<(usize, [f32; 2])> = values
+        .iter()
+        .enumerate()
+        .filter_map(|(i, v)| v.map(|v| (i, v)))
+        .collect();
+    if valid.is_empty() {
+        return vec![[0.0; 2]; values.len()];
+    }
+    let mut out = Vec::with_capacity(values.len());
+    let mut k = 0usize;
+    for i in 0..values.len() {
+        while k + 1 < valid.len() && valid[k + 1].0 <= i {
+            k += 1;
+        }
+        let (i0, v0) = valid[k];
+        let v = if i <= i0 || k + 1 == valid.len() {
+            v0
+        } else {
+            let (i1, v1) = valid[k + 1];
+            let t = (i - i0) as f64 / (i1 - i0) as f64;
+            [0, 1].map(|d| (f64::from(v0[d]) + t * (f64::from(v1[d]) - f64::from(v0[d]))) as f32)
+        };
+        out.push(v);
+    }
+    out
+}
+
+fn features(layout: Layout) -> Vec<Feature> {
     let names = |n: &[&str]| Some(json!(n));
     let image_names = names(&["height", "width", "channels"]);
     let f = |key, source, kind, names| Feature {
@@ -189,22 +348,24 @@ fn features(manifest: &DatasetManifest, version: ExportFormat) -> Vec<Feature> {
         kind,
         names,
     };
-    let right_gaze = manifest
-        .stats
-        .contains_key(crate::frame_table::col::GAZE_RIGHT_PX);
+    let camera = if layout.video {
+        Kind::Video
+    } else {
+        Kind::Image
+    };
+    let av = layout.gaze == GazeNames::AvAloha;
+    let (left_key, right_key) = if av {
+        (
+            "observation.images.zed_cam_left",
+            "observation.images.zed_cam_right",
+        )
+    } else {
+        ("observation.images.left", "observation.images.right")
+    };
+    let right_gaze = layout.right_gaze;
     let mut out = vec![
-        f(
-            "observation.images.left",
-            Source::ImageLeft,
-            Kind::Image,
-            image_names.clone(),
-        ),
-        f(
-            "observation.images.right",
-            Source::ImageRight,
-            Kind::Image,
-            image_names,
-        ),
+        f(left_key, Source::ImageLeft, camera, image_names.clone()),
+        f(right_key, Source::ImageRight, camera, image_names),
         f(
             "observation.state",
             Source::State,
@@ -217,29 +378,76 @@ fn features(manifest: &DatasetManifest, version: ExportFormat) -> Vec<Feature> {
             Kind::Vector(STATE_DIM),
             names(&STATE_NAMES),
         ),
-        f(
-            "gaze.left_px",
-            Source::GazeLeft,
-            Kind::Vector(2),
-            names(&GAZE_NAMES),
-        ),
     ];
-    if right_gaze {
-        out.push(f(
-            "gaze.right_px",
-            Source::GazeRight,
-            Kind::Vector(2),
-            names(&GAZE_NAMES),
-        ));
-    }
-    out.push(f("gaze.valid", Source::GazeValid, Kind::Bool, None));
-    if right_gaze {
-        out.push(f(
-            "gaze.right_valid",
-            Source::GazeRightValid,
-            Kind::Bool,
-            None,
-        ));
+    if av {
+        // Their layout: both eyes always, names null; validity and pixels kept under aux.
+        out.extend([
+            f("left_eye", Source::EyeLeft, Kind::Vector(2), None),
+            f("right_eye", Source::EyeRight, Kind::Vector(2), None),
+            f(
+                "aux.gaze_left_px",
+                Source::GazeLeft,
+                Kind::Vector(2),
+                names(&GAZE_NAMES),
+            ),
+            f("aux.gaze_valid", Source::GazeValid, Kind::Bool, None),
+        ]);
+        if right_gaze {
+            out.extend([
+                f(
+                    "aux.gaze_right_px",
+                    Source::GazeRight,
+                    Kind::Vector(2),
+                    names(&GAZE_NAMES),
+                ),
+                f(
+                    "aux.gaze_right_valid",
+                    Source::GazeRightValid,
+                    Kind::Bool,
+                    None,
+                ),
+            ]);
+        }
+    } else {
+        out.extend([
+            f(
+                "gaze.left_px",
+                Source::GazeLeft,
+                Kind::Vector(2),
+                names(&GAZE_NAMES),
+            ),
+            f(
+                "gaze.left_norm",
+                Source::GazeLeftNorm,
+                Kind::Vector(2),
+                names(&NORM_NAMES),
+            ),
+        ]);
+        if right_gaze {
+            out.extend([
+                f(
+                    "gaze.right_px",
+                    Source::GazeRight,
+                    Kind::Vector(2),
+                    names(&GAZE_NAMES),
+                ),
+                f(
+                    "gaze.right_norm",
+                    Source::GazeRightNorm,
+                    Kind::Vector(2),
+                    names(&NORM_NAMES),
+                ),
+            ]);
+        }
+        out.push(f("gaze.valid", Source::GazeValid, Kind::Bool, None));
+        if right_gaze {
+            out.push(f(
+                "gaze.right_valid",
+                Source::GazeRightValid,
+                Kind::Bool,
+                None,
+            ));
+        }
     }
     out.extend([
         f("aux.action_is_pad", Source::ActionIsPad, Kind::Bool, None),
@@ -272,7 +480,20 @@ fn features(manifest: &DatasetManifest, version: ExportFormat) -> Vec<Feature> {
         f("aux.state_age_s", Source::StateAge, Kind::F64, None),
         f("aux.state_stale", Source::StateStale, Kind::Bool, None),
     ]);
-    if version == ExportFormat::LerobotV21 {
+    if layout.language_columns() {
+        out.push(f(
+            LANGUAGE_PERSISTENT,
+            Source::LanguagePersistent,
+            Kind::Language { persistent: true },
+            None,
+        ));
+        out.push(f(
+            LANGUAGE_EVENTS,
+            Source::LanguageEvents,
+            Kind::Language { persistent: false },
+            None,
+        ));
+    } else {
         out.push(f(
             "annotation.human.subtask",
             Source::Subtask,
@@ -290,31 +511,89 @@ fn features(manifest: &DatasetManifest, version: ExportFormat) -> Vec<Feature> {
     out
 }
 
-fn info_features(features: &[Feature], manifest: &DatasetManifest) -> Ordered<Value> {
+fn info_features(
+    features: &[Feature],
+    manifest: &DatasetManifest,
+    layout: Layout,
+    video: Option<&EncodeSettings>,
+) -> Ordered<Value> {
     let mut out = Ordered::default();
     for f in features {
         let shape = match f.kind {
-            Kind::Image => json!([manifest.height_px, manifest.width_px, 3]),
+            Kind::Image | Kind::Video => json!([manifest.height_px, manifest.width_px, 3]),
             Kind::Vector(n) => json!([n]),
             _ => json!([1]),
         };
-        out.push(
-            f.key,
-            json!({"dtype": f.kind.dtype(), "shape": shape, "names": f.names}),
-        );
+        let mut m = Ordered::default();
+        m.push("dtype", json!(f.kind.dtype()));
+        m.push("shape", shape);
+        m.push("names", json!(f.names));
+        if let (Kind::Video, Some(v)) = (f.kind, video) {
+            m.push("info", json!(video_info(manifest, layout, v)));
+        }
+        out.push(f.key, json!(m));
     }
     out
+}
+
+/// A video feature's `info`, as the targeted release's own `get_video_info` writes it: the
+/// stream's size, codec, pixel format, rate and channels, and since 0.6 the encoder settings
+/// (`video.g`, `video.crf`, ...) that its re-encoding and aggregation read back.
+fn video_info(manifest: &DatasetManifest, layout: Layout, v: &EncodeSettings) -> Ordered<Value> {
+    let mut i = Ordered::default();
+    let depth_key = if layout.release.has_language_columns() {
+        "is_depth_map"
+    } else {
+        "video.is_depth_map"
+    };
+    if layout.version == ExportFormat::LerobotV21 {
+        i.push("video.fps", json!(manifest.fps));
+        i.push("video.height", json!(manifest.height_px));
+        i.push("video.width", json!(manifest.width_px));
+        i.push("video.channels", json!(3));
+        i.push("video.codec", json!(v.codec.name()));
+        i.push("video.pix_fmt", json!(v.pix_fmt));
+        i.push(depth_key, json!(false));
+        i.push("has_audio", json!(false));
+        return i;
+    }
+    i.push("video.height", json!(manifest.height_px));
+    i.push("video.width", json!(manifest.width_px));
+    i.push("video.codec", json!(v.codec.name()));
+    i.push("video.pix_fmt", json!(v.pix_fmt));
+    if !layout.release.has_language_columns() {
+        i.push(depth_key, json!(false));
+    }
+    i.push("video.fps", json!(manifest.fps));
+    i.push("video.channels", json!(3));
+    i.push("has_audio", json!(false));
+    if layout.release.has_language_columns() {
+        i.push("video.g", json!(v.gop));
+        i.push("video.crf", json!(v.crf));
+        let preset = match (&v.preset, v.codec) {
+            (Some(p), VideoCodec::Av1) => p.parse::<i64>().map(|n| json!(n)).unwrap_or(json!(p)),
+            (Some(p), _) => json!(p),
+            (None, _) => Value::Null,
+        };
+        i.push("video.preset", preset);
+        i.push("video.fast_decode", json!(0));
+        i.push("video.video_backend", json!("pyav"));
+        i.push("video.extra_options", json!({}));
+        i.push(depth_key, json!(false));
+    }
+    i
 }
 
 /// The data files' schema, with the `huggingface` metadata v2.1 needs (v3 accepts it).
 fn data_schema(features: &[Feature]) -> (SchemaRef, String) {
     let mut hf = Ordered::default();
-    for f in features {
+    for f in features.iter().filter(|f| f.kind != Kind::Video) {
         hf.push(f.key, f.kind.hf_feature());
     }
     let hf_json = json!({"info": {"features": hf}}).to_string();
     let fields: Vec<Field> = features
         .iter()
+        .filter(|f| f.kind != Kind::Video)
         .map(|f| Field::new(f.key, f.kind.arrow(), true))
         .collect();
     let schema = Schema::new(fields)
@@ -329,10 +608,26 @@ struct RowContext<'a> {
     first_index: i64,
     frames: &'a [Frame],
     encoding: ImageEncoding,
+    /// The episode's task (its instruction) in the task list.
+    task_index: i64,
+    /// Task index of subtask `k` (`annotation.human.subtask`); unsegmented frames point at
+    /// the episode's task.
+    subtask_tasks: &'a [i64],
+    /// The frame size, for normalized gaze.
+    width_px: u32,
+    height_px: u32,
+    /// AV-ALOHA's filled eyes, per frame (empty unless that layout).
+    eyes: [Vec<[f32; 2]>; 2],
+    /// (start frame, subtask name) of each subtask, for the language rows.
+    subtask_starts: Vec<(u32, String)>,
 }
 
-fn task_index(f: &Frame) -> i64 {
-    f.subtask_index.map(|s| i64::from(s) + 1).unwrap_or(0)
+impl RowContext<'_> {
+    fn subtask_task(&self, f: &Frame) -> i64 {
+        f.subtask_index
+            .and_then(|s| self.subtask_tasks.get(usize::from(s)).copied())
+            .unwrap_or(self.task_index)
+    }
 }
 
 /// One numeric value vector of `source` at row `row`, and whether it enters the statistics.
@@ -350,6 +645,16 @@ fn numeric(source: Source, f: &Frame, ctx: &RowContext, row: usize) -> (Vec<f64>
             v(&f.gaze_right_px.unwrap_or([0.0; 2])),
             f.gaze_right_px.is_some(),
         ),
+        Source::GazeLeftNorm => match f.gaze_left_px {
+            Some(px) => (v(&normalize(px, ctx.width_px, ctx.height_px)), true),
+            None => (vec![0.0; 2], false),
+        },
+        Source::GazeRightNorm => match f.gaze_right_px {
+            Some(px) => (v(&normalize(px, ctx.width_px, ctx.height_px)), true),
+            None => (vec![0.0; 2], false),
+        },
+        Source::EyeLeft => (v(&ctx.eyes[0][row]), true),
+        Source::EyeRight => (v(&ctx.eyes[1][row]), true),
         Source::GazeValid => (vec![b(f.gaze_left_px.is_some())], true),
         Source::GazeRightValid => (vec![b(f.gaze_right_px.is_some())], true),
         Source::ActionIsPad => (vec![b(f.action_is_pad)], true),
@@ -361,14 +666,70 @@ fn numeric(source: Source, f: &Frame, ctx: &RowContext, row: usize) -> (Vec<f64>
         Source::CameraStale => (vec![b(f.camera_stale)], true),
         Source::StateAge => (vec![f.state_age_s], true),
         Source::StateStale => (vec![b(f.state_stale)], true),
-        Source::Subtask | Source::TaskIndex => (vec![task_index(f) as f64], true),
+        Source::Subtask => (vec![ctx.subtask_task(f) as f64], true),
+        Source::TaskIndex => (vec![ctx.task_index as f64], true),
         // The column holds float32: the statistics are of the stored value.
         Source::Timestamp => (vec![f64::from(f.timestamp_s(ctx.fps) as f32)], true),
         Source::FrameIndex => (vec![f64::from(f.frame_index)], true),
         Source::EpisodeIndex => (vec![ctx.episode_index as f64], true),
         Source::Index => (vec![(ctx.first_index + row as i64) as f64], true),
-        Source::ImageLeft | Source::ImageRight => (Vec::new(), false),
+        Source::ImageLeft
+        | Source::ImageRight
+        | Source::LanguagePersistent
+        | Source::LanguageEvents => (Vec::new(), false),
     }
+}
+
+/// The language column of `rows`: every frame of an episode carries the episode's subtask
+/// rows (`role` assistant, `style` subtask, `content` the subtask's name, `timestamp` its first
+/// frame's), LeRobot's "persistent" state; `language_events` is an empty list on every frame.
+fn language_column(ctx: &RowContext, rows: usize, persistent: bool) -> ArrayRef {
+    let fields = language_row_fields(persistent);
+    let per_frame = if persistent {
+        ctx.subtask_starts.len()
+    } else {
+        0
+    };
+    let n = rows * per_frame;
+    let mut role = StringBuilder::new();
+    let mut content = StringBuilder::new();
+    let mut style = StringBuilder::new();
+    let mut timestamp = Vec::with_capacity(n);
+    let mut camera = StringBuilder::new();
+    let starts: &[(u32, String)] = if persistent { &ctx.subtask_starts } else { &[] };
+    for _ in 0..rows {
+        for (start, name) in starts {
+            role.append_value("assistant");
+            content.append_value(name);
+            style.append_value("subtask");
+            // The first frame's own timestamp, float32 as the `timestamp` column stores it.
+            timestamp.push((f64::from(*start) / f64::from(ctx.fps)) as f32);
+            camera.append_null();
+        }
+    }
+    let json_item = match fields[fields.len() - 1].data_type() {
+        DataType::List(item) => item.clone(),
+        _ => Arc::new(Field::new_list_field(DataType::Utf8, true)),
+    };
+    let tool_calls = arrow::array::ListArray::new_null(json_item, n);
+    let mut children: Vec<ArrayRef> = vec![
+        Arc::new(role.finish()),
+        Arc::new(content.finish()),
+        Arc::new(style.finish()),
+    ];
+    if persistent {
+        children.push(Arc::new(Float32Array::from(timestamp)));
+    }
+    children.push(Arc::new(camera.finish()));
+    children.push(Arc::new(tool_calls));
+    let rows_array = StructArray::new(fields.clone(), children, None);
+    let offsets = arrow::buffer::OffsetBuffer::from_lengths(std::iter::repeat_n(per_frame, rows));
+    Arc::new(arrow::array::ListArray::new(
+        Arc::new(Field::new_list_field(DataType::Struct(fields), true)),
+        offsets,
+        Arc::new(rows_array),
+        None,
+    ))
 }
 
 fn column(feature: &Feature, ctx: &RowContext, rows: std::ops::Range<usize>) -> ArrayRef {
@@ -392,6 +753,8 @@ fn column(feature: &Feature, ctx: &RowContext, rows: std::ops::Range<usize>) -> 
         ))
     };
     match (feature.source, feature.kind) {
+        (Source::LanguagePersistent, _) => language_column(ctx, frames.len(), true),
+        (Source::LanguageEvents, _) => language_column(ctx, frames.len(), false),
         (Source::ImageLeft, _) => image(|f| &f.image_left),
         (Source::ImageRight, _) => image(|f| &f.image_right),
         (source, Kind::Vector(n)) => {
@@ -434,9 +797,12 @@ fn column(feature: &Feature, ctx: &RowContext, rows: std::ops::Range<usize>) -> 
         (Source::CameraFrameIndex, _) => Arc::new(Int64Array::from_iter_values(
             frames.iter().map(|f| f.camera_frame_index as i64),
         )),
-        (Source::Subtask | Source::TaskIndex, _) => {
-            Arc::new(Int64Array::from_iter_values(frames.iter().map(task_index)))
-        }
+        (Source::Subtask, _) => Arc::new(Int64Array::from_iter_values(
+            frames.iter().map(|f| ctx.subtask_task(f)),
+        )),
+        (Source::TaskIndex, _) => Arc::new(Int64Array::from_iter_values(
+            frames.iter().map(|_| ctx.task_index),
+        )),
         (Source::FrameIndex, _) => Arc::new(Int64Array::from_iter_values(
             frames.iter().map(|f| i64::from(f.frame_index)),
         )),
@@ -456,12 +822,15 @@ fn column(feature: &Feature, ctx: &RowContext, rows: std::ops::Range<usize>) -> 
 enum Acc {
     Numeric(ExactStats),
     Pixels(PixelStats),
+    /// Language columns: LeRobot keeps no statistics of them.
+    None,
 }
 
 impl Acc {
     fn new(f: &Feature) -> Acc {
         match f.kind {
-            Kind::Image => Acc::Pixels(PixelStats::default()),
+            Kind::Image | Kind::Video => Acc::Pixels(PixelStats::default()),
+            Kind::Language { .. } => Acc::None,
             Kind::Vector(n) => Acc::Numeric(ExactStats::new(n)),
             _ => Acc::Numeric(ExactStats::new(1)),
         }
@@ -479,6 +848,7 @@ impl Acc {
         match self {
             Acc::Numeric(a) => a.finish(),
             Acc::Pixels(p) => p.finish(),
+            Acc::None => None,
         }
     }
 }
@@ -495,6 +865,7 @@ fn episode_stats(
     for f in features {
         let mut acc = Acc::new(f);
         match &mut acc {
+            Acc::None => {}
             Acc::Pixels(p) => {
                 let eye = usize::from(f.source == Source::ImageRight);
                 for imgs in &loaded.images {
@@ -566,7 +937,7 @@ fn stats_map(features: &[Feature], accs: &[Acc], quantiles: bool) -> Ordered<Val
     let mut out = Ordered::default();
     for (f, acc) in features.iter().zip(accs) {
         if let Some(s) = acc.finish() {
-            out.push(f.key, stats_json(&s, f.kind == Kind::Image, quantiles));
+            out.push(f.key, stats_json(&s, f.kind.is_camera(), quantiles));
         }
     }
     out
@@ -585,11 +956,67 @@ struct EpisodeRecord {
     stats: Vec<Option<FeatureStats>>,
 }
 
-/// The task strings: 0 the dataset's task, then the subtask names.
-fn task_strings(manifest: &DatasetManifest) -> Vec<String> {
-    std::iter::once(manifest.task.clone())
-        .chain(manifest.subtask_names.iter().cloned())
-        .collect()
+/// The task list and where each episode and subtask points in it.
+struct TaskTable {
+    tasks: Vec<String>,
+    /// Per plan position: the episode's task.
+    episode_task: Vec<i64>,
+    /// Per subtask (dataset order): its task, for `annotation.human.subtask` (empty with
+    /// language columns).
+    subtask_tasks: Vec<i64>,
+}
+
+/// Tasks: the episodes' instructions in export order of first use (the dataset's task name
+/// for an episode without one), then, for releases without language columns, the subtask
+/// names. Reads only each episode file's header.
+fn task_table(
+    dataset_dir: &Path,
+    manifest: &DatasetManifest,
+    plan: &[PlannedEpisode],
+    layout: Layout,
+) -> Result<TaskTable> {
+    let mut tasks: Vec<String> = Vec::new();
+    let index_of = |t: &str, tasks: &mut Vec<String>| -> i64 {
+        match tasks.iter().position(|x| x == t) {
+            Some(i) => i as i64,
+            None => {
+                tasks.push(t.to_string());
+                (tasks.len() - 1) as i64
+            }
+        }
+    };
+    let mut episode_task = Vec::with_capacity(plan.len());
+    for p in plan {
+        let meta = crate::frame_table::read_episode_meta(&dataset_dir.join(&p.entry.parquet))?;
+        let instruction = meta
+            .instruction
+            .as_deref()
+            .map(str::trim)
+            .filter(|t| !t.is_empty())
+            .unwrap_or(&manifest.task)
+            .to_string();
+        episode_task.push(index_of(&instruction, &mut tasks));
+    }
+    let subtask_tasks = if layout.language_columns() {
+        Vec::new()
+    } else {
+        manifest
+            .subtask_names
+            .iter()
+            .map(|n| index_of(n, &mut tasks))
+            .collect()
+    };
+    Ok(TaskTable {
+        tasks,
+        episode_task,
+        subtask_tasks,
+    })
+}
+
+/// What a LeRobot export wrote, and what the user should know about it.
+pub(crate) struct Written {
+    pub files: Vec<(String, u64)>,
+    pub notes: Vec<String>,
 }
 
 pub(crate) fn write(
@@ -598,16 +1025,68 @@ pub(crate) fn write(
     plan: &[PlannedEpisode],
     out: &Path,
     opts: &ExportOptions,
-) -> Result<Vec<(String, u64)>> {
+) -> Result<Written> {
     let version = opts.format;
-    let features = features(manifest, version);
-    let tasks = task_strings(manifest);
-    let data = write_data(dataset_dir, manifest, plan, out, opts, &features, &tasks)?;
+    let layout = Layout::of(manifest, opts);
+    let features = features(layout);
+    let table = task_table(dataset_dir, manifest, plan, layout)?;
+    let tasks = &table.tasks;
+    let mut videos: Vec<CameraVideo> = match &opts.video {
+        None => Vec::new(),
+        Some(settings) => {
+            let video_layout = match version {
+                ExportFormat::LerobotV21 => VideoLayout::V21,
+                _ => VideoLayout::V3 {
+                    limit_bytes: opts.video_file_size_mb * 1024 * 1024,
+                },
+            };
+            features
+                .iter()
+                .filter(|f| f.kind == Kind::Video)
+                .map(|f| {
+                    let eye = usize::from(f.source == Source::ImageRight);
+                    CameraVideo::new(f.key, eye, video_layout, settings, plan.len())
+                })
+                .collect()
+        }
+    };
+    let data = write_data(
+        dataset_dir,
+        manifest,
+        plan,
+        out,
+        opts,
+        &features,
+        &table,
+        &mut videos,
+    )?;
     let mut written: Vec<(String, u64)> = data
         .files
         .iter()
         .map(|f| (f.rel_path.clone(), f.bytes))
         .collect();
+    for v in &videos {
+        written.extend(v.files.iter().map(|f| (f.rel_path.clone(), f.bytes)));
+    }
+    let mut notes = Vec::new();
+    for v in &videos {
+        let e = &v.error;
+        notes.push(format!(
+            "{}: {} video file(s), {:.1} MB, PSNR {:.2} dB against the stored frames (worst frame {:.2} dB)",
+            v.key,
+            v.files.len(),
+            v.files.iter().map(|f| f.bytes).sum::<u64>() as f64 / 1e6,
+            e.psnr_db(),
+            e.min_frame_psnr_db.unwrap_or(f64::INFINITY)
+        ));
+    }
+    if layout.gaze == GazeNames::AvAloha && !layout.right_gaze {
+        notes.push(
+            "right_eye repeats left_eye: the dataset has no right-eye gaze (AV-ALOHA's layout \
+             needs both)"
+                .into(),
+        );
+    }
 
     let splits = split_ranges(plan);
     let info = info_json(
@@ -618,9 +1097,10 @@ pub(crate) fn write(
             episodes: plan.len(),
             frames: data.total_frames,
             tasks: tasks.len(),
+            videos: videos.iter().map(|v| v.files.len()).sum(),
         },
         &splits,
-        info_features(&features, manifest),
+        info_features(&features, manifest, layout, opts.video.as_ref()),
     );
     written.push(write_json(out, INFO_FILE, &info)?);
     // v3 reads stats.json; v2.1 aggregates episodes_stats.jsonl and ignores it (harmless, and
@@ -631,24 +1111,89 @@ pub(crate) fn write(
         &stats_map(&features, &data.global, true),
     )?);
     written.push(write_splits(out, &data.records, &splits)?);
+    written.push(write_gazeline_meta(out, manifest, layout, opts, &videos)?);
 
     match version {
         ExportFormat::LerobotV21 => {
-            written.extend(write_v21_meta(out, &features, &tasks, &data.records)?);
+            written.extend(write_v21_meta(out, &features, tasks, &data.records)?);
         }
         _ => {
-            written.push(write_tasks_parquet(out, &tasks)?);
+            written.push(write_tasks_parquet(out, tasks)?);
             written.push(write_episodes_parquet(
                 out,
                 &features,
                 &data.records,
                 &data.files,
+                &videos,
                 manifest.fps,
                 version == ExportFormat::LerobotV3,
             )?);
         }
     }
-    Ok(written)
+    Ok(Written {
+        files: written,
+        notes,
+    })
+}
+
+/// `meta/gazeline.json`: what LeRobot's own metadata has no place for.
+fn write_gazeline_meta(
+    out: &Path,
+    manifest: &DatasetManifest,
+    layout: Layout,
+    opts: &ExportOptions,
+    videos: &[CameraVideo],
+) -> Result<(String, u64)> {
+    let mut m = Ordered::default();
+    m.push("format", json!("gazeline-lerobot/1"));
+    m.push("task_name", json!(manifest.task));
+    m.push("subtask_names", json!(manifest.subtask_names));
+    m.push("lerobot_release", json!(layout.release.to_string()));
+    m.push("gaze_names", json!(layout.gaze.as_str()));
+    m.push(
+        "subtasks_in",
+        json!(if layout.language_columns() {
+            LANGUAGE_PERSISTENT
+        } else {
+            "annotation.human.subtask"
+        }),
+    );
+    if let Some(v) = &opts.video {
+        let mut per = Ordered::default();
+        for cam in videos {
+            let e = &cam.error;
+            let rgb = e.channel_psnr_db();
+            per.push(
+                cam.key.clone(),
+                json!({
+                    "files": cam.files.len(),
+                    "bytes": cam.files.iter().map(|f| f.bytes).sum::<u64>(),
+                    "frames": e.frames,
+                    "psnr_db": round3(e.psnr_db()),
+                    "psnr_rgb_db": rgb.map(round3),
+                    "min_frame_psnr_db": e.min_frame_psnr_db.map(round3),
+                }),
+            );
+        }
+        m.push(
+            "video",
+            json!({
+                "encoder": v.codec.encoder(), "codec": v.codec.name(), "crf": v.crf,
+                "gop": v.gop, "preset": v.preset, "pix_fmt": v.pix_fmt,
+                "features": per,
+            }),
+        );
+    }
+    write_json(out, GAZELINE_FILE, &m)
+}
+
+/// Three decimals (dB): what the figure means, and stable text across platforms' last bits.
+fn round3(x: f64) -> Value {
+    if x.is_finite() {
+        json!((x * 1000.0).round() / 1000.0)
+    } else {
+        Value::Null
+    }
 }
 
 /// What writing the data files leaves for the metadata.
@@ -661,7 +1206,9 @@ struct DataFiles {
 }
 
 /// The data files, `data/chunk-NNN/...` in the version's layout: v2.1 one file per episode,
-/// v3 files of up to `data_file_size_mb`; episodes in plan order, `index` contiguous.
+/// v3 files of up to `data_file_size_mb`; episodes in plan order, `index` contiguous. The
+/// cameras' videos are encoded as the episodes pass.
+#[allow(clippy::too_many_arguments)]
 fn write_data(
     dataset_dir: &Path,
     manifest: &DatasetManifest,
@@ -669,8 +1216,11 @@ fn write_data(
     out: &Path,
     opts: &ExportOptions,
     features: &[Feature],
-    tasks: &[String],
+    table: &TaskTable,
+    videos: &mut [CameraVideo],
 ) -> Result<DataFiles> {
+    let tasks = &table.tasks;
+    let av = opts.gaze_names == GazeNames::AvAloha;
     let (schema, hf_json) = data_schema(features);
     let image_columns: Vec<String> = features
         .iter()
@@ -686,13 +1236,55 @@ fn write_data(
     let mut next_index = 0i64;
     let mut make_batches = |p: &PlannedEpisode| -> Result<Vec<RecordBatch>> {
         let loaded = load_episode(dataset_dir, manifest, p, false)?;
+        let frames = &loaded.table.frames;
+        let (w, h) = (manifest.width_px, manifest.height_px);
+        let eyes = if av {
+            let left: Vec<_> = frames
+                .iter()
+                .map(|f| f.gaze_left_px.map(|g| normalize(g, w, h)))
+                .collect();
+            let right: Vec<_> = if frames.iter().any(|f| f.gaze_right_px.is_some()) {
+                frames
+                    .iter()
+                    .map(|f| f.gaze_right_px.map(|g| normalize(g, w, h)))
+                    .collect()
+            } else {
+                left.clone()
+            };
+            [filled_eye(&left), filled_eye(&right)]
+        } else {
+            [Vec::new(), Vec::new()]
+        };
         let ctx = RowContext {
             fps: manifest.fps,
             episode_index: p.index as i64,
             first_index: next_index,
-            frames: &loaded.table.frames,
+            frames,
             encoding: loaded.table.meta.image_encoding,
+            task_index: table.episode_task[p.index],
+            subtask_tasks: &table.subtask_tasks,
+            width_px: w,
+            height_px: h,
+            eyes,
+            subtask_starts: loaded
+                .table
+                .meta
+                .subtasks
+                .iter()
+                .map(|b| (b.start_frame, b.subtask.clone()))
+                .collect(),
         };
+        for v in videos.iter_mut() {
+            v.add_episode(
+                out,
+                dataset_dir,
+                manifest,
+                plan,
+                p.index,
+                frames,
+                &loaded.parquet_path,
+            )?;
+        }
         let accs = episode_stats(features, &loaded, &ctx)?;
         for (g, a) in global.iter_mut().zip(&accs) {
             g.absorb(a);
@@ -704,7 +1296,12 @@ fn write_data(
         Ok(batches)
     };
 
+    let with_video = opts.video.is_some();
     let estimate = |p: &PlannedEpisode| {
+        if with_video {
+            // Without the frames a row is a few hundred bytes.
+            return u64::from(p.entry.frames) * 400;
+        }
         std::fs::metadata(dataset_dir.join(&p.entry.parquet))
             .map(|m| m.len())
             .unwrap_or(0)
@@ -742,6 +1339,9 @@ fn write_data(
             &mut make_batches,
         )?,
     };
+    for v in videos.iter_mut() {
+        v.finish(out, dataset_dir, manifest, plan)?;
+    }
     bar.finish_and_clear();
     Ok(DataFiles {
         files,
@@ -764,6 +1364,7 @@ fn episode_batches(
         let rows = start..(start + BATCH_ROWS).min(n);
         let columns = features
             .iter()
+            .filter(|f| f.kind != Kind::Video)
             .map(|f| column(f, ctx, rows.clone()))
             .collect();
         batches.push(RecordBatch::try_new(schema.clone(), columns).map_err(|e| {
@@ -776,9 +1377,8 @@ fn episode_batches(
     Ok(batches)
 }
 
-/// What the metadata files keep of a written episode: its subtask spans, its tasks (the
-/// dataset's task first, LeRobot's eval_split groups by it, then the subtasks its frames
-/// point at, in task order) and its statistics.
+/// What the metadata files keep of a written episode: its subtask spans, its task (the
+/// instruction every frame points at; LeRobot's eval_split groups by it) and its statistics.
 fn episode_record(
     p: &PlannedEpisode,
     loaded: &LoadedEpisode,
@@ -798,15 +1398,10 @@ fn episode_record(
             (b.start_frame, end, b.subtask.clone())
         })
         .collect::<Vec<_>>();
-    let mut used: Vec<i64> = ctx.frames.iter().map(task_index).collect();
-    used.sort_unstable();
-    used.dedup();
-    let ep_tasks = std::iter::once(tasks[0].clone())
-        .chain(
-            used.iter()
-                .filter(|&&t| t > 0)
-                .filter_map(|&t| tasks.get(t as usize).cloned()),
-        )
+    let ep_tasks = tasks
+        .get(ctx.task_index as usize)
+        .cloned()
+        .into_iter()
         .collect();
     EpisodeRecord {
         index: p.index,
@@ -837,6 +1432,8 @@ struct InfoCounts {
     episodes: usize,
     frames: i64,
     tasks: usize,
+    /// Video files written (0 without `--video`).
+    videos: usize,
 }
 
 /// `meta/info.json` in the version's key order.
@@ -856,7 +1453,7 @@ fn info_json(
             info.push("total_episodes", json!(n.episodes));
             info.push("total_frames", json!(n.frames));
             info.push("total_tasks", json!(n.tasks));
-            info.push("total_videos", json!(0));
+            info.push("total_videos", json!(n.videos));
             info.push("total_chunks", json!(n.episodes.div_ceil(CHUNKS_SIZE)));
             info.push("chunks_size", json!(CHUNKS_SIZE));
             info.push("fps", json!(manifest.fps));
@@ -865,7 +1462,14 @@ fn info_json(
                 "data_path",
                 json!("data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"),
             );
-            info.push("video_path", Value::Null);
+            info.push(
+                "video_path",
+                if opts.video.is_some() {
+                    json!("videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4")
+                } else {
+                    Value::Null
+                },
+            );
             info.push("features", json!(features));
         }
         _ => {
@@ -876,14 +1480,21 @@ fn info_json(
             info.push("total_tasks", json!(n.tasks));
             info.push("chunks_size", json!(CHUNKS_SIZE));
             info.push("data_files_size_in_mb", json!(opts.data_file_size_mb));
-            info.push("video_files_size_in_mb", json!(200));
+            info.push("video_files_size_in_mb", json!(opts.video_file_size_mb));
             info.push("fps", json!(manifest.fps));
             info.push("splits", json!(splits));
             info.push(
                 "data_path",
                 json!("data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"),
             );
-            info.push("video_path", Value::Null);
+            info.push(
+                "video_path",
+                if opts.video.is_some() {
+                    json!("videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4")
+                } else {
+                    Value::Null
+                },
+            );
             info.push("features", json!(features));
         }
     }
@@ -912,7 +1523,7 @@ fn write_v21_meta(
             let mut m = Ordered::default();
             for (f, s) in features.iter().zip(&r.stats) {
                 if let Some(s) = s {
-                    m.push(f.key, stats_json(s, f.kind == Kind::Image, false));
+                    m.push(f.key, stats_json(s, f.kind.is_camera(), false));
                 }
             }
             json!({"episode_index": r.index, "stats": m})
@@ -1110,6 +1721,7 @@ fn write_episodes_parquet(
     features: &[Feature],
     records: &[EpisodeRecord],
     files: &[WrittenFile],
+    videos: &[CameraVideo],
     fps: u32,
     quantiles: bool,
 ) -> Result<(String, u64)> {
@@ -1126,6 +1738,37 @@ fn write_episodes_parquet(
         "dataset_to_index",
         per.ints(&|_, r| r.from_index + r.length as i64),
     );
+    for v in videos {
+        let at = |r: &EpisodeRecord| -> VideoLocation {
+            v.locations[r.index].unwrap_or(VideoLocation {
+                chunk: 0,
+                file: 0,
+                from_s: 0.0,
+                to_s: 0.0,
+            })
+        };
+        let key = &v.key;
+        cols.add(
+            &format!("videos/{key}/chunk_index"),
+            per.ints(&|_, r| at(r).chunk),
+        );
+        cols.add(
+            &format!("videos/{key}/file_index"),
+            per.ints(&|_, r| at(r).file),
+        );
+        cols.add(
+            &format!("videos/{key}/from_timestamp"),
+            Arc::new(Float64Array::from_iter_values(
+                records.iter().map(|r| at(r).from_s),
+            )),
+        );
+        cols.add(
+            &format!("videos/{key}/to_timestamp"),
+            Arc::new(Float64Array::from_iter_values(
+                records.iter().map(|r| at(r).to_s),
+            )),
+        );
+    }
     add_stats_columns(&mut cols, &per, features, quantiles);
     cols.add("meta/episodes/chunk_index", per.ints(&|_, _| 0));
     cols.add("meta/episodes/file_index", per.ints(&|_, _| 0));
@@ -1185,10 +1828,13 @@ fn add_stats_columns(cols: &mut Columns, per: &PerEpisode, features: &[Feature],
         r.stats.get(fi).and_then(|s| s.as_ref())
     }
     for (fi, f) in features.iter().enumerate() {
+        if matches!(f.kind, Kind::Language { .. }) {
+            continue;
+        }
         for name in &stat_names {
             let values =
                 |r: &EpisodeRecord| stats_of(r, fi).map(|s| get(s, name)).unwrap_or_default();
-            let array = if f.kind == Kind::Image {
+            let array = if f.kind.is_camera() {
                 per.image_lists(&values)
             } else {
                 per.float_lists(&values)
@@ -1337,6 +1983,30 @@ impl PandasMeta {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn av_aloha_eyes_are_filled_linearly_across_gaps_and_held_at_the_ends() {
+        let some = |x: f32, y: f32| Some([x, y]);
+        let filled = filled_eye(&[None, some(0.0, 1.0), None, None, some(0.6, -0.5), None]);
+        let want = [
+            [0.0, 1.0],
+            [0.0, 1.0],
+            [0.2, 0.5],
+            [0.4, 0.0],
+            [0.6, -0.5],
+            [0.6, -0.5],
+        ];
+        for (got, want) in filled.iter().zip(want) {
+            assert!((got[0] - want[0]).abs() < 1e-6 && (got[1] - want[1]).abs() < 1e-6);
+        }
+        assert_eq!(
+            filled_eye(&[None, None]),
+            vec![[0.0; 2]; 2],
+            "no gaze: centre"
+        );
+        assert_eq!(normalize([0.0, 256.0], 256, 256), [-1.0, 1.0]);
+        assert_eq!(normalize([128.0, 64.0], 256, 256), [0.0, -0.5]);
+    }
+
     use super::*;
 
     #[test]

@@ -37,6 +37,9 @@ pub mod images;
 pub mod lerobot;
 pub mod shards;
 pub mod stats;
+mod video;
+
+pub use gazeline_base::video::{available as video_available, EncodeSettings, VideoCodec};
 
 use images::FrameImage;
 
@@ -91,16 +94,134 @@ pub struct ExportOptions {
     pub data_file_size_mb: u64,
     /// Show a progress bar over the episodes.
     pub progress: bool,
+    /// LeRobot: cameras as MP4 `video` features encoded with these settings (`None`: `image`
+    /// features, the stored JPEG/PNG bytes in the data files).
+    pub video: Option<EncodeSettings>,
+    /// LeRobot v3: `video_files_size_in_mb`, where a camera's next video file starts.
+    pub video_file_size_mb: u64,
+    /// LeRobot: the release the export is made for (where subtasks go, which `info.json` keys).
+    pub lerobot_release: LerobotRelease,
+    /// LeRobot: the names and layout of the gaze features.
+    pub gaze_names: GazeNames,
+}
+
+/// A LeRobot release line (`0.3` .. `0.7`): what an export is written for. Releases before
+/// 0.4 read v2.1 only, 0.4 and later v3.0 only; 0.6 added the language columns
+/// (`language_persistent`, `language_events`) that carry subtasks beside the task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+pub struct LerobotRelease {
+    pub minor: u32,
+}
+
+impl LerobotRelease {
+    /// The newest release gazeline's exports were checked against.
+    pub const NEWEST: LerobotRelease = LerobotRelease { minor: 7 };
+    /// The last release line that reads v2.1.
+    pub const V21: LerobotRelease = LerobotRelease { minor: 3 };
+
+    /// The default for a format: the newest release that reads it.
+    pub fn default_for(format: ExportFormat) -> LerobotRelease {
+        match format {
+            ExportFormat::LerobotV21 => LerobotRelease::V21,
+            _ => LerobotRelease::NEWEST,
+        }
+    }
+
+    /// Whether the release has the language columns (0.6 and later).
+    pub fn has_language_columns(self) -> bool {
+        self.minor >= 6
+    }
+
+    /// Whether `format` loads in this release; the error says which to choose instead.
+    pub fn check(self, format: ExportFormat) -> std::result::Result<(), String> {
+        match format {
+            ExportFormat::LerobotV21 if self.minor >= 4 => Err(format!(
+                "lerobot {self} reads v3.0 only: use --format lerobot-v3 (or --lerobot-version 0.3)"
+            )),
+            ExportFormat::LerobotV3 if self.minor < 4 => Err(format!(
+                "lerobot {self} reads v2.1 only: use --format lerobot-v2.1"
+            )),
+            _ => Ok(()),
+        }
+    }
+}
+
+impl std::fmt::Display for LerobotRelease {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "0.{}", self.minor)
+    }
+}
+
+impl FromStr for LerobotRelease {
+    type Err = String;
+    /// `0.4`, `0.4.4`, `v0.7.1`: the major and minor matter, the patch level does not.
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        let bad = || {
+            format!(
+                "`{s}` is not a LeRobot release: expected 0.3 to 0.{} (for example 0.4 or 0.7.1)",
+                LerobotRelease::NEWEST.minor
+            )
+        };
+        let mut parts = s.trim_start_matches('v').split('.');
+        let (Some("0"), Some(minor)) = (parts.next(), parts.next()) else {
+            return Err(bad());
+        };
+        let minor: u32 = minor.parse().map_err(|_| bad())?;
+        if !(3..=LerobotRelease::NEWEST.minor).contains(&minor) {
+            return Err(bad());
+        }
+        Ok(LerobotRelease { minor })
+    }
+}
+
+/// Names and layout of the gaze features of a LeRobot export.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GazeNames {
+    /// gazeline's: `gaze.left_px` (pixels), `gaze.left_norm` ([-1, 1]), `gaze.valid`, and the
+    /// right eye's when the dataset has one.
+    Gazeline,
+    /// The AV-ALOHA datasets' ("Look, Focus, Act"): top-level `left_eye` and `right_eye`,
+    /// float32 (2,) in [-1, 1] of each eye's image, filled across invalid frames; cameras
+    /// `observation.images.zed_cam_left|right`.
+    AvAloha,
+}
+
+impl FromStr for GazeNames {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "gazeline" => Ok(GazeNames::Gazeline),
+            "av-aloha" | "av_aloha" => Ok(GazeNames::AvAloha),
+            other => Err(format!(
+                "unknown gaze layout `{other}`: expected gazeline or av-aloha"
+            )),
+        }
+    }
+}
+
+impl GazeNames {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            GazeNames::Gazeline => "gazeline",
+            GazeNames::AvAloha => "av-aloha",
+        }
+    }
 }
 
 impl ExportOptions {
-    /// The command-line defaults: 256 MB shards, 100 MB v3 data files (LeRobot's default).
+    /// The command-line defaults: 256 MB shards, 100 MB v3 data files and 200 MB video files
+    /// (LeRobot's defaults), images, the newest LeRobot release that reads the format.
     pub fn new(format: ExportFormat) -> ExportOptions {
         ExportOptions {
             format,
             shard_target_bytes: 256 * 1024 * 1024,
             data_file_size_mb: 100,
             progress: false,
+            video: None,
+            video_file_size_mb: 200,
+            lerobot_release: LerobotRelease::default_for(format),
+            gaze_names: GazeNames::Gazeline,
         }
     }
 }
@@ -151,13 +272,24 @@ pub fn run(dataset_dir: &Path, out: &Path, opts: &ExportOptions) -> Result<Expor
             "the dataset has no episodes; nothing to export",
         ));
     }
+    if opts.format != ExportFormat::Shards {
+        opts.lerobot_release
+            .check(opts.format)
+            .map_err(Error::Usage)?;
+    } else if opts.video.is_some() {
+        return Err(Error::Usage(
+            "--video is for the LeRobot formats; training shards keep the stored frames".into(),
+        ));
+    }
     prepare_out(out, opts.format)?;
     let marker = out.join(EXPORT_IN_PROGRESS_FILE);
     gazeline_base::fsutil::write_bytes_atomic(&marker, format!("{}\n", opts.format).as_bytes())?;
     let files = match opts.format {
         ExportFormat::Shards => shards::write(dataset_dir, &manifest, &plan, out, opts)?,
         ExportFormat::LerobotV21 | ExportFormat::LerobotV3 => {
-            lerobot::write(dataset_dir, &manifest, &plan, out, opts)?
+            let written = lerobot::write(dataset_dir, &manifest, &plan, out, opts)?;
+            notes.extend(written.notes);
+            written.files
         }
     };
     {
@@ -260,9 +392,12 @@ fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
 fn owned_paths(format: ExportFormat) -> &'static [&'static str] {
     match format {
         ExportFormat::Shards => &[shards::MANIFEST_FILE, shards::STATS_FILE, "train", "val"],
-        ExportFormat::LerobotV3 | ExportFormat::LerobotV21 => {
-            &[lerobot::DATA_DIR, lerobot::META_DIR, "images"]
-        }
+        ExportFormat::LerobotV3 | ExportFormat::LerobotV21 => &[
+            lerobot::DATA_DIR,
+            lerobot::META_DIR,
+            lerobot::VIDEOS_DIR,
+            "images",
+        ],
     }
 }
 
