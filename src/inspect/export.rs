@@ -217,10 +217,24 @@ fn inspect_lerobot(dir: &Path, format: ExportFormat) -> Result<ExportInspect> {
     if v2 {
         check_v21_episode_lengths(dir, &data.episode_lengths, &mut problems);
     }
-    // Statistics for every feature.
+    // Every declared video feature has its MP4 files.
+    for (f, spec) in &info.features {
+        if spec.dtype.as_deref() != Some("video") {
+            continue;
+        }
+        let found = count_videos(&dir.join(lerobot::VIDEOS_DIR), f);
+        if found == 0 {
+            problems.push(format!(
+                "video feature `{f}` has no .mp4 file under {}/",
+                lerobot::VIDEOS_DIR
+            ));
+        }
+    }
+    // Statistics for every feature (LeRobot keeps none of language columns).
     if let Ok(stats) = lerobot::read_stats_keys(&dir.join(lerobot::STATS_FILE)) {
         for f in &features {
-            if !stats.contains(f) {
+            let language = info.features[f].dtype.as_deref() == Some("language");
+            if !language && !stats.contains(f) {
                 problems.push(format!("{} has no entry for `{f}`", lerobot::STATS_FILE));
             }
         }
@@ -245,6 +259,28 @@ fn inspect_lerobot(dir: &Path, format: ExportFormat) -> Result<ExportInspect> {
         features,
         problems,
     })
+}
+
+/// MP4 files of a camera under `videos/` in either layout (v3 `<key>/chunk-*/`, v2.1
+/// `chunk-*/<key>/`).
+fn count_videos(videos: &Path, key: &str) -> usize {
+    let mp4s = |d: &Path| {
+        std::fs::read_dir(d)
+            .map(|it| {
+                it.flatten()
+                    .filter(|e| e.path().extension().is_some_and(|x| x == "mp4"))
+                    .count()
+            })
+            .unwrap_or(0)
+    };
+    let chunks = |d: &Path| -> Vec<std::path::PathBuf> {
+        std::fs::read_dir(d)
+            .map(|it| it.flatten().map(|e| e.path()).collect())
+            .unwrap_or_default()
+    };
+    let v3: usize = chunks(&videos.join(key)).iter().map(|c| mp4s(c)).sum();
+    let v21: usize = chunks(videos).iter().map(|c| mp4s(&c.join(key))).sum();
+    v3 + v21
 }
 
 /// The declared features: the required ones present, names LeRobot accepts.
