@@ -44,6 +44,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--export", required=True, type=Path)
     ap.add_argument("--dataset", required=True, type=Path)
+    ap.add_argument("--video-backend", choices=["torchcodec", "pyav"],
+                    help="lerobot's video decoder (default: lerobot's own choice, torchcodec when installed)")
     args = ap.parse_args()
 
     import lerobot
@@ -64,11 +66,12 @@ def main():
     video = any(info["features"][k]["dtype"] == "video" for k in cams)
     stated = gz.get("video", {}).get("features", {})
 
-    ds = LeRobotDataset("gazeline/check", root=args.export)
+    kw = {"video_backend": args.video_backend} if args.video_backend else {}
+    ds = LeRobotDataset("gazeline/check", root=args.export, **kw)
     version = getattr(lerobot, "__version__", "?")
     print(f"lerobot {version}: codebase_version {info['codebase_version']}, "
           f"{ds.num_episodes} episodes, {ds.num_frames} frames, fps {ds.fps}, cameras "
-          f"{'video' if video else 'image'}, gaze {gz['gaze_names']}, subtasks in {gz['subtasks_in']}")
+          f"{'video (' + str(getattr(ds, 'video_backend', '?')) + ')' if video else 'image'}, gaze {gz['gaze_names']}, subtasks in {gz['subtasks_in']}")
 
     failures = []
 

@@ -21,11 +21,16 @@ run() { # venv name export-args...
   local out="$W/$name"
   /usr/bin/time -f "%e" -o "$W/$name.time" "$G" export "$W/ds" --out "$out" "$@" >/dev/null
   local size; size=$(du -sk "$out" | cut -f1)
-  if "$venv/bin/python" "$here/check_lerobot_export.py" --export "$out" --dataset "$W/ds" > "$W/$name.log" 2>&1; then
-    echo "OK      $name ($("$venv/bin/python" -c 'import lerobot;print(lerobot.__version__)'), export $(cat "$W/$name.time") s, ${size} kB)"
-  else
-    echo "FAILED  $name: see $W/$name.log"; tail -5 "$W/$name.log"; status=1
-  fi
+  local backends=default
+  case "$*" in *--video*) backends="torchcodec pyav" ;; esac
+  for b in $backends; do
+    local flag=(); [ "$b" != default ] && flag=(--video-backend "$b")
+    if "$venv/bin/python" "$here/check_lerobot_export.py" --export "$out" --dataset "$W/ds" "${flag[@]}" > "$W/$name.$b.log" 2>&1; then
+      echo "OK      $name [$b] ($("$venv/bin/python" -c 'import lerobot;print(lerobot.__version__)'), export $(cat "$W/$name.time") s, ${size} kB) $(grep -o 'PSNR (worst.*' "$W/$name.$b.log" || true)"
+    else
+      echo "FAILED  $name [$b]: see $W/$name.$b.log"; tail -5 "$W/$name.$b.log"; status=1
+    fi
+  done
 }
 run "$V03" v21_image          --format lerobot-v2.1
 run "$V03" v21_video          --format lerobot-v2.1 --video
