@@ -5,13 +5,15 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 
-use gazeline_pipeline::ingest::{IngestOptions, Shard};
+use gazeline_pipeline::ingest::IngestOptions;
+
+use super::shard::ShardArg;
 use gazeline_pipeline::sync::{self, StallPolicy, SyncOptions};
 
 /// Convert sessions into a dataset of MCAP + Parquet episodes (with split and subtasks).
 #[derive(clap::Args)]
 #[command(
-    after_help = "Examples:\n  gazeline ingest sample_logs --out /tmp/ds\n  gazeline ingest /data/sessions --out /data/ds --shard 3/8   # one share of a batch array"
+    after_help = "Examples:\n  gazeline ingest sample_logs --out /tmp/ds\n  gazeline ingest /data/sessions --out /data/ds --shard 3/8   # one share of a batch array\n  gazeline ingest /data/sessions --out /scratch/shards/$SLURM_ARRAY_TASK_ID --shard auto   # inside sbatch --array=0-7"
 )]
 pub struct Args {
     /// Session folders, or folders that contain session folders.
@@ -25,9 +27,15 @@ pub struct Args {
     /// Worker threads (default: all cores).
     #[arg(long)]
     jobs: Option<usize>,
-    /// Take only a deterministic share K of N of the sessions.
-    #[arg(long)]
-    shard: Option<Shard>,
+    /// Take only a deterministic share K of N of the sessions (by a hash of the session id), and
+    /// leave `shard.json` for `gazeline merge`; `auto`: K and N from the array task's
+    /// environment (Slurm SLURM_ARRAY_TASK_*, Kubernetes JOB_COMPLETION_INDEX; docs/scale.md).
+    #[arg(long, value_name = "K/N|auto")]
+    shard: Option<ShardArg>,
+    /// The shard count for `--shard auto` where the engine does not give it (Kubernetes);
+    /// default: GAZELINE_SHARD_COUNT.
+    #[arg(long, value_name = "N")]
+    shard_count: Option<u32>,
     /// Longest time between two valid gaze samples that is filled by linear interpolation
     /// (a blink; they last 0.1-0.4 s), in seconds. Longer gaps leave the frames' gaze invalid.
     #[arg(long, default_value_t = sync::DEFAULT_BLINK_FILL_MAX_S, value_name = "S")]
@@ -57,12 +65,14 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
         fps,
         jobs,
         shard,
+        shard_count,
         gaze_fill_max,
         camera_tolerance,
         state_tolerance,
         max_stall,
         stall,
     } = args;
+    let shard = super::shard::resolve(shard, shard_count)?;
     let opts = IngestOptions {
         sync: SyncOptions {
             fps,

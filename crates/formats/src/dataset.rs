@@ -35,6 +35,13 @@ pub const EPISODES_DIR: &str = "episodes";
 /// `.json` is an entry.
 pub const REPORTS_DIR: &str = "reports";
 
+/// The record a sharded ingest (`ingest --shard K/N`) leaves in its folder: the shard, the
+/// options, and the SHA-256 of every file it holds, which `gazeline merge` checks.
+pub const SHARD_FILE: &str = "shard.json";
+/// The shard history `gazeline merge` leaves in the merged folder (beside `dataset.json`, which
+/// stays byte-identical to a single-process ingest's).
+pub const MERGE_FILE: &str = "merge.json";
+
 /// Where episode `id`'s entry is, relative to the dataset folder: `episodes/<id>.json`.
 pub fn entry_rel_path(id: &str) -> String {
     format!("{EPISODES_DIR}/{id}.json")

@@ -252,12 +252,26 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
         }
         summary.split_assigned = true;
     } else if has_entries {
+        // The settings a single-process ingest would split with, applied by `gazeline merge`.
         let settings = dataset::load_manifest(out)
             .map(|m| m.split)
-            .unwrap_or_default();
+            .unwrap_or_else(|_| ingest_split_settings(opts));
         dataset::rebuild_manifest(out, &settings)?;
     }
+    if let Some(shard) = opts.shard {
+        crate::merge::write_shard_record(out, shard, opts, &summary)?;
+    }
     Ok(summary)
+}
+
+/// The split a single-process ingest assigns: `opts`' fraction and seed, stratified by the
+/// green plate.
+pub fn ingest_split_settings(opts: &IngestOptions) -> dataset::SplitSettings {
+    dataset::SplitSettings {
+        seed: opts.split_seed,
+        val_fraction: opts.val_fraction,
+        stratify: Some(crate::split::STRATUM_GREEN_PLATE.to_string()),
+    }
 }
 
 /// The split sides of the dataset once these sessions are in: episodes already in `out` keep

@@ -1,11 +1,12 @@
 //! The stages between device files and datasets, in data-flow order: [`sync`] puts a session on
 //! a fixed-rate grid, [`segment`] and [`split`] label episodes, [`ingest`] runs the chain over
-//! many sessions, and [`verify`] re-checks what was written. Algorithms are pure functions; the
+//! many sessions, [`merge`] joins the folders of a sharded ingest, and [`verify`] re-checks what was written. Algorithms are pure functions; the
 //! functions that rewrite files beside them say so in their names.
 
 #[doc(hidden)]
 pub mod fuzzing;
 pub mod ingest;
+pub mod merge;
 pub mod report;
 pub mod resegment;
 pub mod segment;

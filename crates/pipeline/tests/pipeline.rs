@@ -1,4 +1,4 @@
-//! Integration tests of the pipeline crate: ingest, export, the bad-input corpus, schemas,
+//! Integration tests of the pipeline crate: ingest, export, merge, the bad-input corpus, schemas,
 //! fuzz regressions, the named errors of a session folder, hand-computed state and action
 //! oracles. One test binary (see `docs/ARCHITECTURE.md`).
 
@@ -9,6 +9,7 @@ mod bad_inputs;
 mod export;
 mod fuzz_regressions;
 mod ingest;
+mod merge;
 mod named_errors;
 mod schemas;
 mod state_oracles;

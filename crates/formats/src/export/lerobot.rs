@@ -598,7 +598,7 @@ pub(crate) fn write(
     plan: &[PlannedEpisode],
     out: &Path,
     opts: &ExportOptions,
-) -> Result<Vec<(String, u64)>> {
+) -> Result<(Vec<(String, u64)>, Vec<(String, PixelStats)>)> {
     let version = opts.format;
     let features = features(manifest, version);
     let tasks = task_strings(manifest);
@@ -648,7 +648,14 @@ pub(crate) fn write(
             )?);
         }
     }
-    Ok(written)
+    // The image features' pixel histograms over all episodes, for `export::merge`.
+    let pixels = (features.iter().zip(&data.global))
+        .filter_map(|(f, a)| match a {
+            Acc::Pixels(p) => Some((f.key.to_string(), p.clone())),
+            Acc::Numeric(_) => None,
+        })
+        .collect();
+    Ok((written, pixels))
 }
 
 /// What writing the data files leaves for the metadata.

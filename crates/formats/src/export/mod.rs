@@ -35,6 +35,7 @@ use gazeline_base::fsutil::write_atomic;
 
 pub mod images;
 pub mod lerobot;
+pub mod merge;
 pub mod shards;
 pub mod stats;
 
@@ -91,6 +92,9 @@ pub struct ExportOptions {
     pub data_file_size_mb: u64,
     /// Show a progress bar over the episodes.
     pub progress: bool,
+    /// Export only this share of the episodes (a contiguous range of the export order), with
+    /// the record `gazeline merge` needs ([`merge::EXPORT_SHARD_FILE`]).
+    pub shard: Option<merge::ExportShard>,
 }
 
 impl ExportOptions {
@@ -101,6 +105,7 @@ impl ExportOptions {
             shard_target_bytes: 256 * 1024 * 1024,
             data_file_size_mb: 100,
             progress: false,
+            shard: None,
         }
     }
 }
@@ -141,31 +146,63 @@ fn read_marker(out: &Path) -> Option<Option<ExportFormat>> {
     Some(ExportFormat::from_str(text.trim()).ok())
 }
 
-/// Export `dataset_dir` to `out` in `opts.format`.
+/// Export `dataset_dir` to `out` in `opts.format` (only a share of the episodes with
+/// `opts.shard`).
 pub fn run(dataset_dir: &Path, out: &Path, opts: &ExportOptions) -> Result<ExportSummary> {
     let manifest = dataset::load_manifest(dataset_dir)?;
-    let (plan, mut notes) = plan(&manifest);
-    if plan.is_empty() {
+    let (full_plan, mut notes) = plan(&manifest);
+    if full_plan.is_empty() {
         return Err(Error::invalid(
             dataset_dir.join(dataset::MANIFEST_FILE),
             "the dataset has no episodes; nothing to export",
         ));
     }
+    let (plan, first) = match opts.shard {
+        Some(shard) => shard.select(&full_plan),
+        None => (full_plan.clone(), 0),
+    };
     prepare_out(out, opts.format)?;
     let marker = out.join(EXPORT_IN_PROGRESS_FILE);
     gazeline_base::fsutil::write_bytes_atomic(&marker, format!("{}\n", opts.format).as_bytes())?;
-    let files = match opts.format {
-        ExportFormat::Shards => shards::write(dataset_dir, &manifest, &plan, out, opts)?,
-        ExportFormat::LerobotV21 | ExportFormat::LerobotV3 => {
-            lerobot::write(dataset_dir, &manifest, &plan, out, opts)?
+    let (mut files, pixels) = if plan.is_empty() {
+        (Vec::new(), Vec::new())
+    } else {
+        match opts.format {
+            ExportFormat::Shards => shards::write(dataset_dir, &manifest, &plan, out, opts)?,
+            ExportFormat::LerobotV21 | ExportFormat::LerobotV3 => {
+                lerobot::write(dataset_dir, &manifest, &plan, out, opts)?
+            }
         }
     };
+    if let Some(shard) = opts.shard {
+        files.push(merge::write_shard_record(
+            dataset_dir,
+            out,
+            opts,
+            shard,
+            merge::ShardPlan {
+                full: full_plan.len(),
+                first,
+                plan: &plan,
+            },
+            &pixels,
+            &files,
+        )?);
+        notes.push(format!(
+            "shard {}/{} of the export: episodes {}..{} of {}; join the shards with `gazeline merge`",
+            shard.k,
+            shard.n,
+            first,
+            first + plan.len(),
+            full_plan.len()
+        ));
+    }
     {
         use gazeline_base::error::IoContext;
         std::fs::remove_file(&marker).at(&marker)?;
     }
     let val_episodes = plan.iter().filter(|p| p.split == Split::Val).count();
-    if val_episodes == 0 {
+    if val_episodes == 0 && opts.shard.is_none() {
         notes.push("no validation episodes: run `gazeline split` to hold some out".into());
     }
     Ok(ExportSummary {
@@ -208,7 +245,7 @@ pub fn plan(manifest: &DatasetManifest) -> (Vec<PlannedEpisode>, Vec<String>) {
 /// The output folder must be new, empty, or an earlier export of the same format, finished or
 /// interrupted (whose files are then replaced). Anything else is refused rather than
 /// overwritten. The lock file and temp files of gazeline's own writers do not count.
-fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
+pub(crate) fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
     use gazeline_base::error::IoContext;
     if !out.exists() {
         return std::fs::create_dir_all(out).at(out);
@@ -231,7 +268,8 @@ fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
     }
     let found = match read_marker(out) {
         Some(marker) => marker,
-        None => detect(out),
+        // A shard export with no episodes holds only its shard record.
+        None => detect(out).or_else(|| merge::record_format(out)),
     };
     match found {
         Some(found) if found == format => {
@@ -259,10 +297,19 @@ fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
 /// What an export of `format` owns in its folder (removed before it is written again).
 fn owned_paths(format: ExportFormat) -> &'static [&'static str] {
     match format {
-        ExportFormat::Shards => &[shards::MANIFEST_FILE, shards::STATS_FILE, "train", "val"],
-        ExportFormat::LerobotV3 | ExportFormat::LerobotV21 => {
-            &[lerobot::DATA_DIR, lerobot::META_DIR, "images"]
-        }
+        ExportFormat::Shards => &[
+            shards::MANIFEST_FILE,
+            shards::STATS_FILE,
+            "train",
+            "val",
+            merge::EXPORT_SHARD_FILE,
+        ],
+        ExportFormat::LerobotV3 | ExportFormat::LerobotV21 => &[
+            lerobot::DATA_DIR,
+            lerobot::META_DIR,
+            "images",
+            merge::EXPORT_SHARD_FILE,
+        ],
     }
 }
 

@@ -289,7 +289,7 @@ pub struct ShardHeader {
 }
 
 impl ShardHeader {
-    fn new(manifest: &DatasetManifest, split: Split) -> ShardHeader {
+    pub(crate) fn new(manifest: &DatasetManifest, split: Split) -> ShardHeader {
         ShardHeader {
             format: SHARDS_FORMAT.into(),
             fps: manifest.fps,
@@ -350,7 +350,7 @@ pub(crate) fn write(
     plan: &[PlannedEpisode],
     out: &Path,
     opts: &ExportOptions,
-) -> Result<Vec<(String, u64)>> {
+) -> Result<(Vec<(String, u64)>, Vec<(String, PixelStats)>)> {
     let bar = gazeline_base::progress::bar(plan.len() as u64, "export", opts.progress);
     let mut train = TrainStats::new();
     let mut shard_infos = Vec::new();
@@ -392,6 +392,12 @@ pub(crate) fn write(
     }
     bar.finish_and_clear();
 
+    // The training split's pixel histograms, for a merge of shard exports.
+    let pixels = IMAGE_FEATURES
+        .iter()
+        .zip(&train.images)
+        .map(|(name, p)| (name.to_string(), p.clone()))
+        .collect();
     let stats = train.finish();
     let shards_manifest = shards_manifest(dataset_dir, manifest, opts, splits, shard_infos)?;
     let mut written: Vec<(String, u64)> = shards_manifest
@@ -401,8 +407,16 @@ pub(crate) fn write(
         .collect();
     written.push(write_json(out, STATS_FILE, &stats)?);
     written.push(write_json(out, MANIFEST_FILE, &shards_manifest)?);
-    Ok(written)
+    Ok((written, pixels))
 }
+
+/// The image features of `stats.json`, in its order: per RGB channel of pixel / 255.
+pub const IMAGE_FEATURES: [&str; 4] = [
+    col::IMAGE_LEFT,
+    col::IMAGE_RIGHT,
+    col::GLOBAL_LEFT,
+    col::GLOBAL_RIGHT,
+];
 
 /// The shards of one split, `DIR/<split>/shard-NNNNN.parquet`: whole episodes in plan order,
 /// the training split's statistics gathered on the way; `done` after each episode.
@@ -553,13 +567,7 @@ impl TrainStats {
                 features.push(name, s);
             }
         }
-        let image_names = [
-            col::IMAGE_LEFT,
-            col::IMAGE_RIGHT,
-            col::GLOBAL_LEFT,
-            col::GLOBAL_RIGHT,
-        ];
-        for (name, p) in image_names.iter().zip(&self.images) {
+        for (name, p) in IMAGE_FEATURES.iter().zip(&self.images) {
             if let Some(s) = p.finish() {
                 features.push(*name, s);
             }

@@ -42,6 +42,11 @@ impl ExactStats {
         self.count
     }
 
+    /// Dimensions of the feature.
+    pub fn dim(&self) -> usize {
+        self.columns.len()
+    }
+
     /// Append everything `other` holds (per-episode values into the dataset's).
     pub fn absorb(&mut self, other: &ExactStats) {
         for (mine, theirs) in self.columns.iter_mut().zip(&other.columns) {
@@ -102,6 +107,20 @@ impl PixelStats {
 
     pub fn frames(&self) -> u64 {
         self.frames
+    }
+
+    /// The per-channel histograms (R, G, B; count of each value 0..=255).
+    pub fn histograms(&self) -> &[[u64; 256]; 3] {
+        &self.hist
+    }
+
+    /// Statistics from saved histograms and their frame count (a shard export's record): the
+    /// same numbers as pushing those frames again.
+    pub fn from_histograms(hist: [[u64; 256]; 3], frames: u64) -> PixelStats {
+        PixelStats {
+            hist: Box::new(hist),
+            frames,
+        }
     }
 
     pub fn absorb(&mut self, other: &PixelStats) {
