@@ -14,7 +14,12 @@ SEED="${3:-5}"
 W="${WORK:-/tmp/gazeline-scale}"
 FORMAT="${FORMAT:-lerobot-v3}"
 rm -rf "$W" && mkdir -p "$W"
-"$GAZELINE" -q synth --out "$W/sessions" --sessions "$N" --seed "$SEED" >/dev/null
+if [ -n "${SESSIONS_DIR:-}" ]; then # reuse sessions already written
+    ln -s "$(readlink -f "$SESSIONS_DIR")" "$W/sessions"
+    N=$(ls "$W/sessions" | wc -l)
+else
+    "$GAZELINE" -q synth --out "$W/sessions" --sessions "$N" --seed "$SEED" >/dev/null
+fi
 echo "machine: $(nproc) cores, $(awk '/MemTotal/{printf "%.0f GB", $2/1e6}' /proc/meminfo); load before: $(cut -d' ' -f1-3 /proc/loadavg)"
 echo "binary: $GAZELINE; $N sessions (seed $SEED); format $FORMAT"
 

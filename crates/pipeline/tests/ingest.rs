@@ -90,6 +90,10 @@ fn shards_merged_by_copying_equal_one_run() {
         taken += s.episodes.len();
         // "Merge by copying the folders together".
         for (rel, bytes) in files_under(&part) {
+            // The shard record is `gazeline merge`'s; a merge by copying leaves it out.
+            if rel == std::path::Path::new(gazeline_formats::dataset::SHARD_FILE) {
+                continue;
+            }
             let dst = merged.join(rel);
             std::fs::create_dir_all(dst.parent().unwrap()).unwrap();
             std::fs::write(dst, bytes).unwrap();

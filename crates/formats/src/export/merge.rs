@@ -927,6 +927,10 @@ fn merge_lerobot_v3(
         .map(|e| location[e.shard][e.local].0.clone())
         .ok_or_else(|| Error::Usage("no episodes to merge".into()))?;
     let schema = file_schema(&first_data)?;
+    // `info.json` lists the features by name; the writer's order (`stats.json`) is the data
+    // files' column order.
+    let mut features = features;
+    features.sort_by_key(|(key, _)| schema.index_of(key).unwrap_or(usize::MAX));
     let hf = schema
         .metadata()
         .get(lerobot::HF_METADATA_KEY)
