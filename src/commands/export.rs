@@ -5,14 +5,17 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 
+use gazeline_formats::export::merge::ExportShard;
 use gazeline_formats::export::{
     EncodeSettings, ExportFormat, ExportOptions, GazeNames, LerobotRelease, VideoCodec,
 };
 
+use super::shard::ShardArg;
+
 /// Export a dataset as training shards or a LeRobot dataset (v3.0 or v2.1).
 #[derive(clap::Args)]
 #[command(
-    after_help = "Examples:\n  gazeline export /tmp/ds --format shards --out /tmp/shards\n  gazeline export /tmp/ds --format lerobot-v3 --out /tmp/ds_lerobot            # lerobot >= 0.4 (newest: 0.7)\n  gazeline export /tmp/ds --format lerobot-v3 --video --out /tmp/ds_video     # MP4 cameras (AV1), as LeRobot records\n  gazeline export /tmp/ds --format lerobot-v3 --lerobot-version 0.4 --out /tmp/ds_04\n  gazeline export /tmp/ds --format lerobot-v2.1 --out /tmp/ds_v21               # lerobot 0.3.x, openpi, GR00T\n  gazeline export /tmp/ds --format lerobot-v2.1 --video --gaze-names av-aloha --out /tmp/ds_av"
+    after_help = "Examples:\n  gazeline export /tmp/ds --format shards --out /tmp/shards\n  gazeline export /tmp/ds --format lerobot-v3 --out /tmp/ds_lerobot            # lerobot >= 0.4 (newest: 0.7)\n  gazeline export /tmp/ds --format lerobot-v3 --video --out /tmp/ds_video     # MP4 cameras (AV1), as LeRobot records\n  gazeline export /tmp/ds --format lerobot-v3 --lerobot-version 0.4 --out /tmp/ds_04\n  gazeline export /tmp/ds --format lerobot-v2.1 --out /tmp/ds_v21               # lerobot 0.3.x, openpi, GR00T\n  gazeline export /tmp/ds --format lerobot-v2.1 --video --gaze-names av-aloha --out /tmp/ds_av\n  gazeline export /data/ds --format lerobot-v3 --out /scratch/exp/$SLURM_ARRAY_TASK_ID --shard auto   # one share; then gazeline merge"
 )]
 pub struct Args {
     dataset: PathBuf,
@@ -54,6 +57,15 @@ pub struct Args {
     /// av-aloha (left_eye, right_eye in [-1, 1], cameras zed_cam_left/right).
     #[arg(long, default_value = "gazeline")]
     gaze_names: GazeNames,
+    /// Export only the K-th of N contiguous shares of the episodes (in export order), with
+    /// `export-shard.json` for `gazeline merge`; `auto`: K and N from the array task's
+    /// environment (docs/scale.md).
+    #[arg(long, value_name = "K/N|auto")]
+    shard: Option<ShardArg>,
+    /// The shard count for `--shard auto` where the engine does not give it (Kubernetes);
+    /// default: GAZELINE_SHARD_COUNT.
+    #[arg(long, value_name = "N")]
+    shard_count: Option<u32>,
 }
 
 pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
@@ -71,7 +83,10 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
         video_file_size_mb,
         lerobot_version,
         gaze_names,
+        shard,
+        shard_count,
     } = args;
+    let shard = super::shard::resolve(shard, shard_count)?;
     let video = video.then(|| {
         let mut s = EncodeSettings::for_codec(video_codec);
         s.crf = crf.unwrap_or(s.crf);
@@ -94,6 +109,7 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
         video_file_size_mb: video_file_size_mb.max(1),
         lerobot_release: lerobot_version.unwrap_or(LerobotRelease::default_for(format)),
         gaze_names,
+        shard: shard.map(|s| ExportShard { k: s.k, n: s.n }),
         ..ExportOptions::new(format)
     };
     let _lock = super::lock(&out, "export")?;

@@ -959,8 +959,8 @@ struct EpisodeRecord {
 /// The task list and where each episode and subtask points in it.
 struct TaskTable {
     tasks: Vec<String>,
-    /// Per plan position: the episode's task.
-    episode_task: Vec<i64>,
+    /// Per episode id: the episode's task.
+    episode_task: std::collections::HashMap<String, i64>,
     /// Per subtask (dataset order): its task, for `annotation.human.subtask` (empty with
     /// language columns).
     subtask_tasks: Vec<i64>,
@@ -969,12 +969,7 @@ struct TaskTable {
 /// Tasks: the episodes' instructions in export order of first use (the dataset's task name
 /// for an episode without one), then, for releases without language columns, the subtask
 /// names. Reads only each episode file's header.
-fn task_table(
-    dataset_dir: &Path,
-    manifest: &DatasetManifest,
-    plan: &[PlannedEpisode],
-    layout: Layout,
-) -> Result<TaskTable> {
+fn task_table(dataset_dir: &Path, manifest: &DatasetManifest, layout: Layout) -> Result<TaskTable> {
     let mut tasks: Vec<String> = Vec::new();
     let index_of = |t: &str, tasks: &mut Vec<String>| -> i64 {
         match tasks.iter().position(|x| x == t) {
@@ -985,8 +980,11 @@ fn task_table(
             }
         }
     };
-    let mut episode_task = Vec::with_capacity(plan.len());
-    for p in plan {
+    // The task list of the whole export, whichever share `plan` is: every shard of a sharded
+    // export then carries the same tasks (what `gazeline merge` requires).
+    let (whole, _) = super::plan(manifest);
+    let mut by_id = std::collections::HashMap::new();
+    for p in &whole {
         let meta = crate::frame_table::read_episode_meta(&dataset_dir.join(&p.entry.parquet))?;
         let instruction = meta
             .instruction
@@ -995,8 +993,9 @@ fn task_table(
             .filter(|t| !t.is_empty())
             .unwrap_or(&manifest.task)
             .to_string();
-        episode_task.push(index_of(&instruction, &mut tasks));
+        by_id.insert(p.entry.id.clone(), index_of(&instruction, &mut tasks));
     }
+    let episode_task = by_id;
     let subtask_tasks = if layout.language_columns() {
         Vec::new()
     } else {
@@ -1017,6 +1016,8 @@ fn task_table(
 pub(crate) struct Written {
     pub files: Vec<(String, u64)>,
     pub notes: Vec<String>,
+    /// The camera features' pixel histograms, for the record of an export shard.
+    pub pixels: Vec<(String, PixelStats)>,
 }
 
 pub(crate) fn write(
@@ -1029,7 +1030,7 @@ pub(crate) fn write(
     let version = opts.format;
     let layout = Layout::of(manifest, opts);
     let features = features(layout);
-    let table = task_table(dataset_dir, manifest, plan, layout)?;
+    let table = task_table(dataset_dir, manifest, layout)?;
     let tasks = &table.tasks;
     let mut videos: Vec<CameraVideo> = match &opts.video {
         None => Vec::new(),
@@ -1130,9 +1131,17 @@ pub(crate) fn write(
             )?);
         }
     }
+    // The camera features' pixel histograms over all episodes, for `export::merge`.
+    let pixels = (features.iter().zip(&data.global))
+        .filter_map(|(f, a)| match a {
+            Acc::Pixels(p) => Some((f.key.to_string(), p.clone())),
+            _ => None,
+        })
+        .collect();
     Ok(Written {
         files: written,
         notes,
+        pixels,
     })
 }
 
@@ -1261,7 +1270,7 @@ fn write_data(
             first_index: next_index,
             frames,
             encoding: loaded.table.meta.image_encoding,
-            task_index: table.episode_task[p.index],
+            task_index: table.episode_task[&p.entry.id],
             subtask_tasks: &table.subtask_tasks,
             width_px: w,
             height_px: h,

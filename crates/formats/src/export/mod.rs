@@ -35,6 +35,7 @@ use gazeline_base::fsutil::write_atomic;
 
 pub mod images;
 pub mod lerobot;
+pub mod merge;
 pub mod shards;
 pub mod stats;
 mod video;
@@ -103,6 +104,9 @@ pub struct ExportOptions {
     pub lerobot_release: LerobotRelease,
     /// LeRobot: the names and layout of the gaze features.
     pub gaze_names: GazeNames,
+    /// Export only this share of the episodes (a contiguous range of the export order), with
+    /// the record `gazeline merge` needs ([`merge::EXPORT_SHARD_FILE`]).
+    pub shard: Option<merge::ExportShard>,
 }
 
 /// A LeRobot release line (`0.3` .. `0.7`): what an export is written for. Releases before
@@ -222,6 +226,7 @@ impl ExportOptions {
             video_file_size_mb: 200,
             lerobot_release: LerobotRelease::default_for(format),
             gaze_names: GazeNames::Gazeline,
+            shard: None,
         }
     }
 }
@@ -262,11 +267,12 @@ fn read_marker(out: &Path) -> Option<Option<ExportFormat>> {
     Some(ExportFormat::from_str(text.trim()).ok())
 }
 
-/// Export `dataset_dir` to `out` in `opts.format`.
+/// Export `dataset_dir` to `out` in `opts.format` (only a share of the episodes with
+/// `opts.shard`).
 pub fn run(dataset_dir: &Path, out: &Path, opts: &ExportOptions) -> Result<ExportSummary> {
     let manifest = dataset::load_manifest(dataset_dir)?;
-    let (plan, mut notes) = plan(&manifest);
-    if plan.is_empty() {
+    let (full_plan, mut notes) = plan(&manifest);
+    if full_plan.is_empty() {
         return Err(Error::invalid(
             dataset_dir.join(dataset::MANIFEST_FILE),
             "the dataset has no episodes; nothing to export",
@@ -281,23 +287,61 @@ pub fn run(dataset_dir: &Path, out: &Path, opts: &ExportOptions) -> Result<Expor
             "--video is for the LeRobot formats; training shards keep the stored frames".into(),
         ));
     }
+    if opts.shard.is_some() && opts.video.is_some() {
+        return Err(Error::Usage(
+            "--shard with --video is not supported yet: `gazeline merge` joins image exports; \
+             export the merged dataset with --video in one process"
+                .into(),
+        ));
+    }
+    let (plan, first) = match opts.shard {
+        Some(shard) => shard.select(&full_plan),
+        None => (full_plan.clone(), 0),
+    };
     prepare_out(out, opts.format)?;
     let marker = out.join(EXPORT_IN_PROGRESS_FILE);
     gazeline_base::fsutil::write_bytes_atomic(&marker, format!("{}\n", opts.format).as_bytes())?;
-    let files = match opts.format {
-        ExportFormat::Shards => shards::write(dataset_dir, &manifest, &plan, out, opts)?,
-        ExportFormat::LerobotV21 | ExportFormat::LerobotV3 => {
-            let written = lerobot::write(dataset_dir, &manifest, &plan, out, opts)?;
-            notes.extend(written.notes);
-            written.files
+    let (mut files, pixels) = if plan.is_empty() {
+        (Vec::new(), Vec::new())
+    } else {
+        match opts.format {
+            ExportFormat::Shards => shards::write(dataset_dir, &manifest, &plan, out, opts)?,
+            ExportFormat::LerobotV21 | ExportFormat::LerobotV3 => {
+                let written = lerobot::write(dataset_dir, &manifest, &plan, out, opts)?;
+                notes.extend(written.notes);
+                (written.files, written.pixels)
+            }
         }
     };
+    if let Some(shard) = opts.shard {
+        files.push(merge::write_shard_record(
+            dataset_dir,
+            out,
+            opts,
+            shard,
+            merge::ShardPlan {
+                full: full_plan.len(),
+                first,
+                plan: &plan,
+            },
+            &pixels,
+            &files,
+        )?);
+        notes.push(format!(
+            "shard {}/{} of the export: episodes {}..{} of {}; join the shards with `gazeline merge`",
+            shard.k,
+            shard.n,
+            first,
+            first + plan.len(),
+            full_plan.len()
+        ));
+    }
     {
         use gazeline_base::error::IoContext;
         std::fs::remove_file(&marker).at(&marker)?;
     }
     let val_episodes = plan.iter().filter(|p| p.split == Split::Val).count();
-    if val_episodes == 0 {
+    if val_episodes == 0 && opts.shard.is_none() {
         notes.push("no validation episodes: run `gazeline split` to hold some out".into());
     }
     Ok(ExportSummary {
@@ -340,7 +384,7 @@ pub fn plan(manifest: &DatasetManifest) -> (Vec<PlannedEpisode>, Vec<String>) {
 /// The output folder must be new, empty, or an earlier export of the same format, finished or
 /// interrupted (whose files are then replaced). Anything else is refused rather than
 /// overwritten. The lock file and temp files of gazeline's own writers do not count.
-fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
+pub(crate) fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
     use gazeline_base::error::IoContext;
     if !out.exists() {
         return std::fs::create_dir_all(out).at(out);
@@ -363,7 +407,8 @@ fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
     }
     let found = match read_marker(out) {
         Some(marker) => marker,
-        None => detect(out),
+        // A shard export with no episodes holds only its shard record.
+        None => detect(out).or_else(|| merge::record_format(out)),
     };
     match found {
         Some(found) if found == format => {
@@ -391,12 +436,19 @@ fn prepare_out(out: &Path, format: ExportFormat) -> Result<()> {
 /// What an export of `format` owns in its folder (removed before it is written again).
 fn owned_paths(format: ExportFormat) -> &'static [&'static str] {
     match format {
-        ExportFormat::Shards => &[shards::MANIFEST_FILE, shards::STATS_FILE, "train", "val"],
+        ExportFormat::Shards => &[
+            shards::MANIFEST_FILE,
+            shards::STATS_FILE,
+            "train",
+            "val",
+            merge::EXPORT_SHARD_FILE,
+        ],
         ExportFormat::LerobotV3 | ExportFormat::LerobotV21 => &[
             lerobot::DATA_DIR,
             lerobot::META_DIR,
             lerobot::VIDEOS_DIR,
             "images",
+            merge::EXPORT_SHARD_FILE,
         ],
     }
 }
