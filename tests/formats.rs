@@ -1325,7 +1325,7 @@ fn write_arm_log(
 fn inspect_names_the_arm_and_tcp_offset_and_a_session_uses_them() {
     use gazeline_base::kinematics::{forward_kinematics, TcpOffset, UrModel};
     let tmp = tempfile::tempdir().unwrap();
-    let offset = TcpOffset([0.0, 0.0, 0.162, 0.0, 0.0, 0.7854]);
+    let offset = TcpOffset([0.0, 0.0, 0.162, 0.0, 0.0, std::f64::consts::FRAC_PI_4]);
     for model in [UrModel::Ur10, UrModel::Ur16e] {
         let log = tmp.path().join(format!("{}.csv", model.as_str()));
         write_arm_log(&log, model, &offset, true);

@@ -488,8 +488,8 @@ impl PixelError {
             sse[i % 3] += d * d;
         }
         let per_channel = (decoded.len().min(source.len()) / 3) as u64;
-        for c in 0..3 {
-            self.sse[c] += sse[c];
+        for (total, add) in self.sse.iter_mut().zip(sse) {
+            *total += add;
         }
         self.samples += per_channel;
         self.frames += 1;
@@ -502,8 +502,8 @@ impl PixelError {
 
     /// Merges another file's sums.
     pub fn absorb(&mut self, other: &PixelError) {
-        for c in 0..3 {
-            self.sse[c] += other.sse[c];
+        for (total, add) in self.sse.iter_mut().zip(other.sse) {
+            *total += add;
         }
         self.samples += other.samples;
         self.frames += other.frames;

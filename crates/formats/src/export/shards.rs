@@ -32,6 +32,10 @@ use gazeline_base::error::{Error, Result};
 use gazeline_base::stats::FeatureStats;
 use gazeline_session::episode::{Frame, STATE_NAMES};
 
+/// Files written (path, bytes) travel with each camera feature's pixel histograms, which an
+/// export shard's record keeps for `gazeline merge`.
+pub(crate) type PixelHistograms = Vec<(String, PixelStats)>;
+
 /// The `format` of `manifest.json` (and of the shards' `gazeline` schema metadata).
 pub const SHARDS_FORMAT: &str = "gazeline-shards/1";
 pub const MANIFEST_FILE: &str = "manifest.json";
@@ -350,7 +354,7 @@ pub(crate) fn write(
     plan: &[PlannedEpisode],
     out: &Path,
     opts: &ExportOptions,
-) -> Result<(Vec<(String, u64)>, Vec<(String, PixelStats)>)> {
+) -> Result<(Vec<(String, u64)>, PixelHistograms)> {
     let bar = gazeline_base::progress::bar(plan.len() as u64, "export", opts.progress);
     let mut train = TrainStats::new();
     let mut shard_infos = Vec::new();
