@@ -135,7 +135,7 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
     s.push_str(&sim_report.table());
     let _ = write!(
         s,
-        "\nOpen the outputs:\n  rerun {}                      # attention, gaze and subtasks per episode (Rerun 0.36 viewer)\n  {}/episodes/*.mcap            # Foxglove: open the file; ROS 2: ros2 bag info\n  {}/episodes/*.parquet         # pandas.read_parquet / duckdb\n  {}                            # training shards (manifest.json, train/, val/)\n  {}                            # LeRobotDataset(repo_id, root=...)\n  {}/                           # PNG figures\n  {}                            # every number above as JSON\n  {}/                           # closed-loop rollouts: report.json, success.png, transformer/dataset\n",
+        "\nOpen the outputs:\n  rerun {}                      # attention, gaze and subtasks per episode (Rerun 0.36 viewer)\n  {}/episodes/*.mcap            # Foxglove: open the file; ROS 2: ros2 bag info\n  {}/episodes/*.parquet         # pandas.read_parquet / duckdb\n  {}                            # training shards (manifest.json, train/, val/)\n  {}                            # LeRobotDataset(repo_id, root=...)\n  {}/                           # figures, PNG and SVG\n  {}                            # every number above as JSON\n  {}/                           # closed-loop rollouts: report.json, success.png/.svg, transformer/dataset\n",
         rrd.display(),
         dataset.display(),
         dataset.display(),

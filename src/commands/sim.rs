@@ -14,7 +14,7 @@ use gazeline_sim::Config;
 /// trials, each rollout an episode of a dataset.
 #[derive(clap::Args)]
 #[command(
-    after_help = "Examples:\n  gazeline sim --model sample_logs/models/gaze_transformer --policy sample_logs/models/policy_transformer --trials 20 --seed 1 --out /tmp/sim\n  gazeline sim --models-dir sample_logs/models --archs transformer,lstm,nonseq --trials 50 --seed 1 --out /tmp/sim3\n  gazeline sim --model M --policy P --compare-exclusion --trials 50 --out /tmp/sim_ablation\n  gazeline analyze /tmp/sim/transformer/dataset --model sample_logs/models/gaze_transformer --figures /tmp/sim/figures\n\nWrites OUT/report.json, OUT/success.png and, per system, OUT/<system>/dataset (MCAP + Parquet, as ingest writes), OUT/<system>/trials/<episode>.json and OUT/<system>/rrd/<episode>.rrd (Rerun, with the feature rerun). See docs/sim.md."
+    after_help = "Examples:\n  gazeline sim --model sample_logs/models/gaze_transformer --policy sample_logs/models/policy_transformer --trials 20 --seed 1 --out /tmp/sim\n  gazeline sim --models-dir sample_logs/models --archs transformer,lstm,nonseq --trials 50 --seed 1 --out /tmp/sim3\n  gazeline sim --model M --policy P --compare-exclusion --trials 50 --out /tmp/sim_ablation\n  gazeline analyze /tmp/sim/transformer/dataset --model sample_logs/models/gaze_transformer --figures /tmp/sim/figures\n\nWrites OUT/report.json, OUT/success.png and OUT/success.svg and, per system, OUT/<system>/dataset (MCAP + Parquet, as ingest writes), OUT/<system>/trials/<episode>.json and OUT/<system>/rrd/<episode>.rrd (Rerun, with the feature rerun). See docs/sim.md."
 )]
 pub struct Args {
     /// Gaze model folder (with --policy: one system).
@@ -183,9 +183,12 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("writing the report into {}", args.out.display()))?;
     out!("{}", report.table());
     outln!(
-        "report: {}  figure: {}",
+        "report: {}  figure: {} and {}",
         args.out.join(gazeline_sim::report::REPORT_FILE).display(),
-        args.out.join(gazeline_sim::report::FIGURE_FILE).display()
+        args.out.join(gazeline_sim::report::FIGURE_FILE).display(),
+        args.out
+            .join(gazeline_sim::report::FIGURE_SVG_FILE)
+            .display()
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -1,6 +1,7 @@
-//! Integration tests of training, resuming and evaluation.
+//! Integration tests of training, resuming, evaluation and the analysis figures.
 
 mod adamw_parity;
+mod figures;
 mod init;
 mod state_noise;
 mod table_i;

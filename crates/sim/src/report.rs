@@ -1,15 +1,14 @@
 //! The results of a `gazeline sim` run: per system (a gaze + policy pair, exclusion on or
 //! off), the per-subtask success rates with their 95 % Wilson intervals, printed as a table,
-//! written as JSON and drawn as a bar chart like the paper's Fig. accuracy.
+//! written as JSON and drawn as a bar chart like the paper's Fig. accuracy (PNG and SVG).
 
 use std::path::Path;
 
-use image::{Rgb, RgbImage};
 use serde::Serialize;
 
 use gazeline_base::error::Error;
 use gazeline_base::fsutil::write_bytes_atomic;
-use gazeline_learn::analysis::figures::{draw_text, fill_rect, png_bytes};
+use gazeline_learn::analysis::figures::{self, Figure, RateBars, RateSeries};
 
 use crate::success::{rates, subtask_names, Outcome, Rate};
 use crate::{Config, Result};
@@ -17,7 +16,10 @@ use crate::{Config, Result};
 /// `report.json`'s format tag.
 pub const REPORT_FORMAT: &str = "gazeline-sim-report/1";
 pub const REPORT_FILE: &str = "report.json";
+/// The figure's name: `success.png` and `success.svg`.
+pub const FIGURE_NAME: &str = "success";
 pub const FIGURE_FILE: &str = "success.png";
+pub const FIGURE_SVG_FILE: &str = "success.svg";
 
 /// One trial of one system, as the report lists it.
 #[derive(Debug, Clone, Serialize)]
@@ -118,115 +120,54 @@ impl SimReport {
         s
     }
 
-    /// Write `report.json` and `success.png` into `dir`.
+    /// Write `report.json`, `success.png` and `success.svg` into `dir`.
     pub fn write(&self, dir: &Path) -> Result<()> {
         let json = serde_json::to_string_pretty(self).expect("the report serializes");
         write_bytes_atomic(&dir.join(REPORT_FILE), format!("{json}\n").as_bytes())?;
-        let png = figure_png(self).map_err(|e| Error::invalid(dir.join(FIGURE_FILE), e))?;
-        write_bytes_atomic(&dir.join(FIGURE_FILE), &png)?;
+        let fig = figure(self).map_err(|e| Error::invalid(dir.join(FIGURE_FILE), e))?;
+        fig.write(dir, FIGURE_NAME)?;
         Ok(())
     }
 }
 
-/// Bar colours per system, in order (the paper's model blue first, then orange, grey, ...).
-const SYSTEM_COLOURS: [[u8; 3]; 6] = [
-    [40, 110, 255],
-    [255, 150, 20],
-    [120, 120, 120],
-    [40, 170, 90],
-    [170, 60, 200],
-    [200, 60, 60],
-];
-
 /// The figure: subtasks along x, one bar per system in each group, the Wilson interval as a
-/// whisker, the rate printed above each bar, a legend of system names.
-pub fn figure(report: &SimReport) -> RgbImage {
-    let n_sys = report.systems.len().max(1) as u32;
-    let bar_w = 26u32;
-    let group_gap = 30u32;
-    // Wide enough for the two-line subtask label ("GREEN" / "PLACE", 5 glyphs at scale 2).
-    let group_w = (n_sys * bar_w + group_gap).max(70);
-    let (left, top, plot_h) = (60u32, 30u32, 300u32);
-    let legend_h = 16 * n_sys + 10;
-    let width = left + 4 * group_w + 20;
-    let height = top + plot_h + 50 + legend_h;
-    let mut img = RgbImage::from_pixel(width, height, Rgb([255, 255, 255]));
-    let y_of = |v: f64| top + plot_h - (v.clamp(0.0, 1.0) * f64::from(plot_h)).round() as u32;
-    // Grid every 20 %, labelled.
-    for k in 0..=5u32 {
-        let v = f64::from(k) * 0.2;
-        let y = y_of(v);
-        fill_rect(&mut img, left, y, 4 * group_w, 1, [225, 225, 225]);
-        draw_text(
-            &mut img,
-            8,
-            y.saturating_sub(5),
-            &format!("{}%", k * 20),
-            2,
-            [60, 60, 60],
-        );
-    }
-    fill_rect(&mut img, left, top, 1, plot_h + 1, [0, 0, 0]);
-    fill_rect(&mut img, left, top + plot_h, 4 * group_w, 1, [0, 0, 0]);
-    for (g, name) in report.subtasks.iter().enumerate() {
-        let gx = left + (group_w - n_sys * bar_w) / 2 + g as u32 * group_w;
-        for (k, sys) in report.systems.iter().enumerate() {
-            let Some(r) = sys.success.get(g) else {
-                continue;
-            };
-            let x = gx + k as u32 * bar_w;
-            let colour = SYSTEM_COLOURS[k % SYSTEM_COLOURS.len()];
-            let y = y_of(r.rate);
-            fill_rect(&mut img, x + 2, y, bar_w - 4, top + plot_h - y, colour);
-            // Whisker: the 95 % interval.
-            let (ylo, yhi) = (y_of(r.ci95_low), y_of(r.ci95_high));
-            let cx = x + bar_w / 2;
-            fill_rect(&mut img, cx, yhi, 1, ylo - yhi + 1, [0, 0, 0]);
-            fill_rect(&mut img, cx - 4, yhi, 9, 1, [0, 0, 0]);
-            fill_rect(&mut img, cx - 4, ylo, 9, 1, [0, 0, 0]);
-            let label = format!("{:.0}", 100.0 * r.rate);
-            let lx = cx.saturating_sub(4 * label.len() as u32);
-            draw_text(
-                &mut img,
-                lx,
-                yhi.saturating_sub(14).max(2),
-                &label,
-                2,
-                [0, 0, 0],
-            );
-        }
-        // Two lines: "GREEN" / "PICK", centred under the group.
-        let centre = left + g as u32 * group_w + group_w / 2;
-        for (line, word) in name.to_uppercase().split('_').enumerate() {
-            let lx = centre.saturating_sub(4 * word.len() as u32);
-            draw_text(
-                &mut img,
-                lx,
-                top + plot_h + 8 + 14 * line as u32,
-                word,
-                2,
-                [0, 0, 0],
-            );
-        }
-    }
-    for (k, sys) in report.systems.iter().enumerate() {
-        let y = top + plot_h + 44 + 16 * k as u32;
-        fill_rect(
-            &mut img,
-            left,
-            y,
-            12,
-            10,
-            SYSTEM_COLOURS[k % SYSTEM_COLOURS.len()],
-        );
-        let label = format!("{} N={}", sys.name.to_uppercase(), report.trials);
-        draw_text(&mut img, left + 18, y, &label, 2, [0, 0, 0]);
-    }
-    img
+/// whisker, the rate printed above each bar, a legend of system names; the title gives the
+/// number of trials and the seed.
+pub fn figure(report: &SimReport) -> Result<Figure, String> {
+    let series: Vec<RateSeries> = report
+        .systems
+        .iter()
+        .map(|sys| RateSeries {
+            name: system_label(sys),
+            rates: sys
+                .success
+                .iter()
+                .map(|r| (r.rate, r.ci95_low, r.ci95_high))
+                .collect(),
+        })
+        .collect();
+    let title = format!(
+        "Closed-loop success per subtask: {} trials per system, seed {}",
+        report.trials, report.seed
+    );
+    figures::rate_bars(&RateBars {
+        title: &title,
+        x_desc: "subtask (counted only when every one before it succeeded)",
+        y_desc: "success rate (bar), 95 % Wilson interval (whisker)",
+        groups: &report.subtasks,
+        series: &series,
+    })
 }
 
-pub fn figure_png(report: &SimReport) -> Result<Vec<u8>, String> {
-    png_bytes(&figure(report)).map_err(|e| format!("encoding the figure: {e}"))
+/// A system as the legend names it: `transformer (exclusion on, C = 0.9)`.
+fn system_label(sys: &SystemReport) -> String {
+    let exclusion = match (sys.exclusion, sys.threshold) {
+        (true, Some(c)) => format!("exclusion on, C = {c}"),
+        (true, None) => "exclusion on".to_string(),
+        (false, _) => "exclusion off".to_string(),
+    };
+    let base = sys.name.strip_suffix("-no-exclusion").unwrap_or(&sys.name);
+    format!("{base} ({exclusion})")
 }
 
 #[cfg(test)]
@@ -272,14 +213,60 @@ mod tests {
         let table = report.table();
         assert!(table.contains("transformer"), "{table}");
         assert!(table.contains("100.0%"), "{table}");
-        let img = figure(&report);
-        // The first system's green_pick bar (100 %) is blue half-way up the plot; the second
-        // system's red_place bar (0 %) has no height there.
-        let (left, top, plot_h, bar_w) = (60u32, 30u32, 300u32, 26u32);
-        let group_w = (2 * bar_w + 30).max(70);
-        let x0 = left + (group_w - 2 * bar_w) / 2 + 6;
-        assert_eq!(img.get_pixel(x0, top + plot_h / 2).0, SYSTEM_COLOURS[0]);
-        let x_last = left + (group_w - 2 * bar_w) / 2 + 3 * group_w + bar_w + 6;
-        assert_eq!(img.get_pixel(x_last, top + plot_h / 2).0, [255, 255, 255]);
+        let fig = figure(&report).unwrap();
+        // To look at it: GAZELINE_FIGURES_OUT=/tmp/figs cargo test -p gazeline-sim --lib report
+        if let Some(out) = std::env::var_os("GAZELINE_FIGURES_OUT") {
+            fig.write(Path::new(&out), FIGURE_NAME).unwrap();
+        }
+        // The first system's green_pick bar (100 %) is blue all the way up; the second
+        // system's red_place bar (0 %) has no height.
+        let bar = fig.region("bar 0 0").unwrap();
+        let img = &fig.image;
+        let mid =
+            |r: figures::PxRect, y: i32| img.get_pixel(((r.x0 + r.x1) / 2 + 2) as u32, y as u32).0;
+        assert_eq!(mid(bar, (bar.y0 + bar.y1) / 2), figures::series_colour(0));
+        assert_eq!(mid(bar, bar.y0 + 3), figures::series_colour(0));
+        let data = fig.regions.iter().find(|(n, _)| n == "data").unwrap().1;
+        // 100 % of a 0-105 % axis: the bar's top lies 5/105 of the plot below its top.
+        let want = data.y0 + (f64::from(data.height()) * 5.0 / 105.0).round() as i32;
+        assert!((bar.y0 - want).abs() <= 1, "bar top {} want {want}", bar.y0);
+        let empty = fig.region("bar 1 3").unwrap();
+        assert!(empty.height() <= 1, "{empty:?}");
+        // Half of the second system picks the green apple: half the height of the first bar.
+        let half = fig.region("bar 1 0").unwrap();
+        assert!((2 * half.height() as i32 - bar.height() as i32).abs() <= 2);
+        assert_eq!(mid(half, half.y1 - 3), figures::series_colour(1));
+        // The legend's squares carry the systems' colours.
+        for k in 0..2 {
+            let sq = fig.region(&format!("legend {k}")).unwrap();
+            assert_eq!(mid(sq, (sq.y0 + sq.y1) / 2), figures::series_colour(k));
+        }
+        // The PNG decodes to the same pixels; the SVG names axes, subtasks, systems.
+        let png = image::load_from_memory(&figures::png_bytes(img).unwrap())
+            .unwrap()
+            .to_rgb8();
+        assert_eq!(&png, img);
+        let doc = roxmltree::Document::parse(&fig.svg).unwrap();
+        let texts: Vec<String> = doc
+            .descendants()
+            .filter(|n| n.has_tag_name("text"))
+            .map(|n| n.text().unwrap_or("").trim().to_string())
+            .collect();
+        for want in [
+            "Closed-loop success per subtask: 2 trials per system, seed 1",
+            "green pick",
+            "red place",
+            "transformer (exclusion on)",
+            "nonseq (exclusion on)",
+            "100 %",
+            "50 %",
+            "0 %",
+            "success rate (bar), 95 % Wilson interval (whisker)",
+        ] {
+            assert!(
+                texts.iter().any(|t| t == want),
+                "no <text> {want:?} in {texts:?}"
+            );
+        }
     }
 }

@@ -1,9 +1,42 @@
-//! PNG figures for papers: the sequential attention map, the subtask-averaged attention with
-//! its values, a strip of frames with the three gazes, and attended-scene pairs. Drawn here
-//! pixel by pixel (no plotting stack): subtasks are shown by coloured bars along the axes in
-//! the task's order, documented in `docs/analysis.md`.
+//! Figures for papers, drawn with `plotters` and written as PNG and SVG, each readable
+//! without the docs:
+//!
+//! - [`attention_map`]: the sequential attention map M (x: the attended past frame, y: the
+//!   query frame, both in frames with a second scale in seconds), the subtask bands named along
+//!   both axes, a colour bar, a title naming the episode and the model;
+//! - [`subtask_matrix`]: the subtask-averaged attention S, rows the query subtask, columns the
+//!   attended one, every cell's value printed, a colour bar;
+//! - [`gaze_strip`]: frames with the human (white), model (blue) and baseline (orange) gaze
+//!   rings, each frame captioned, a legend naming the three;
+//! - [`attended_pairs`]: each query frame beside the frame its attention weights most;
+//! - [`rate_bars`]: grouped success-rate bars with 95 % intervals (`gazeline sim`'s figure).
+//!
+//! Text uses the DejaVu Sans font bundled in `assets/` (registered once, as `sans-serif`), so a
+//! machine without fonts draws the same pixels. A figure is drawn twice, on plotters' bitmap
+//! backend and on its SVG backend; pictures in it (camera frames, the heatmap of M) are blitted
+//! into the bitmap and embedded in the SVG as `<image>` elements beneath everything else, since
+//! plotters' own SVG bitmap embedding would need a second version of the `image` crate. Both
+//! files come out byte-identical for the same data.
 
-use image::{Rgb, RgbImage};
+mod bars;
+mod frames;
+mod maps;
+
+use std::path::{Path, PathBuf};
+
+use image::RgbImage;
+use plotters::backend::{BitMapBackend, DrawingBackend, SVGBackend};
+use plotters::coord::ranged1d::{KeyPointHint, NoDefaultFormatting, Ranged, ValueFormatter};
+use plotters::coord::Shift;
+use plotters::prelude::{BitMapElement, DrawingArea, IntoDrawingArea, RGBColor, WHITE};
+
+use gazeline_base::error::{Error, Result};
+use gazeline_base::fsutil::write_bytes_atomic;
+
+pub use bars::{rate_bars, RateBars, RateSeries};
+pub use bars::{series_colour, SERIES_COLOURS};
+pub use frames::{attended_pairs, gaze_strip, AttendedPair, AttendedPairs, GazeStrip, StripFrame};
+pub use maps::{attention_map, subtask_matrix, AttentionMap, SubtaskMatrix};
 
 /// The paper's colours: human gaze white, the model blue, baselines orange.
 pub const HUMAN: [u8; 3] = [255, 255, 255];
@@ -18,8 +51,14 @@ pub const SUBTASK_COLOURS: [[u8; 3]; 4] = [
     [190, 20, 30],
 ];
 
-fn subtask_colour(k: usize) -> [u8; 3] {
+/// The colour of subtask `k` (grey past the fourth).
+pub fn subtask_colour(k: usize) -> [u8; 3] {
     SUBTASK_COLOURS.get(k).copied().unwrap_or([128, 128, 128])
+}
+
+/// A subtask name as a figure prints it: `green_pick` -> `green pick`.
+pub fn display_name(name: &str) -> String {
+    name.replace('_', " ")
 }
 
 /// Viridis, linear between nine samples of matplotlib's map.
@@ -49,234 +88,344 @@ pub fn viridis(v: f64) -> [u8; 3] {
     out
 }
 
-/// The 3x5 pixel font: digits, upper-case letters and `% . - = /` (the cells' values, the
-/// simulator's figure labels).
-fn glyph(c: char) -> Option<[u8; 5]> {
-    Some(match c {
-        '0' => [0b111, 0b101, 0b101, 0b101, 0b111],
-        '1' => [0b010, 0b110, 0b010, 0b010, 0b111],
-        '2' => [0b111, 0b001, 0b111, 0b100, 0b111],
-        '3' => [0b111, 0b001, 0b111, 0b001, 0b111],
-        '4' => [0b101, 0b101, 0b111, 0b001, 0b001],
-        '5' => [0b111, 0b100, 0b111, 0b001, 0b111],
-        '6' => [0b111, 0b100, 0b111, 0b101, 0b111],
-        '7' => [0b111, 0b001, 0b010, 0b010, 0b010],
-        '8' => [0b111, 0b101, 0b111, 0b101, 0b111],
-        '9' => [0b111, 0b101, 0b111, 0b001, 0b111],
-        'A' => [0b010, 0b101, 0b111, 0b101, 0b101],
-        'B' => [0b110, 0b101, 0b110, 0b101, 0b110],
-        'C' => [0b011, 0b100, 0b100, 0b100, 0b011],
-        'D' => [0b110, 0b101, 0b101, 0b101, 0b110],
-        'E' => [0b111, 0b100, 0b110, 0b100, 0b111],
-        'F' => [0b111, 0b100, 0b110, 0b100, 0b100],
-        'G' => [0b011, 0b100, 0b101, 0b101, 0b011],
-        'H' => [0b101, 0b101, 0b111, 0b101, 0b101],
-        'I' => [0b111, 0b010, 0b010, 0b010, 0b111],
-        'J' => [0b001, 0b001, 0b001, 0b101, 0b010],
-        'K' => [0b101, 0b110, 0b100, 0b110, 0b101],
-        'L' => [0b100, 0b100, 0b100, 0b100, 0b111],
-        'M' => [0b101, 0b111, 0b111, 0b101, 0b101],
-        'N' => [0b110, 0b101, 0b101, 0b101, 0b101],
-        'O' => [0b010, 0b101, 0b101, 0b101, 0b010],
-        'P' => [0b110, 0b101, 0b110, 0b100, 0b100],
-        'Q' => [0b010, 0b101, 0b101, 0b110, 0b011],
-        'R' => [0b110, 0b101, 0b110, 0b101, 0b101],
-        'S' => [0b011, 0b100, 0b010, 0b001, 0b110],
-        'T' => [0b111, 0b010, 0b010, 0b010, 0b010],
-        'U' => [0b101, 0b101, 0b101, 0b101, 0b111],
-        'V' => [0b101, 0b101, 0b101, 0b101, 0b010],
-        'W' => [0b101, 0b101, 0b111, 0b111, 0b101],
-        'X' => [0b101, 0b101, 0b010, 0b101, 0b101],
-        'Y' => [0b101, 0b101, 0b010, 0b010, 0b010],
-        'Z' => [0b111, 0b001, 0b010, 0b100, 0b111],
-        '%' => [0b101, 0b001, 0b010, 0b100, 0b101],
-        '.' => [0b000, 0b000, 0b000, 0b000, 0b010],
-        '-' => [0b000, 0b000, 0b111, 0b000, 0b000],
-        '=' => [0b000, 0b111, 0b000, 0b111, 0b000],
-        '/' => [0b001, 0b001, 0b010, 0b100, 0b100],
-        _ => return None,
+/// Text on a light background: black on the bright end of viridis, white on the dark end.
+pub fn ink_on(background: [u8; 3]) -> [u8; 3] {
+    let luma = 0.299 * f64::from(background[0])
+        + 0.587 * f64::from(background[1])
+        + 0.114 * f64::from(background[2]);
+    if luma > 140.0 {
+        [0, 0, 0]
+    } else {
+        [255, 255, 255]
+    }
+}
+
+/// A pixel rectangle of a figure: `x0..x1`, `y0..y1`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PxRect {
+    pub x0: i32,
+    pub y0: i32,
+    pub x1: i32,
+    pub y1: i32,
+}
+
+impl PxRect {
+    pub fn width(&self) -> u32 {
+        (self.x1 - self.x0).max(0) as u32
+    }
+    pub fn height(&self) -> u32 {
+        (self.y1 - self.y0).max(0) as u32
+    }
+}
+
+/// One figure, drawn: the pixels (PNG) and the SVG text, with where its parts landed.
+#[derive(Debug, Clone)]
+pub struct Figure {
+    pub image: RgbImage,
+    pub svg: String,
+    /// Named pixel rectangles of the figure's parts (`data`: the heatmap, the cells or the bar
+    /// plot; `colour_bar`; `legend`; `frame 3` ...), for callers that annotate or check it.
+    pub regions: Vec<(String, PxRect)>,
+}
+
+impl Figure {
+    /// The rectangle named `name`, if the figure has one.
+    pub fn region(&self, name: &str) -> Option<PxRect> {
+        self.regions
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, r)| *r)
+    }
+
+    /// PNG bytes (the `image` crate's encoder: deterministic for the same pixels).
+    pub fn png_bytes(&self) -> std::result::Result<Vec<u8>, String> {
+        png_bytes(&self.image)
+    }
+
+    /// Writes `dir/NAME.png` and `dir/NAME.svg`, each atomically; returns both paths.
+    pub fn write(&self, dir: &Path, name: &str) -> Result<[PathBuf; 2]> {
+        let png = dir.join(format!("{name}.png"));
+        let svg = dir.join(format!("{name}.svg"));
+        let bytes = self.png_bytes().map_err(|e| Error::invalid(&png, e))?;
+        write_bytes_atomic(&png, &bytes)?;
+        write_bytes_atomic(&svg, self.svg.as_bytes())?;
+        Ok([png, svg])
+    }
+}
+
+/// PNG bytes of an RGB image.
+pub fn png_bytes(img: &RgbImage) -> std::result::Result<Vec<u8>, String> {
+    let mut out = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
+/// The bundled font, registered with plotters once per process.
+const FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+pub(crate) const FAMILY: &str = "sans-serif";
+
+fn register_font() -> std::result::Result<(), String> {
+    static REGISTERED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let ok = *REGISTERED.get_or_init(|| {
+        plotters::style::register_font(FAMILY, plotters::style::FontStyle::Normal, FONT).is_ok()
+    });
+    if ok {
+        Ok(())
+    } else {
+        Err("the bundled font DejaVuSans.ttf does not parse".to_string())
+    }
+}
+
+pub(crate) fn rgb(c: [u8; 3]) -> RGBColor {
+    RGBColor(c[0], c[1], c[2])
+}
+
+/// A linear axis whose ticks are given (plotters picks its own otherwise), labelled by the
+/// mesh's formatter.
+#[derive(Debug, Clone)]
+pub(crate) struct Axis {
+    pub lo: f64,
+    pub hi: f64,
+    pub ticks: Vec<f64>,
+}
+
+impl Axis {
+    pub(crate) fn new(range: std::ops::Range<f64>, ticks: Vec<f64>) -> Axis {
+        Axis {
+            lo: range.start,
+            hi: range.end,
+            ticks,
+        }
+    }
+}
+
+impl Ranged for Axis {
+    type FormatOption = NoDefaultFormatting;
+    type ValueType = f64;
+
+    fn map(&self, v: &f64, limit: (i32, i32)) -> i32 {
+        if self.hi == self.lo {
+            return (limit.0 + limit.1) / 2;
+        }
+        let logic = (v - self.lo) / (self.hi - self.lo);
+        let actual = f64::from(limit.1 - limit.0);
+        limit.0 + (actual * logic).round() as i32
+    }
+
+    fn key_points<Hint: KeyPointHint>(&self, _hint: Hint) -> Vec<f64> {
+        self.ticks.clone()
+    }
+
+    fn range(&self) -> std::ops::Range<f64> {
+        self.lo..self.hi
+    }
+}
+
+impl ValueFormatter<f64> for Axis {
+    fn format(v: &f64) -> String {
+        format!("{v}")
+    }
+}
+
+/// A plotters error as text.
+pub(crate) fn err<E: std::fmt::Display>(e: E) -> String {
+    e.to_string()
+}
+
+pub(crate) type DrawResult = std::result::Result<(), String>;
+
+/// How a picture in a figure is stored in the SVG: lossless, or as a JPEG (camera frames).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Picture {
+    Lossless,
+    Photo,
+}
+
+/// What a drawing function draws on: pictures go into the bitmap directly, or are collected
+/// for the SVG; regions are recorded for [`Figure::regions`].
+pub(crate) struct Canvas {
+    svg: bool,
+    pictures: Vec<(PxRect, RgbImage, Picture)>,
+    regions: Vec<(String, PxRect)>,
+}
+
+impl Canvas {
+    /// Puts `img` scaled (nearest neighbour) onto `rect`. Call it before drawing anything that
+    /// overlaps `rect`: in the SVG every picture lies beneath all other elements.
+    pub(crate) fn picture<DB: DrawingBackend>(
+        &mut self,
+        root: &DrawingArea<DB, Shift>,
+        rect: PxRect,
+        img: &RgbImage,
+        kind: Picture,
+    ) -> DrawResult {
+        let (w, h) = (rect.width(), rect.height());
+        if w == 0 || h == 0 {
+            return Ok(());
+        }
+        if self.svg {
+            self.pictures.push((rect, img.clone(), kind));
+            return Ok(());
+        }
+        let scaled = if img.dimensions() == (w, h) {
+            img.clone()
+        } else {
+            image::imageops::resize(img, w, h, image::imageops::FilterType::Nearest)
+        };
+        let el = BitMapElement::with_owned_buffer((rect.x0, rect.y0), (w, h), scaled.into_raw())
+            .ok_or("picture buffer of the wrong size")?;
+        root.draw(&el).map_err(err)
+    }
+
+    pub(crate) fn region(&mut self, name: impl Into<String>, rect: PxRect) {
+        self.regions.push((name.into(), rect));
+    }
+}
+
+/// A figure: its size and how it is drawn on any plotters backend. The background is white
+/// already; `draw` must not fill it.
+pub(crate) trait Draw {
+    fn size(&self) -> (u32, u32);
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+        canvas: &mut Canvas,
+    ) -> DrawResult;
+}
+
+/// Draws `fig` on the bitmap backend and on the SVG backend.
+pub(crate) fn render<D: Draw>(fig: &D) -> std::result::Result<Figure, String> {
+    register_font()?;
+    let (w, h) = fig.size();
+    let mut buf = vec![255u8; w as usize * h as usize * 3];
+    let regions;
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let mut canvas = Canvas {
+            svg: false,
+            pictures: Vec::new(),
+            regions: Vec::new(),
+        };
+        fig.draw(&root, &mut canvas)?;
+        root.present().map_err(err)?;
+        regions = canvas.regions;
+    }
+    let mut svg = String::new();
+    let pictures;
+    {
+        let root = SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area();
+        let mut canvas = Canvas {
+            svg: true,
+            pictures: Vec::new(),
+            regions: Vec::new(),
+        };
+        fig.draw(&root, &mut canvas)?;
+        root.present().map_err(err)?;
+        pictures = canvas.pictures;
+    }
+    let svg = with_background_and_pictures(svg, (w, h), &pictures)?;
+    let image = RgbImage::from_raw(w, h, buf).ok_or("figure buffer of the wrong size")?;
+    Ok(Figure {
+        image,
+        svg,
+        regions,
     })
 }
 
-/// Draws `text` with its top-left at (x, y), each font pixel `scale` pixels.
-pub fn draw_text(img: &mut RgbImage, x: u32, y: u32, text: &str, scale: u32, colour: [u8; 3]) {
-    for (k, c) in text.chars().enumerate() {
-        let Some(g) = glyph(c) else { continue };
-        let gx = x + k as u32 * 4 * scale;
-        for (row, bits) in g.iter().enumerate() {
-            for col in 0..3 {
-                if bits & (0b100 >> col) != 0 {
-                    fill_rect(
-                        img,
-                        gx + col * scale,
-                        y + row as u32 * scale,
-                        scale,
-                        scale,
-                        colour,
-                    );
-                }
-            }
+/// Inserts, right after the opening `<svg>` tag, the white background and the pictures as
+/// `<image>` elements with base64 data, so everything plotters drew lies on top of them.
+fn with_background_and_pictures(
+    svg: String,
+    (w, h): (u32, u32),
+    pictures: &[(PxRect, RgbImage, Picture)],
+) -> std::result::Result<String, String> {
+    let open = svg
+        .find("<svg")
+        .and_then(|start| svg[start..].find('>').map(|end| start + end + 1))
+        .ok_or("plotters wrote no <svg> element")?;
+    let mut layer = format!(
+        "\n<rect x=\"0\" y=\"0\" width=\"{w}\" height=\"{h}\" fill=\"#FFFFFF\" stroke=\"none\"/>"
+    );
+    if !pictures.is_empty() {
+        layer.push_str("\n<g xmlns:xlink=\"http://www.w3.org/1999/xlink\">");
+        for (rect, img, kind) in pictures {
+            let (mime, bytes) = match kind {
+                Picture::Lossless => ("image/png", png_bytes(img)?),
+                Picture::Photo => ("image/jpeg", jpeg_bytes(img)?),
+            };
+            let rendering = match kind {
+                Picture::Lossless => " style=\"image-rendering:pixelated\"",
+                Picture::Photo => "",
+            };
+            layer.push_str(&format!(
+                "\n<image x=\"{}\" y=\"{}\" width=\"{}\" height=\"{}\" preserveAspectRatio=\"none\"{rendering} xlink:href=\"data:{mime};base64,{}\"/>",
+                rect.x0,
+                rect.y0,
+                rect.width(),
+                rect.height(),
+                base64(&bytes)
+            ));
         }
+        layer.push_str("\n</g>");
     }
+    let mut out = String::with_capacity(svg.len() + layer.len());
+    out.push_str(&svg[..open]);
+    out.push_str(&layer);
+    out.push_str(&svg[open..]);
+    Ok(out)
 }
 
-pub fn fill_rect(img: &mut RgbImage, x: u32, y: u32, w: u32, h: u32, colour: [u8; 3]) {
-    for yy in y..(y + h).min(img.height()) {
-        for xx in x..(x + w).min(img.width()) {
-            img.put_pixel(xx, yy, Rgb(colour));
-        }
-    }
-}
-
-/// A ring of radius `r` (2 px thick, dark outline) centred on (cx, cy).
-pub fn draw_marker(img: &mut RgbImage, cx: f32, cy: f32, r: f32, colour: [u8; 3]) {
-    let (w, h) = img.dimensions();
-    let reach = (r + 3.0).ceil() as i64;
-    for dy in -reach..=reach {
-        for dx in -reach..=reach {
-            let (x, y) = (cx.round() as i64 + dx, cy.round() as i64 + dy);
-            if x < 0 || y < 0 || x >= w as i64 || y >= h as i64 {
-                continue;
-            }
-            let d = ((dx * dx + dy * dy) as f32).sqrt();
-            if (d - r).abs() <= 1.0 {
-                img.put_pixel(x as u32, y as u32, Rgb(colour));
-            } else if (d - r).abs() <= 2.0 {
-                img.put_pixel(x as u32, y as u32, Rgb([20, 20, 20]));
-            }
-        }
-    }
-}
-
-/// Colour bars along the top and left edges marking which subtask each row/column is in.
-fn axis_bars(
-    img: &mut RgbImage,
-    offset: u32,
-    cell: u32,
-    segs: &[std::ops::Range<usize>],
-    bar: u32,
-) {
-    for (k, seg) in segs.iter().enumerate() {
-        let c = subtask_colour(k);
-        let (a, b) = (seg.start as u32 * cell, seg.end as u32 * cell);
-        fill_rect(img, offset + a, 0, b - a, bar, c);
-        fill_rect(img, 0, offset + a, bar, b - a, c);
-    }
-}
-
-/// M as a heatmap, `cell` pixels per step, with white lines at subtask starts and subtask
-/// colour bars along the axes (rows: target step, columns: source step).
-pub fn attention_map(m: &[Vec<f32>], segs: &[std::ops::Range<usize>], cell: u32) -> RgbImage {
-    let l = m.len() as u32;
-    let bar = 8;
-    let off = bar + 2;
-    let mut img = RgbImage::from_pixel(off + l * cell, off + l * cell, Rgb([255, 255, 255]));
-    for (i, row) in m.iter().enumerate() {
-        for (j, v) in row.iter().enumerate() {
-            fill_rect(
-                &mut img,
-                off + j as u32 * cell,
-                off + i as u32 * cell,
-                cell,
-                cell,
-                viridis(*v as f64),
-            );
-        }
-    }
-    for seg in segs.iter().skip(1) {
-        let p = off + seg.start as u32 * cell;
-        fill_rect(&mut img, p, off, 1, l * cell, [255, 255, 255]);
-        fill_rect(&mut img, off, p, l * cell, 1, [255, 255, 255]);
-    }
-    axis_bars(&mut img, off, cell, segs, bar);
-    img
-}
-
-/// S (targets as rows, sources as columns), `cell` pixels per entry, the value printed in each.
-pub fn subtask_matrix(s: &[Vec<Option<f64>>], cell: u32) -> RgbImage {
-    let k = s.len() as u32;
-    let bar = 12;
-    let off = bar + 2;
-    let mut img = RgbImage::from_pixel(off + k * cell, off + k * cell, Rgb([255, 255, 255]));
-    let segs: Vec<_> = (0..k as usize).map(|i| i..i + 1).collect();
-    for (t, row) in s.iter().enumerate() {
-        for (j, v) in row.iter().enumerate() {
-            let (x, y) = (off + j as u32 * cell, off + t as u32 * cell);
-            match v {
-                Some(v) => {
-                    fill_rect(&mut img, x, y, cell, cell, viridis(*v));
-                    let text = format!("{v:.2}");
-                    let scale = (cell / 24).max(1);
-                    let tw = text.len() as u32 * 4 * scale;
-                    let ink = if *v > 0.6 { [0, 0, 0] } else { [255, 255, 255] };
-                    draw_text(
-                        &mut img,
-                        x + cell.saturating_sub(tw) / 2,
-                        y + cell / 2 - 2 * scale,
-                        &text,
-                        scale,
-                        ink,
-                    );
-                }
-                None => fill_rect(&mut img, x, y, cell, cell, [200, 200, 200]),
-            }
-        }
-    }
-    axis_bars(&mut img, off, cell, &segs, bar);
-    img
-}
-
-/// Frames side by side with markers: human (white), model (blue), baselines (orange).
-pub struct StripFrame<'a> {
-    pub image: &'a RgbImage,
-    pub human: Option<[f32; 2]>,
-    pub model: [f32; 2],
-    pub baselines: Vec<[f32; 2]>,
-}
-
-pub fn gaze_strip(frames: &[StripFrame<'_>]) -> RgbImage {
-    let (w, h) = frames.first().map_or((1, 1), |f| f.image.dimensions());
-    let gap = 4;
-    let n = frames.len() as u32;
-    let mut img =
-        RgbImage::from_pixel(n * w + (n.saturating_sub(1)) * gap, h, Rgb([255, 255, 255]));
-    for (k, f) in frames.iter().enumerate() {
-        let x0 = k as u32 * (w + gap);
-        image::imageops::replace(&mut img, f.image, x0 as i64, 0);
-        for b in &f.baselines {
-            draw_marker(&mut img, x0 as f32 + b[0], b[1], 6.0, BASELINE);
-        }
-        draw_marker(&mut img, x0 as f32 + f.model[0], f.model[1], 6.0, MODEL);
-        if let Some(hg) = f.human {
-            draw_marker(&mut img, x0 as f32 + hg[0], hg[1], 9.0, HUMAN);
-        }
-    }
-    img
-}
-
-/// Rows of (target frame | its most-attended source frame), a bar under each in its subtask's
-/// colour.
-pub fn attended_pairs(pairs: &[(&RgbImage, usize, &RgbImage, usize)]) -> RgbImage {
-    let (w, h) = pairs.first().map_or((1, 1), |p| p.0.dimensions());
-    let gap = 6;
-    let bar = 8;
-    let rows = pairs.len() as u32;
-    let mut img = RgbImage::from_pixel(2 * w + gap, rows * (h + bar + gap), Rgb([255, 255, 255]));
-    for (r, (target, ts, source, ss)) in pairs.iter().enumerate() {
-        let y = r as u32 * (h + bar + gap);
-        image::imageops::replace(&mut img, *target, 0, y as i64);
-        image::imageops::replace(&mut img, *source, (w + gap) as i64, y as i64);
-        fill_rect(&mut img, 0, y + h, w, bar, subtask_colour(*ts));
-        fill_rect(&mut img, w + gap, y + h, w, bar, subtask_colour(*ss));
-    }
-    img
-}
-
-/// PNG bytes (the `image` crate's encoder: deterministic for the same pixels).
-pub fn png_bytes(img: &RgbImage) -> Result<Vec<u8>, String> {
+fn jpeg_bytes(img: &RgbImage) -> std::result::Result<Vec<u8>, String> {
     let mut out = Vec::new();
-    image::DynamicImage::ImageRgb8(img.clone())
-        .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90)
+        .encode_image(img)
         .map_err(|e| e.to_string())?;
     Ok(out)
+}
+
+/// Standard base64 with padding (RFC 4648), for the SVG's data URLs.
+fn base64(bytes: &[u8]) -> String {
+    const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let b = [
+            chunk[0],
+            chunk.get(1).copied().unwrap_or(0),
+            chunk.get(2).copied().unwrap_or(0),
+        ];
+        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        for k in 0..4 {
+            if k <= chunk.len() {
+                out.push(A[(n >> (18 - 6 * k) & 63) as usize] as char);
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_matches_rfc_4648() {
+        assert_eq!(base64(b""), "");
+        assert_eq!(base64(b"f"), "Zg==");
+        assert_eq!(base64(b"fo"), "Zm8=");
+        assert_eq!(base64(b"foo"), "Zm9v");
+        assert_eq!(base64(b"foobar"), "Zm9vYmFy");
+    }
+
+    #[test]
+    fn viridis_ends_and_ink() {
+        assert_eq!(viridis(0.0), [68, 1, 84]);
+        assert_eq!(viridis(1.0), [253, 231, 37]);
+        assert_eq!(viridis(f64::NAN), [68, 1, 84]);
+        assert_eq!(ink_on(viridis(0.0)), [255, 255, 255]);
+        assert_eq!(ink_on(viridis(1.0)), [0, 0, 0]);
+    }
 }

@@ -1,9 +1,10 @@
 //! `gazeline analyze`: runs a trained gaze model (and baselines) causally over recorded
 //! episodes and shows what it remembers: the attention A of one encoder layer, the sequential
 //! attention map M, the subtask-averaged attention S, the most-attended source step, and the
-//! Table I gaze metrics; written as a Rerun recording, PNG figures and a JSON report.
+//! Table I gaze metrics; written as a Rerun recording, figures (PNG and SVG) and a JSON report.
 //!
-//! - `attention`: the appendix's formulas. `figures`: the PNGs. `rrd`: the Rerun recording.
+//! - `attention`: the appendix's formulas. `figures`: the figures (plotters, PNG and SVG).
+//!   `rrd`: the Rerun recording.
 
 pub mod attention;
 pub mod figures;
@@ -381,7 +382,7 @@ fn write_outputs(
         let n = write_figures(dir, analyses, report)?;
         report
             .outputs
-            .push(format!("{} ({n} PNG files)", dir.display()));
+            .push(format!("{} ({n} figures, PNG and SVG)", dir.display()));
     }
     #[cfg(feature = "rerun")]
     if opts.rrd.is_some() || opts.connect.is_some() {
@@ -417,11 +418,6 @@ fn decode(ep: &TrainEpisode, t: usize) -> Result<image::RgbImage> {
         .map_err(|e| Error::Usage(format!("episode {} frame {t}: {e}", ep.id)))
 }
 
-fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
-    let bytes = figures::png_bytes(img).map_err(|e| Error::invalid(path, e))?;
-    gazeline_base::fsutil::write_bytes_atomic(path, &bytes)
-}
-
 /// The frames a strip shows: the middle of each subtask and the success-check frame.
 fn strip_frames(a: &EpisodeAnalysis<'_>) -> Vec<usize> {
     let mut frames: Vec<usize> = match &a.segments {
@@ -440,62 +436,115 @@ fn strip_frames(a: &EpisodeAnalysis<'_>) -> Vec<usize> {
     frames
 }
 
+/// `figure` written as `dir/NAME.png` and `dir/NAME.svg`.
+fn write_figure(
+    dir: &Path,
+    name: &str,
+    figure: std::result::Result<figures::Figure, String>,
+) -> Result<()> {
+    let figure = figure.map_err(|e| Error::invalid(dir.join(format!("{name}.png")), e))?;
+    figure.write(dir, name)?;
+    Ok(())
+}
+
+/// The subtask of frame `t` as a figure names it: (index, name).
+fn subtask_of<'a>(a: &'a EpisodeAnalysis<'_>, t: usize) -> Option<(usize, &'a str)> {
+    let k = a.segments.as_ref()?.iter().position(|r| r.contains(&t))?;
+    Some((k, a.episode.subtask_names.get(k)?.as_str()))
+}
+
+/// Writes every figure (PNG and SVG); returns how many figures.
 fn write_figures(
     dir: &Path,
     analyses: &[EpisodeAnalysis<'_>],
     report: &AnalysisReport,
 ) -> Result<usize> {
+    let model = report.table_i.first().map_or("?", |m| m.name.as_str());
+    let model_layer = match report.attention_layer {
+        Some(l) => format!("{model}, encoder layer {l}"),
+        None => model.to_string(),
+    };
+    let baselines: Vec<String> = report
+        .table_i
+        .iter()
+        .skip(1)
+        .map(|m| m.name.clone())
+        .collect();
     let mut n = 0;
     if let Some(s) = &report.subtask_attention {
-        write_png(
-            &dir.join("subtask_attention.png"),
-            &figures::subtask_matrix(&s.values, 96),
-        )?;
+        let n_eps = report.episodes.len();
+        let over = format!(
+            "{n_eps} episode{} (split: {}), {model_layer}",
+            if n_eps == 1 { "" } else { "s" },
+            report.split,
+        );
+        let fig = figures::subtask_matrix(&figures::SubtaskMatrix {
+            values: &s.values,
+            subtasks: &s.subtasks,
+            over: &over,
+        });
+        write_figure(dir, "subtask_attention", fig)?;
         n += 1;
     }
     for a in analyses {
         let id = &a.episode.id;
-        if let (Some(m), Some(segs)) = (&a.map, &a.segments) {
-            write_png(
-                &dir.join(format!("{id}_attention_map.png")),
-                &figures::attention_map(m, segs, 4),
-            )?;
-            n += 1;
-        } else if let Some(m) = &a.map {
-            write_png(
-                &dir.join(format!("{id}_attention_map.png")),
-                &figures::attention_map(m, &[], 4),
-            )?;
+        let fps = f64::from(a.episode.fps);
+        if let Some(m) = &a.map {
+            let fig = figures::attention_map(&figures::AttentionMap {
+                m,
+                segments: a.segments.as_deref().unwrap_or(&[]),
+                subtasks: &a.episode.subtask_names,
+                fps,
+                episode: id,
+                model: &model_layer,
+            });
+            write_figure(dir, &format!("{id}_attention_map"), fig)?;
             n += 1;
         }
         let ts = strip_frames(a);
+        let check = a
+            .report
+            .models
+            .first()
+            .and_then(|m| m.success.as_ref())
+            .map(|c| c.frame);
         let imgs: Vec<image::RgbImage> = ts
             .iter()
             .map(|&t| decode(a.episode, t))
             .collect::<Result<_>>()?;
-        let strip: Vec<figures::StripFrame<'_>> = ts
+        let frames: Vec<figures::StripFrame<'_>> = ts
             .iter()
             .zip(&imgs)
-            .map(|(&t, img)| figures::StripFrame {
-                image: img,
-                human: a.episode.gaze_px[t],
-                model: a.predictions[0].gaze_px[t],
-                baselines: a.predictions[1..].iter().map(|p| p.gaze_px[t]).collect(),
+            .map(|(&t, img)| {
+                let mut note = subtask_of(a, t)
+                    .map_or("no subtask".to_string(), |(_, s)| figures::display_name(s));
+                if Some(t) == check {
+                    note.push_str(", t*: red apple grasped");
+                }
+                if a.episode.gaze_px[t].is_none() {
+                    note.push_str(" (human gaze invalid)");
+                }
+                figures::StripFrame {
+                    image: img,
+                    frame: t,
+                    time_s: t as f64 / fps.max(1.0),
+                    note,
+                    human: a.episode.gaze_px[t],
+                    model: a.predictions[0].gaze_px[t],
+                    baselines: a.predictions[1..].iter().map(|p| p.gaze_px[t]).collect(),
+                }
             })
             .collect();
-        write_png(
-            &dir.join(format!("{id}_gaze_strip.png")),
-            &figures::gaze_strip(&strip),
-        )?;
+        let fig = figures::gaze_strip(&figures::GazeStrip {
+            episode: id,
+            model,
+            baselines: &baselines,
+            frames,
+        });
+        write_figure(dir, &format!("{id}_gaze_strip"), fig)?;
         n += 1;
         if !a.report.most_attended.is_empty() {
-            let sub = |t: usize| -> usize {
-                a.segments
-                    .as_ref()
-                    .and_then(|s| s.iter().position(|r| r.contains(&t)))
-                    .unwrap_or(usize::MAX)
-            };
-            // The targets are the strip's frames, already decoded; only the sources are new.
+            // The queries are the strip's frames, already decoded; only the sources are new.
             let sources: Vec<(usize, image::RgbImage)> = ts
                 .iter()
                 .map(|&t| {
@@ -503,16 +552,26 @@ fn write_figures(
                     decode(a.episode, s).map(|img| (s, img))
                 })
                 .collect::<Result<_>>()?;
-            let pairs: Vec<_> = ts
+            let pairs: Vec<figures::AttendedPair<'_>> = ts
                 .iter()
                 .zip(&imgs)
                 .zip(&sources)
-                .map(|((&t, ti), (s, si))| (ti, sub(t), si, sub(*s)))
+                .map(|((&t, ti), (s, si))| figures::AttendedPair {
+                    query: ti,
+                    query_frame: t,
+                    query_subtask: subtask_of(a, t),
+                    source: si,
+                    source_frame: *s,
+                    source_subtask: subtask_of(a, *s),
+                })
                 .collect();
-            write_png(
-                &dir.join(format!("{id}_attended_pairs.png")),
-                &figures::attended_pairs(&pairs),
-            )?;
+            let fig = figures::attended_pairs(&figures::AttendedPairs {
+                episode: id,
+                model: &model_layer,
+                fps,
+                pairs,
+            });
+            write_figure(dir, &format!("{id}_attended_pairs"), fig)?;
             n += 1;
         }
     }
