@@ -264,15 +264,17 @@ impl Canvas {
         if w == 0 || h == 0 {
             return Ok(());
         }
-        if self.svg {
-            self.pictures.push((rect, img.clone(), kind));
-            return Ok(());
-        }
+        // Scaled here for the SVG too, so that every viewer shows M's cells as the PNG does
+        // (not all of them honour `image-rendering: pixelated`).
         let scaled = if img.dimensions() == (w, h) {
             img.clone()
         } else {
             image::imageops::resize(img, w, h, image::imageops::FilterType::Nearest)
         };
+        if self.svg {
+            self.pictures.push((rect, scaled, kind));
+            return Ok(());
+        }
         let el = BitMapElement::with_owned_buffer((rect.x0, rect.y0), (w, h), scaled.into_raw())
             .ok_or("picture buffer of the wrong size")?;
         root.draw(&el).map_err(err)
@@ -355,12 +357,8 @@ fn with_background_and_pictures(
                 Picture::Lossless => ("image/png", png_bytes(img)?),
                 Picture::Photo => ("image/jpeg", jpeg_bytes(img)?),
             };
-            let rendering = match kind {
-                Picture::Lossless => " style=\"image-rendering:pixelated\"",
-                Picture::Photo => "",
-            };
             layer.push_str(&format!(
-                "\n<image x=\"{}\" y=\"{}\" width=\"{}\" height=\"{}\" preserveAspectRatio=\"none\"{rendering} xlink:href=\"data:{mime};base64,{}\"/>",
+                "\n<image x=\"{}\" y=\"{}\" width=\"{}\" height=\"{}\" preserveAspectRatio=\"none\" xlink:href=\"data:{mime};base64,{}\"/>",
                 rect.x0,
                 rect.y0,
                 rect.width(),
