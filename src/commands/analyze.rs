@@ -33,7 +33,7 @@ pub struct Args {
     /// Stream to a running Rerun viewer instead (e.g. rerun+http://127.0.0.1:9876/proxy).
     #[arg(long)]
     connect: Option<String>,
-    /// Write PNG figures into this folder.
+    /// Write the figures into this folder, each as NAME.png and NAME.svg (docs/analysis.md).
     #[arg(long)]
     figures: Option<PathBuf>,
     /// Write every figure's numbers as JSON.
