@@ -905,7 +905,7 @@ fn episode_stats(
 
 /// LeRobot's JSON form of one feature's statistics: vectors per dimension, scalars `[x]`,
 /// images `(3, 1, 1)` nested lists, `count` `[n]`; quantiles only when asked (v3).
-fn stats_json(s: &FeatureStats, image: bool, quantiles: bool) -> Value {
+pub(crate) fn stats_json(s: &FeatureStats, image: bool, quantiles: bool) -> Value {
     let shape = |v: &[f64]| -> Value {
         if image {
             json!(v.iter().map(|x| json!([[x]])).collect::<Vec<_>>())

@@ -1047,7 +1047,10 @@ fn merge_lerobot_v3(
             s
         };
         if let Some(s) = s {
-            stats.push(key.as_str(), stats_json(&s, dtype == "image"));
+            stats.push(
+                key.as_str(),
+                lerobot::stats_json(&s, dtype == "image", true),
+            );
         }
     }
     written.push(write_json(out, lerobot::STATS_FILE, &stats)?);
@@ -1103,33 +1106,6 @@ fn episode_numeric_stats(
         out.push(acc);
     }
     Ok(out)
-}
-
-/// LeRobot's JSON form of one feature's statistics (as `lerobot` writes `stats.json`).
-fn stats_json(s: &FeatureStats, image: bool) -> Value {
-    let shape = |v: &[f64]| -> Value {
-        if image {
-            json!(v.iter().map(|x| json!([[x]])).collect::<Vec<_>>())
-        } else {
-            json!(v)
-        }
-    };
-    let mut out = Ordered::default();
-    out.push("min", shape(&s.min));
-    out.push("max", shape(&s.max));
-    out.push("mean", shape(&s.mean));
-    out.push("std", shape(&s.std));
-    out.push("count", json!([s.count]));
-    for (name, v) in [
-        ("q01", &s.q01),
-        ("q10", &s.q10),
-        ("q50", &s.q50),
-        ("q90", &s.q90),
-        ("q99", &s.q99),
-    ] {
-        out.push(name, shape(v));
-    }
-    json!(out)
 }
 
 /// `splits` of `info.json`: train `0:K`, val `K:N`.
