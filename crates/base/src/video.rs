@@ -532,3 +532,48 @@ fn psnr(mse: f64) -> f64 {
         10.0 * (255.0f64 * 255.0 / mse).log10()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_encoder_names_its_file_on_a_bad_frame_round_trips_frames_and_leaves_no_temp_file() {
+        if !available() {
+            eprintln!("SKIPPED: ffmpeg/ffprobe not installed");
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("v.mp4");
+        let settings = EncodeSettings::for_codec(VideoCodec::H264);
+        let mut enc = VideoEncoder::start(&path, 16, 16, 5, &settings).unwrap();
+        let err = enc.push(&[0u8; 10]).unwrap_err().to_string();
+        assert!(
+            err.contains("v.mp4") && err.contains("expected 768"),
+            "{err}"
+        );
+        let frame = |i: u64| vec![(i * 60) as u8; 768];
+        for i in 0..4 {
+            enc.push(&frame(i)).unwrap();
+        }
+        enc.finish().unwrap();
+        let info = probe(&path).unwrap();
+        assert_eq!((info.frames, info.width, info.height), (4, 16, 16));
+        let mut error = PixelError::default();
+        decode_rgb(&path, &info, |n, rgb| {
+            error.add_frame(rgb, &frame(n));
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(error.frames, 4);
+        assert!(error.psnr_db() > 30.0, "{}", error.psnr_db());
+        // An encoder dropped before `finish` (an error elsewhere) leaves nothing behind.
+        let unfinished = VideoEncoder::start(&dir.path().join("w.mp4"), 16, 16, 5, &settings);
+        drop(unfinished);
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, ["v.mp4"]);
+    }
+}

@@ -528,30 +528,15 @@ fn options_fields(a: &RecordedOptions, b: &RecordedOptions) -> Vec<(&'static str
 
 /// Indices `1..=N` each exactly once (all of them unless allowed otherwise).
 fn check_indices(inputs: &[ShardIn], opts: &MergeOptions) -> Result<()> {
-    let count = inputs[0].record.shard.count;
-    let mut seen: BTreeMap<u32, &Path> = BTreeMap::new();
-    for s in inputs {
-        let k = s.record.shard.index;
-        if let Some(before) = seen.insert(k, &s.dir) {
-            return Err(Error::Usage(format!(
-                "shard {k}/{count} is given twice: {} and {}",
-                before.display(),
-                s.dir.display()
-            )));
-        }
-    }
-    let missing: Vec<String> = (1..=count)
-        .filter(|k| !seen.contains_key(k))
-        .map(|k| format!("{k}/{count}"))
-        .collect();
-    if !missing.is_empty() && !opts.allow_missing_shards {
-        return Err(Error::Usage(format!(
-            "shard(s) {} missing: run those array tasks (or pass --allow-missing-shards to merge \
-             what is there)",
-            missing.join(", ")
-        )));
-    }
-    Ok(())
+    gazeline_formats::export::merge::check_shard_indices(
+        "shard",
+        inputs[0].record.shard.count,
+        inputs
+            .iter()
+            .map(|s| (s.record.shard.index, s.dir.as_path())),
+        opts.allow_missing_shards,
+        "run those array tasks (or pass --allow-missing-shards to merge what is there)",
+    )
 }
 
 fn check_failures(inputs: &[ShardIn], opts: &MergeOptions) -> Result<()> {

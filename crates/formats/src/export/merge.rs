@@ -371,15 +371,34 @@ fn check_same(inputs: &[ShardIn]) -> Result<()> {
 }
 
 fn check_indices(inputs: &[ShardIn], opts: &ExportMergeOptions) -> Result<()> {
-    let count = inputs[0].record.shard_count;
+    check_shard_indices(
+        "export shard",
+        inputs[0].record.shard_count,
+        inputs
+            .iter()
+            .map(|s| (s.record.shard_index, s.dir.as_path())),
+        opts.allow_missing_shards,
+        "run those array tasks",
+    )
+}
+
+/// Each shard index of `1..=count` given once (`what` names the kind of shard in the
+/// messages); a missing one is an error saying `hint`, unless `allow_missing`. Shared by the
+/// merge of dataset shards and of export shards.
+pub fn check_shard_indices<'a>(
+    what: &str,
+    count: u32,
+    shards: impl IntoIterator<Item = (u32, &'a Path)>,
+    allow_missing: bool,
+    hint: &str,
+) -> Result<()> {
     let mut seen: BTreeMap<u32, &Path> = BTreeMap::new();
-    for s in inputs {
-        let k = s.record.shard_index;
-        if let Some(before) = seen.insert(k, &s.dir) {
+    for (k, dir) in shards {
+        if let Some(before) = seen.insert(k, dir) {
             return Err(Error::Usage(format!(
-                "export shard {k}/{count} is given twice: {} and {}",
+                "{what} {k}/{count} is given twice: {} and {}",
                 before.display(),
-                s.dir.display()
+                dir.display()
             )));
         }
     }
@@ -387,9 +406,9 @@ fn check_indices(inputs: &[ShardIn], opts: &ExportMergeOptions) -> Result<()> {
         .filter(|k| !seen.contains_key(k))
         .map(|k| format!("{k}/{count}"))
         .collect();
-    if !missing.is_empty() && !opts.allow_missing_shards {
+    if !missing.is_empty() && !allow_missing {
         return Err(Error::Usage(format!(
-            "export shard(s) {} missing: run those array tasks",
+            "{what}(s) {} missing: {hint}",
             missing.join(", ")
         )));
     }
