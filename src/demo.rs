@@ -133,18 +133,42 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
         "\nClosed loop: {SIM_TRIALS} simulated Replace trials of the shipped Transformer system (gazeline sim; 50+ trials for a rate):"
     );
     s.push_str(&sim_report.table());
-    let _ = write!(
-        s,
-        "\nOpen the outputs:\n  rerun {}                      # attention, gaze and subtasks per episode (Rerun 0.36 viewer)\n  {}/episodes/*.mcap            # Foxglove: open the file; ROS 2: ros2 bag info\n  {}/episodes/*.parquet         # pandas.read_parquet / duckdb\n  {}                            # training shards (manifest.json, train/, val/)\n  {}                            # LeRobotDataset(repo_id, root=...)\n  {}/                           # figures, PNG and SVG\n  {}                            # every number above as JSON\n  {}/                           # closed-loop rollouts: report.json, success.png/.svg, transformer/dataset\n",
-        rrd.display(),
-        dataset.display(),
-        dataset.display(),
-        shards.display(),
-        lerobot.display(),
-        figures.display(),
-        report_path.display(),
-        sim.display()
-    );
+    let outputs = [
+        (
+            format!("rerun {}", rrd.display()),
+            "attention, gaze and subtasks per episode (Rerun 0.36 viewer)",
+        ),
+        (
+            format!("{}/episodes/*.mcap", dataset.display()),
+            "Foxglove: open the file; ROS 2: ros2 bag info",
+        ),
+        (
+            format!("{}/episodes/*.parquet", dataset.display()),
+            "pandas.read_parquet / duckdb",
+        ),
+        (
+            shards.display().to_string(),
+            "training shards (manifest.json, train/, val/)",
+        ),
+        (
+            lerobot.display().to_string(),
+            "LeRobotDataset(repo_id, root=...)",
+        ),
+        (format!("{}/", figures.display()), "figures, PNG and SVG"),
+        (
+            report_path.display().to_string(),
+            "every number above as JSON",
+        ),
+        (
+            format!("{}/", sim.display()),
+            "closed-loop rollouts: report.json, success.png/.svg, transformer/dataset",
+        ),
+    ];
+    let width = outputs.iter().map(|(p, _)| p.len()).max().unwrap_or(0);
+    s.push_str("\nOpen the outputs:\n");
+    for (path, what) in &outputs {
+        let _ = writeln!(s, "  {path:<width$}  # {what}");
+    }
     Ok(s)
 }
 

@@ -48,6 +48,7 @@ struct Cli {
 enum Command {
     Synth(commands::synth::Args),
     Inspect(commands::inspect::Args),
+    Clocks(commands::clocks::Args),
     Ingest(commands::ingest::Args),
     Split(commands::split::Args),
     Segment(commands::segment::Args),
@@ -106,6 +107,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Synth(args) => commands::synth::run(args),
         Command::Inspect(args) => commands::inspect::run(args),
+        Command::Clocks(args) => commands::clocks::run(args),
         Command::Ingest(args) => commands::ingest::run(args, progress),
         Command::Split(args) => commands::split::run(args),
         Command::Segment(args) => commands::segment::run(args, progress),

@@ -78,6 +78,10 @@ fn points(g: &GazeStream) -> Vec<Option<[f64; 2]>> {
         .collect()
 }
 
+fn right_points(g: &GazeStream) -> Vec<Option<[f64; 2]>> {
+    g.samples.iter().map(|s| s.point_right).collect()
+}
+
 fn eyes(g: &GazeStream) -> Vec<(bool, bool)> {
     g.samples
         .iter()
@@ -405,21 +409,206 @@ fn tobii_pro_malformed_variants() {
             format!("{p}:6: the last line is cut off: 18 of 19 fields and no line end"),
         ]
     );
-    // The Tobii HMD stream has directions only.
-    let hmd = tmp.path().join("hmd.csv");
-    std::fs::write(
-        &hmd,
-        "device_time_stamp,system_time_stamp,left_gaze_direction_unit_vector,left_gaze_direction_validity\n\
-         876193307,761970036272,\"(nan, nan, nan)\",0\n",
-    )
-    .unwrap();
+    // HMD data given to the screen-based reader: the error says which format to set.
+    let hmd = fixture("tobii_pro_hmd_pandas_tuples.csv");
     let msg = parse_error(
         gaze_csv::read_tobii_pro_csv(&hmd, &ID, "system_time_stamp").unwrap_err(),
         &hmd,
         1,
     );
-    assert!(msg.contains("has no 2-D gaze point"), "{msg}");
-    assert!(detect(&hmd).is_err());
+    assert!(
+        msg.contains("set gaze.format = \"tobii_pro_hmd_csv\""),
+        "{msg}"
+    );
+}
+
+// ---------------------------------------------------------------- Tobii Pro HMD
+
+/// Left and right eye views of different centres, as a headset's two renders can be.
+const HMD_LEFT: Pinhole = Pinhole {
+    width_px: 1280,
+    height_px: 720,
+    fx_px: 640.0,
+    fy_px: 600.0,
+    cx_px: 640.0,
+    cy_px: 360.0,
+};
+const HMD_RIGHT: Pinhole = Pinhole {
+    width_px: 1280,
+    height_px: 720,
+    fx_px: 640.0,
+    fy_px: 600.0,
+    cx_px: 600.0,
+    cy_px: 350.0,
+};
+
+#[test]
+fn tobii_hmd_directions_into_each_eyes_image() {
+    let path = fixture("tobii_pro_hmd_pandas_tuples.csv");
+    assert_eq!(detect(&path).unwrap(), DetectedFormat::TobiiProHmdCsv);
+    let g =
+        gaze_csv::read_tobii_pro_hmd_csv(&path, &ID, "system_time_stamp", &HMD_LEFT, &HMD_RIGHT)
+            .unwrap();
+    assert_accounted(&g.report);
+    assert_eq!((g.report.records, g.report.kept), (4, 4));
+    assert!(g.per_eye);
+    assert_eq!(g.samples[0].t_device_s, 761970.036272);
+    // u = cx - fx x / z, v = cy - fy y / z (HMD +x is the user's left, +y up).
+    assert_points(
+        &points(&g),
+        &[
+            Some([0.5, 0.5]),
+            Some([(640.0 + 640.0 * 0.75) / 1280.0, 0.5]), // (-0.6, 0, 0.8): to the right
+            None,                                         // left eye lost
+            None,
+        ],
+    );
+    assert_points(
+        &right_points(&g),
+        &[
+            Some([600.0 / 1280.0, 350.0 / 720.0]),
+            Some([600.0 / 1280.0, (350.0 + 600.0 * 0.28 / 0.96) / 720.0]), // down
+            Some([600.0 / 1280.0, 350.0 / 720.0]),
+            None,
+        ],
+    );
+    assert_eq!(eyes(&g)[1], (true, true));
+    let dev =
+        gaze_csv::read_tobii_pro_hmd_csv(&path, &ID, "device_time_stamp", &HMD_LEFT, &HMD_LEFT)
+            .unwrap();
+    assert_eq!(dev.samples[1].t_device_s, 876.201637);
+
+    let s = stream_report(&path);
+    assert_eq!(s.format, DetectedFormat::TobiiProHmdCsv);
+    assert!((s.rate.unwrap().rate_hz - 1e6 / 8330.0).abs() < 0.01);
+    let v = s.gaze.unwrap();
+    // One row with neither eye; the left eye in 2 of 4 rows, the right in 3.
+    assert_eq!((v.lost_samples, v.per_eye), (1, true));
+    assert_eq!((v.left_eye_fraction, v.right_eye_fraction), (0.5, 0.75));
+}
+
+#[test]
+fn tobii_hmd_cells_marked_valid_are_checked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = variant(tmp.path(), "tobii_pro_hmd_pandas_tuples.csv", |t| {
+        let mut lines: Vec<String> = t.lines().map(String::from).collect();
+        // line 2: a valid "direction" of length 0.5.
+        lines[1] = lines[1].replacen("\"(0.0, 0.0, 1.0)\",1", "\"(0.0, 0.0, 0.5)\",1", 1);
+        // line 3: the right pupil diameter marked valid but empty (NaN).
+        lines[2] = lines[2].replacen(",3.81,1,", ",,1,", 1);
+        // line 4: the right origin marked valid but NaN; line 5: one field short.
+        lines[3] = lines[3].replacen("\"(-29.48, -1.5, -38.25)\",1", "\"(nan, nan, nan)\",1", 1);
+        lines[4] = lines[4].replacen(",0,\"(nan, nan)\",0", ",0", 1);
+        lines.join("\n") + "\n"
+    });
+    let g =
+        gaze_csv::read_tobii_pro_hmd_csv(&path, &ID, "system_time_stamp", &HMD_LEFT, &HMD_RIGHT)
+            .unwrap();
+    assert_accounted(&g.report);
+    assert_eq!((g.report.records, g.report.kept), (4, 0));
+    assert_eq!(dropped(&g.report, DropReason::Malformed), 4);
+    let p = path.display();
+    assert_eq!(
+        g.report.warnings,
+        [
+            format!("{p}:2: column left_gaze_direction_unit_vector: marked valid but its length is 0.5; expected a unit vector"),
+            format!("{p}:3: column right_pupil_diameter: marked valid but is empty; expected a diameter in mm"),
+            format!("{p}:4: column right_gaze_origin_position_in_hmd_coordinates: marked valid but holds [NaN, NaN, NaN]; expected a position in mm"),
+            format!("{p}:5: expected 18 comma-separated fields like the header, got 16"),
+        ]
+    );
+}
+
+// ---------------------------------------------------------------- Pupil Cloud
+
+/// The fixture's `gaze.csv` read with plain string handling: (rows, lost rows, first ns),
+/// a row lost when not worn, when its blink id is set or when it falls in a blinks.csv blink.
+fn pupil_cloud_oracle(dir: &Path) -> (u64, u64, i64) {
+    let blinks: Vec<(i64, i64)> = std::fs::read_to_string(dir.join("blinks.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[3].parse().unwrap(), f[4].parse().unwrap())
+        })
+        .collect();
+    let text = std::fs::read_to_string(dir.join("gaze.csv")).unwrap();
+    let (mut rows, mut lost, mut first) = (0, 0, None);
+    for l in text.lines().skip(1) {
+        let f: Vec<&str> = l.split(',').collect();
+        let ns: i64 = f[2].parse().unwrap();
+        first.get_or_insert(ns);
+        rows += 1;
+        let in_blink = blinks.iter().any(|(a, b)| *a <= ns && ns <= *b);
+        lost += u64::from(f[5] == "0" || !f[7].is_empty() || in_blink);
+    }
+    (rows, lost, first.unwrap())
+}
+
+#[test]
+fn pupil_cloud_gaze_with_blinks_and_worn() {
+    use gazeline_readers::pupil_cloud;
+    let dir = fixture("pupil_cloud_neon");
+    let gaze = dir.join("gaze.csv");
+    assert_eq!(detect(&gaze).unwrap(), DetectedFormat::PupilCloudGaze);
+    assert_eq!(
+        detect(&dir.join("blinks.csv")).unwrap(),
+        DetectedFormat::PupilCloudBlinks
+    );
+    let (rows, lost, first_ns) = pupil_cloud_oracle(&dir);
+    let g = pupil_cloud::read_export(&gaze, &ID, pupil_cloud::NEON_SCENE_PX, None).unwrap();
+    assert_accounted(&g.report);
+    assert_eq!((g.report.records, g.report.kept), (rows, rows));
+    assert_eq!(g.blinks, Some(2));
+    let got_lost = g.samples.iter().filter(|s| s.point.is_none()).count() as u64;
+    assert_eq!(got_lost, lost);
+    // UTC ns to seconds without losing the nanoseconds to an f64 of 1.7e18.
+    let t0 = (first_ns / 1_000_000_000) as f64 + (first_ns % 1_000_000_000) as f64 * 1e-9;
+    assert_eq!(g.samples[0].t_device_s, t0);
+    assert_points(
+        &points(&g)[..2],
+        &[Some([0.5, 0.5]), Some([801.0 / 1600.0, 599.5 / 1200.0])],
+    );
+
+    // inspect: samples, blinks, lost samples; on blinks.csv it inspects the gaze beside it.
+    for path in [gaze.clone(), dir.join("blinks.csv")] {
+        let s = stream_report(&path);
+        assert_eq!(s.format, DetectedFormat::PupilCloudGaze);
+        assert_eq!(s.samples, rows);
+        let v = s.gaze.unwrap();
+        assert_eq!((v.lost_samples, v.blinks), (lost, Some(2)));
+    }
+
+    // Without blinks.csv the blink id cells still mark the blinks (the same rows here).
+    let tmp = tempfile::tempdir().unwrap();
+    let alone = tmp.path().join("gaze.csv");
+    std::fs::copy(&gaze, &alone).unwrap();
+    let g = pupil_cloud::read_export(&alone, &ID, pupil_cloud::NEON_SCENE_PX, None).unwrap();
+    assert_eq!(g.blinks, None);
+    assert_eq!(
+        g.samples.iter().filter(|s| s.point.is_none()).count() as u64,
+        lost
+    );
+
+    // A blinks.csv row that cannot be read fails the file, naming the line.
+    let bad = tmp.path().join("blinks.csv");
+    std::fs::write(
+        &bad,
+        std::fs::read_to_string(dir.join("blinks.csv"))
+            .unwrap()
+            .replacen(",20\n", ",20\n9e1c,f2a1,3,99,98,0\n", 1),
+    )
+    .unwrap();
+    let msg = parse_error(
+        pupil_cloud::read_export(&alone, &ID, pupil_cloud::NEON_SCENE_PX, None).unwrap_err(),
+        &bad,
+        3,
+    );
+    assert!(
+        msg.contains("blink ends (98) before it starts (99)"),
+        "{msg}"
+    );
 }
 
 // ---------------------------------------------------------------- Pupil Core
@@ -516,26 +705,36 @@ const VIVE: Pinhole = Pinhole {
 #[test]
 fn sranipal_ticks_bit_masks_and_projection() {
     let path = fixture("sranipal_semicolon_crlf.csv");
-    let g = gaze_csv::read_sranipal_csv(&path, &ID, "time(100ns)", &VIVE).unwrap();
+    let g = gaze_csv::read_sranipal_csv(&path, &ID, "time(100ns)", &VIVE, &VIVE).unwrap();
     assert_accounted(&g.report);
     assert_eq!((g.report.records, g.report.kept), (5, 5));
     // .NET ticks 638342794000115346 = 2023-10-30 16:16:40.0115346 (local clock).
     assert!((g.samples[0].t_device_s - 1698682600.0115346).abs() < 1e-6);
     assert!((g.samples[1].t_device_s - g.samples[0].t_device_s - 0.0083333).abs() < 1e-6);
+    // Each eye in its own image: the left eye in the left image, the right in the right.
+    assert!(g.per_eye);
     assert_points(
         &points(&g),
         &[
             Some([0.5, 0.5]),            // straight ahead, both eyes (31, 31)
             Some([0.55, 328.0 / 720.0]), // +x is left: x -0.1 looks right
-            Some([0.45, 424.0 / 720.0]), // left 24: no gaze bit; right only
+            None,                        // left 24: no gaze bit
             None,                        // 8 and 25: no gaze-direction bit
             Some([0.4, 0.5]),            // left only
         ],
     );
-    assert_eq!(eyes(&g)[2], (false, true));
+    assert_points(
+        &right_points(&g),
+        &[
+            Some([0.5, 0.5]),
+            Some([0.55, 328.0 / 720.0]),
+            Some([0.45, 424.0 / 720.0]), // right (0.1, -0.1, 1): right and down
+            None,
+            None, // right 24
+        ],
+    );
     assert_eq!(eyes(&g)[4], (true, false));
-
-    let ms = gaze_csv::read_sranipal_csv(&path, &ID, "time_stamp(ms)", &VIVE).unwrap();
+    let ms = gaze_csv::read_sranipal_csv(&path, &ID, "time_stamp(ms)", &VIVE, &VIVE).unwrap();
     assert_eq!(ms.samples[0].t_device_s, 1512415.845);
 
     let s = stream_report(&path);
@@ -545,7 +744,7 @@ fn sranipal_ticks_bit_masks_and_projection() {
 
     // A header-only file (a logger started and stopped) is a stream without samples.
     let empty = fixture("sranipal_header_only.csv");
-    let g = gaze_csv::read_sranipal_csv(&empty, &ID, "time(100ns)", &VIVE).unwrap();
+    let g = gaze_csv::read_sranipal_csv(&empty, &ID, "time(100ns)", &VIVE, &VIVE).unwrap();
     assert_eq!((g.report.records, g.report.kept), (0, 0));
     assert!(stream_report(&empty)
         .problems
@@ -562,7 +761,7 @@ fn sranipal_int32_milliseconds_unwrap() {
             .replacen(";1512415845;", ";2147483620;", 1)
             .replacen(";1512415853;", ";2147483630;", 1)
     });
-    let g = gaze_csv::read_sranipal_csv(&path, &ID, "time_stamp(ms)", &VIVE).unwrap();
+    let g = gaze_csv::read_sranipal_csv(&path, &ID, "time_stamp(ms)", &VIVE, &VIVE).unwrap();
     let t: Vec<f64> = g.samples.iter().map(|s| s.t_device_s).collect();
     assert_eq!(
         t,
@@ -577,7 +776,7 @@ fn sranipal_malformed_variants() {
         t.replace(';', ",")
     });
     let msg = parse_error(
-        gaze_csv::read_sranipal_csv(&path, &ID, "time(100ns)", &VIVE).unwrap_err(),
+        gaze_csv::read_sranipal_csv(&path, &ID, "time(100ns)", &VIVE, &VIVE).unwrap_err(),
         &path,
         1,
     );
@@ -591,7 +790,7 @@ fn sranipal_malformed_variants() {
         let t = t.replacen("638342794000198679", "6383427940001986.5", 1);
         cut_last_line(t)
     });
-    let g = gaze_csv::read_sranipal_csv(&path, &ID, "time(100ns)", &VIVE).unwrap();
+    let g = gaze_csv::read_sranipal_csv(&path, &ID, "time(100ns)", &VIVE, &VIVE).unwrap();
     assert_accounted(&g.report);
     let p = path.display();
     assert_eq!(

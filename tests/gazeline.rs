@@ -7,6 +7,7 @@ mod common;
 #[cfg(feature = "rerun")]
 mod analysis;
 mod cli;
+mod clocks;
 mod crash_safety;
 mod formats;
 #[cfg(feature = "hdf5")]

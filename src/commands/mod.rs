@@ -2,6 +2,7 @@
 //! the library and prints the command's summary on stdout.
 
 pub mod analyze;
+pub mod clocks;
 pub mod demo;
 pub mod evaluate;
 pub mod export;

@@ -20,6 +20,11 @@ pub struct Args {
     /// policies that act in a closed loop (0 = on the spot every time)
     #[arg(long, default_value_t = 0.0, value_parser = non_negative)]
     approach_miss_m: f64,
+    /// Add a TTL sync line: robot digital output 0 (RTDE actual_digital_output_bits) wired to
+    /// the glasses' sync port (gaze/eventdata.gz), pulsed at irregular intervals; `gazeline
+    /// clocks` finds the gaze clock from it
+    #[arg(long)]
+    sync_ttl: bool,
 }
 
 fn non_negative(s: &str) -> Result<f64, String> {
@@ -38,11 +43,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         sessions,
         seed,
         approach_miss_m,
+        sync_ttl,
     } = args;
     let operator = gazeline_synth::Operator {
         approach_miss_sd_m: approach_miss_m,
     };
-    let dirs = gazeline_synth::generate_with(&out, sessions, seed, &operator)
+    let dirs = gazeline_synth::generate_rig(&out, sessions, seed, &operator, sync_ttl)
         .with_context(|| format!("writing synthetic sessions to {}", out.display()))?;
     for d in &dirs {
         outln!("{}", d.display());

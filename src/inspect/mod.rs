@@ -29,7 +29,7 @@ pub const SPAN_TOLERANCE_S: f64 = 0.5;
 /// Gaze validity below this fraction is reported as a problem.
 pub const LOW_VALIDITY: f64 = 0.8;
 
-/// SRanipal directions need intrinsics to become points; a lone file is inspected with a
+/// SRanipal and Tobii HMD directions need intrinsics to become points; a lone file is inspected with a
 /// 90-degree square view (validity and rate do not depend on it).
 const LONE_FILE_INTRINSICS: gazeline_base::geometry::Pinhole = gazeline_base::geometry::Pinhole {
     width_px: 1000,
@@ -205,8 +205,13 @@ pub struct GazeValidity {
     /// Samples with a point where the tracker saw that eye / all kept samples.
     pub left_eye_fraction: f64,
     pub right_eye_fraction: f64,
-    /// Samples with `"data":{}` (blink or track loss).
+    /// Samples with no gaze point (G3 `"data":{}`, a blink, track loss, not worn).
     pub lost_samples: u64,
+    /// Blink intervals the tracker exported beside the samples (Pupil Cloud `blinks.csv`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub blinks: Option<u64>,
+    /// Each eye's gaze lands in its own image (Tobii Pro HMD, SRanipal).
+    pub per_eye: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -288,7 +293,26 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
                 false,
             )))
         }
+        DetectedFormat::PupilCloudBlinks => {
+            // Blinks mean something only against the samples: inspect the gaze beside them.
+            let gaze = path.with_file_name("gaze.csv");
+            if !gaze.is_file() {
+                return Err(gazeline_base::error::Error::invalid(
+                    path,
+                    "a Pupil Cloud blinks.csv: inspect the export's gaze.csv, which reads these \
+                     blinks (no gaze.csv beside this file)",
+                ));
+            }
+            let stream = read_gaze_csv(&gaze, &DetectedFormat::PupilCloudGaze)?;
+            Ok(InspectReport::Stream(gaze_inspect(
+                &stream,
+                DetectedFormat::PupilCloudGaze,
+                false,
+            )))
+        }
         DetectedFormat::TobiiProCsv { .. }
+        | DetectedFormat::TobiiProHmdCsv
+        | DetectedFormat::PupilCloudGaze
         | DetectedFormat::PupilCore
         | DetectedFormat::SranipalCsv
         | DetectedFormat::PlainGazeCsv => {
@@ -375,6 +399,21 @@ fn read_gaze_csv(path: &Path, format: &DetectedFormat) -> Result<GazeStream> {
             &id,
             gaze_csv::SRANIPAL_DEFAULT_TIME,
             &LONE_FILE_INTRINSICS,
+            &LONE_FILE_INTRINSICS,
+        ),
+        DetectedFormat::TobiiProHmdCsv => gaze_csv::read_tobii_pro_hmd_csv(
+            path,
+            &id,
+            gaze_csv::TOBII_PRO_DEFAULT_TIME,
+            &LONE_FILE_INTRINSICS,
+            &LONE_FILE_INTRINSICS,
+        ),
+        // Pixels of an unknown scene camera: counts and rate do not depend on the size.
+        DetectedFormat::PupilCloudGaze => gazeline_readers::pupil_cloud::read_export(
+            path,
+            &id,
+            gazeline_readers::pupil_cloud::NEON_SCENE_PX,
+            None,
         ),
         _ => gaze_csv::read_plain_csv(
             path,
@@ -702,14 +741,27 @@ fn gaze_inspect(stream: &GazeStream, format: DetectedFormat, in_session: bool) -
         let count = |f: &dyn Fn(&gazeline_session::GazeSample) -> bool| {
             stream.samples.iter().filter(|g| f(g)).count()
         };
-        let valid = count(&|g| g.point.is_some());
-        let left = count(&|g| g.point.is_some_and(|p| p.left_eye_seen));
-        let right = count(&|g| g.point.is_some_and(|p| p.right_eye_seen));
+        let (valid, left, right) = if stream.per_eye {
+            // A sample counts when either eye has its point.
+            (
+                count(&|g| g.point.is_some() || g.point_right.is_some()),
+                count(&|g| g.point.is_some()),
+                count(&|g| g.point_right.is_some()),
+            )
+        } else {
+            (
+                count(&|g| g.point.is_some()),
+                count(&|g| g.point.is_some_and(|p| p.left_eye_seen)),
+                count(&|g| g.point.is_some_and(|p| p.right_eye_seen)),
+            )
+        };
         let v = GazeValidity {
             valid_fraction: valid as f64 / n as f64,
             left_eye_fraction: left as f64 / n as f64,
             right_eye_fraction: right as f64 / n as f64,
             lost_samples: (n - valid) as u64,
+            blinks: stream.blinks,
+            per_eye: stream.per_eye,
         };
         if v.valid_fraction < LOW_VALIDITY {
             s.problems.push(format!(
@@ -966,14 +1018,28 @@ fn write_stream_table(f: &mut fmt::Formatter<'_>, streams: &[StreamInspect]) -> 
     }
     for s in streams {
         if let Some(g) = &s.gaze {
-            writeln!(
+            let eyes = if g.per_eye {
+                "left eye in the left image"
+            } else {
+                "left eye"
+            };
+            let right = if g.per_eye {
+                "right eye in the right image"
+            } else {
+                "right eye"
+            };
+            write!(
                 f,
-                "  gaze validity: {:.1}% (left eye {:.1}%, right eye {:.1}%), {} lost samples",
+                "  gaze validity: {:.1}% ({eyes} {:.1}%, {right} {:.1}%), {} lost samples",
                 g.valid_fraction * 100.0,
                 g.left_eye_fraction * 100.0,
                 g.right_eye_fraction * 100.0,
                 g.lost_samples
             )?;
+            match g.blinks {
+                Some(b) => writeln!(f, ", {b} blinks")?,
+                None => writeln!(f)?,
+            }
         }
         if let Some(c) = &s.camera {
             writeln!(

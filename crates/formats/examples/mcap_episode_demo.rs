@@ -87,6 +87,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     left_eye_seen: true,
                     right_eye_seen: true,
                 }),
+                point_right: None,
             }
         })
         .collect();
@@ -115,6 +116,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         gaze: GazeStream {
             samples: gaze,
             report: Default::default(),
+            ..Default::default()
         },
         robot: RobotStream {
             samples: robot,

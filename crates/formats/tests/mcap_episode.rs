@@ -90,6 +90,7 @@ fn session(dir: &Path) -> Session {
                     left_eye_seen: true,
                     right_eye_seen: true,
                 }),
+                point_right: None,
             }
         })
         .collect();
@@ -126,6 +127,7 @@ fn session(dir: &Path) -> Session {
         gaze: GazeStream {
             samples: gaze,
             report: Default::default(),
+            ..Default::default()
         },
         robot: RobotStream {
             samples: robot,

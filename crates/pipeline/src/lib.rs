@@ -4,6 +4,7 @@
 //! functions that rewrite files beside them say so in their names.
 
 #[doc(hidden)]
+pub mod clocks;
 pub mod fuzzing;
 pub mod ingest;
 pub mod merge;

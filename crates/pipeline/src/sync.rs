@@ -405,11 +405,20 @@ pub fn synchronize_parts(
             dropped.extend(*k0..=*k1);
         }
     }
-    let valid_gaze: Vec<(f64, [f64; 2])> = session
+    let valid_gaze: Vec<(f64, [f64; 2], usize)> = session
         .gaze
         .samples
         .iter()
-        .filter_map(|s| s.point.map(|p| (s.t_session_s, p.in_norm)))
+        .enumerate()
+        .filter_map(|(i, s)| s.point.map(|p| (s.t_session_s, p.in_norm, i)))
+        .collect();
+    // A per-eye tracker's right-image points (empty otherwise).
+    let valid_gaze_right: Vec<(f64, [f64; 2], usize)> = session
+        .gaze
+        .samples
+        .iter()
+        .enumerate()
+        .filter_map(|(i, s)| s.point_right.map(|p| (s.t_session_s, p, i)))
         .collect();
 
     // Parts: maximal runs of kept ticks.
@@ -468,6 +477,7 @@ pub fn synchronize_parts(
             session,
             opts,
             valid_gaze: &valid_gaze,
+            valid_gaze_right: &valid_gaze_right,
             frames: Vec::with_capacity((k1 - k0 + 1) as usize),
             used_cam: BTreeSet::new(),
             used_robot: BTreeSet::new(),
@@ -748,8 +758,10 @@ fn overlap(session: &Session) -> Result<Spans> {
 struct Grid<'a, 'b> {
     session: &'a Session,
     opts: &'a SyncOptions,
-    /// (session time, normalized point) of every gaze sample with a point.
-    valid_gaze: &'a [(f64, [f64; 2])],
+    /// (session time, normalized point, sample index) of every gaze sample with a point.
+    valid_gaze: &'a [(f64, [f64; 2], usize)],
+    /// The same for the right image's points of a per-eye tracker.
+    valid_gaze_right: &'a [(f64, [f64; 2], usize)],
     frames: Vec<Frame>,
     used_cam: BTreeSet<usize>,
     used_robot: BTreeSet<usize>,
@@ -791,21 +803,29 @@ impl Grid<'_, '_> {
         let state_stale = state_age_s > opts.state_tolerance();
         report.frames_camera_stale += u64::from(camera_stale);
         report.frames_state_stale += u64::from(state_stale);
-        let gaze = self.gaze(t);
+        let gaze = self.gaze(self.valid_gaze, t);
         match (gaze.norm.is_some(), gaze.filled) {
             (true, false) => report.gaze_frames_valid += 1,
             (true, true) => report.gaze_frames_filled += 1,
             (false, _) => report.gaze_frames_invalid += 1,
         }
-        let gaze_px = gaze.norm.map(|p| {
-            [
-                (p[0] * opts.width_px as f64) as f32,
-                (p[1] * opts.height_px as f64) as f32,
-            ]
-        });
-        let (gaze_left_px, gaze_right_px) = match self.session.config.gaze.displayed_image {
-            DisplayedImage::Left => (gaze_px, None),
-            DisplayedImage::Right => (None, gaze_px),
+        let to_px = |norm: Option<[f64; 2]>| {
+            norm.map(|p| {
+                [
+                    (p[0] * opts.width_px as f64) as f32,
+                    (p[1] * opts.height_px as f64) as f32,
+                ]
+            })
+        };
+        let gaze_px = to_px(gaze.norm);
+        let (gaze_left_px, gaze_right_px) = if self.session.gaze.per_eye {
+            // Each eye into its own image (the reader refuses displayed_image = right).
+            (gaze_px, to_px(self.gaze(self.valid_gaze_right, t).norm))
+        } else {
+            match self.session.config.gaze.displayed_image {
+                DisplayedImage::Left => (gaze_px, None),
+                DisplayedImage::Right => (None, gaze_px),
+            }
         };
 
         self.frames.push(Frame {
@@ -927,15 +947,15 @@ impl Grid<'_, '_> {
 
     /// The gaze at `t`: the per-axis median of the valid samples in the window around it,
     /// else a blink-length gap filled by interpolating its two sides, else invalid.
-    fn gaze(&mut self, t: f64) -> TickGaze {
-        let valid_gaze = self.valid_gaze;
+    fn gaze(&mut self, valid_gaze: &[(f64, [f64; 2], usize)], t: f64) -> TickGaze {
         let half = self.opts.gaze_window_s * 0.5;
-        let lo = valid_gaze.partition_point(|(ts, _)| *ts < t - half);
-        let hi = valid_gaze.partition_point(|(ts, _)| *ts < t + half);
+        let lo = valid_gaze.partition_point(|(ts, _, _)| *ts < t - half);
+        let hi = valid_gaze.partition_point(|(ts, _, _)| *ts < t + half);
         if hi > lo {
-            let xs: Vec<f64> = valid_gaze[lo..hi].iter().map(|(_, p)| p[0]).collect();
-            let ys: Vec<f64> = valid_gaze[lo..hi].iter().map(|(_, p)| p[1]).collect();
-            self.used_gaze.extend(lo..hi);
+            let xs: Vec<f64> = valid_gaze[lo..hi].iter().map(|(_, p, _)| p[0]).collect();
+            let ys: Vec<f64> = valid_gaze[lo..hi].iter().map(|(_, p, _)| p[1]).collect();
+            self.used_gaze
+                .extend(valid_gaze[lo..hi].iter().map(|(_, _, i)| *i));
             return TickGaze {
                 norm: Some([median(xs), median(ys)]),
                 samples: (hi - lo) as u32,
@@ -947,7 +967,7 @@ impl Grid<'_, '_> {
             lo.checked_sub(1).and_then(|i| valid_gaze.get(i)),
             valid_gaze.get(hi),
         ) {
-            (Some(&(ta, pa)), Some(&(tb, pb))) if tb - ta <= self.opts.gaze_fill_max_s => {
+            (Some(&(ta, pa, _)), Some(&(tb, pb, _))) if tb - ta <= self.opts.gaze_fill_max_s => {
                 let w = ((t - ta) / (tb - ta)).clamp(0.0, 1.0);
                 TickGaze {
                     norm: Some([pa[0] + w * (pb[0] - pa[0]), pa[1] + w * (pb[1] - pa[1])]),

@@ -8,6 +8,7 @@ mod common;
 mod bad_inputs;
 mod export;
 mod fuzz_regressions;
+mod gaze_sources;
 mod ingest;
 mod merge;
 mod named_errors;

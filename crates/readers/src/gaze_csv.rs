@@ -16,15 +16,50 @@ use gazeline_base::geometry::Pinhole;
 use gazeline_session::config::GazeUnits;
 use gazeline_session::{DropReason, GazePoint, GazeSample, GazeStream, StreamReport};
 
+/// One parsed row: its device time, its point, and (per-eye trackers) the right image's point.
+struct Row {
+    t: f64,
+    point: Option<GazePoint>,
+    point_right: Option<[f64; 2]>,
+}
+
+impl Row {
+    fn one(t: f64, point: Option<GazePoint>) -> Row {
+        Row {
+            t,
+            point,
+            point_right: None,
+        }
+    }
+
+    /// Each eye in its own image: the left eye's point in the left image, the right's in the
+    /// right image.
+    fn per_eye(t: f64, left: Option<[f64; 2]>, right: Option<[f64; 2]>) -> Row {
+        Row {
+            t,
+            point: left.map(|in_norm| GazePoint {
+                in_norm,
+                left_eye_seen: true,
+                right_eye_seen: right.is_some(),
+            }),
+            point_right: right,
+        }
+    }
+}
+
 /// Keep a sample unless its time is not finite or does not increase.
 fn push(
     samples: &mut Vec<GazeSample>,
     report: &mut StreamReport,
     clock: &ClockMap,
     line: u64,
-    t: f64,
-    point: Option<GazePoint>,
+    row: Row,
 ) {
+    let Row {
+        t,
+        point,
+        point_right,
+    } = row;
     if !t.is_finite() {
         report.drop_record(
             DropReason::NonFinite,
@@ -42,6 +77,7 @@ fn push(
         t_device_s: t,
         t_session_s: clock.session_from_device(t),
         point,
+        point_right,
     });
 }
 
@@ -50,16 +86,20 @@ fn read_rows(
     csv: &mut CsvFile,
     path: &Path,
     clock: &ClockMap,
-    mut parse: impl FnMut(&[&str]) -> std::result::Result<(f64, Option<GazePoint>), String>,
+    mut parse: impl FnMut(&[&str]) -> std::result::Result<Row, String>,
 ) -> Result<GazeStream> {
     let mut report = StreamReport::new(path);
     let mut samples = Vec::new();
     csv.rows(&mut report, |no, f, report| match parse(f) {
-        Ok((t, point)) => push(&mut samples, report, clock, no, t, point),
+        Ok(row) => push(&mut samples, report, clock, no, row),
         Err(msg) => report.drop_record(DropReason::Malformed, no, msg),
     })?;
     report.kept = samples.len() as u64;
-    Ok(GazeStream { samples, report })
+    Ok(GazeStream {
+        samples,
+        report,
+        ..Default::default()
+    })
 }
 
 /// The mean of the eyes' points that exist; which eyes they were.
@@ -103,9 +143,8 @@ pub fn read_tobii_pro_csv(path: &Path, clock: &ClockMap, time_column: &str) -> R
         return Err(Error::parse(
             path,
             h.line,
-            "Tobii Pro HMD gaze data (left_gaze_direction_unit_vector ...) has no 2-D gaze point: \
-             the rig software must compute the point on the displayed image; write it as a \
-             plain_csv gaze file (time,x,y,valid)",
+            "this is Tobii Pro HMD gaze data (left_gaze_direction_unit_vector ...), not \
+             screen-based data: set gaze.format = \"tobii_pro_hmd_csv\" in session.toml",
         ));
     }
     let t_col = h.require(&[time_column], what)?[0];
@@ -142,8 +181,114 @@ pub fn read_tobii_pro_csv(path: &Path, clock: &ClockMap, time_column: &str) -> R
             };
             *slot = (valid && p.iter().all(|x| x.is_finite())).then_some(p);
         }
-        Ok((t_us / 1e6, combine(points[0], points[1])))
+        Ok(Row::one(t_us / 1e6, combine(points[0], points[1])))
     })
+}
+
+// ------------------------------------------------------------------------- Tobii Pro HMD
+
+/// The per-eye columns of Tobii Pro SDK HMD gaze data (`EYETRACKER_HMD_GAZE_DATA`), after the
+/// `left_`/`right_` prefix, in the SDK's order.
+pub const TOBII_HMD_EYE_COLUMNS: [&str; 8] = [
+    "gaze_direction_unit_vector",
+    "gaze_direction_validity",
+    "gaze_origin_position_in_hmd_coordinates",
+    "gaze_origin_validity",
+    "pupil_diameter",
+    "pupil_validity",
+    "pupil_position_in_tracking_area",
+    "pupil_position_validity",
+];
+
+/// How far from 1 a valid gaze direction's length may be (the SDK writes unit vectors to
+/// float32 precision; more means the column is not a direction).
+const UNIT_VECTOR_TOLERANCE: f64 = 1e-3;
+
+/// Tobii Pro SDK HMD gaze data as CSV (a pandas dump of the SDK's dictionaries: `"(x, y, z)"`
+/// tuple cells with `nan`, a NaN pupil diameter as an empty cell, validities 0/1).
+/// `time_column`: `device_time_stamp` or `system_time_stamp` (µs). HMD data has no 2-D
+/// point: each eye whose `gaze_direction_validity` is 1 has its `gaze_direction_unit_vector`
+/// (HMD coordinates: +x to the user's left, +y up, +z forward) projected into that eye's
+/// image, the left eye through `left`, the right through `right`, the image taken to be
+/// normal to the HMD's z axis and to fill the camera's field of view. Checked per row: a
+/// valid direction is a unit vector pointing forward (else that eye is lost), a valid origin
+/// (mm) and pupil position are finite, a valid pupil diameter is a positive number of mm.
+pub fn read_tobii_pro_hmd_csv(
+    path: &Path,
+    clock: &ClockMap,
+    time_column: &str,
+    left: &Pinhole,
+    right: &Pinhole,
+) -> Result<GazeStream> {
+    let what = "Tobii Pro SDK HMD gaze data CSV (device_time_stamp,system_time_stamp,left_gaze_direction_unit_vector,left_gaze_direction_validity,...)";
+    let mut csv = CsvFile::open(path, what, None)?;
+    let t_col = csv.header.require(&[time_column], what)?[0];
+    let columns = |side: &str| -> Result<(Vec<usize>, Vec<String>)> {
+        let names: Vec<String> = TOBII_HMD_EYE_COLUMNS
+            .iter()
+            .map(|c| format!("{side}_{c}"))
+            .collect();
+        let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+        Ok((csv.header.require(&refs, what)?, names))
+    };
+    let eyes = [columns("left")?, columns("right")?];
+    let cams = [left, right];
+    let t_name = time_column.to_string();
+    let mut stream = read_rows(&mut csv, path, clock, |f| {
+        let t_us = number(f, t_col, &t_name)?;
+        let mut points = [None, None];
+        for ((slot, (idx, names)), cam) in points.iter_mut().zip(&eyes).zip(cams) {
+            *slot = hmd_eye(f, idx, names, cam)?;
+        }
+        Ok(Row::per_eye(t_us / 1e6, points[0], points[1]))
+    })?;
+    stream.per_eye = true;
+    Ok(stream)
+}
+
+/// One eye of an HMD row: its point in its image, `None` when the tracker lost it; `Err`
+/// when a cell the tracker marks valid does not hold what it should.
+fn hmd_eye(
+    f: &[&str],
+    idx: &[usize],
+    names: &[String],
+    cam: &Pinhole,
+) -> std::result::Result<Option<[f64; 2]>, String> {
+    let direction = tuple_cell::<3>(f, idx[0], &names[0])?;
+    let direction_valid = flag(f, idx[1], &names[1])?;
+    let origin = tuple_cell::<3>(f, idx[2], &names[2])?;
+    if flag(f, idx[3], &names[3])? && !origin.iter().all(|x| x.is_finite()) {
+        return Err(format!(
+            "column {}: marked valid but holds {origin:?}; expected a position in mm",
+            names[2]
+        ));
+    }
+    let diameter = number_or_empty(f, idx[4], &names[4])?;
+    if flag(f, idx[5], &names[5])? && !diameter.is_some_and(|d| d.is_finite() && d > 0.0) {
+        let found = diameter.map_or("is empty".to_string(), |d| format!("holds {d}"));
+        return Err(format!(
+            "column {}: marked valid but {found}; expected a diameter in mm",
+            names[4]
+        ));
+    }
+    let pupil = tuple_cell::<2>(f, idx[6], &names[6])?;
+    if flag(f, idx[7], &names[7])? && !pupil.iter().all(|x| x.is_finite()) {
+        return Err(format!(
+            "column {}: marked valid but holds {pupil:?}; expected a position in 0..1",
+            names[6]
+        ));
+    }
+    if !direction_valid {
+        return Ok(None);
+    }
+    let norm = direction.iter().map(|x| x * x).sum::<f64>().sqrt();
+    if !((1.0 - norm).abs() <= UNIT_VECTOR_TOLERANCE) {
+        return Err(format!(
+            "column {}: marked valid but its length is {norm}; expected a unit vector",
+            names[0]
+        ));
+    }
+    Ok(project_direction(direction, cam))
 }
 
 // ------------------------------------------------------------------------- Pupil Core
@@ -193,7 +338,7 @@ pub fn read_pupil_core(path: &Path, clock: &ClockMap, min_confidence: f64) -> Re
             }
             _ => None,
         };
-        Ok((t, point))
+        Ok(Row::one(t, point))
     })
 }
 
@@ -211,13 +356,14 @@ pub const SRANIPAL_GAZE_DIRECTION_BIT: u32 = 1;
 /// f64 exactly); `time_stamp(ms)` is SRanipal's int32 ms, unwrapped where it wraps negative.
 /// An eye counts when bit 1 (gaze direction) of its `eye_valid_*` mask is set (31 = all
 /// valid). SRanipal has no 2-D point: each valid eye's `gaze_direct_*` (right-handed, +x left,
-/// +y up, +z forward) is projected through the camera intrinsics, i.e. the displayed image is
-/// taken to fill the camera's field of view, and the eyes' points are averaged.
+/// +y up, +z forward) is projected into that eye's image, the left eye through `left`, the
+/// right through `right` (the displayed image taken to fill the camera's field of view).
 pub fn read_sranipal_csv(
     path: &Path,
     clock: &ClockMap,
     time_column: &str,
-    intrinsics: &Pinhole,
+    left: &Pinhole,
+    right: &Pinhole,
 ) -> Result<GazeStream> {
     let what = "SRanipal CSV (time(100ns);time_stamp(ms);...;eye_valid_L;eye_valid_R;...;gaze_direct_L.x;...)";
     let mut csv = CsvFile::open(path, what, Some(Delimiter::Semicolon))?;
@@ -238,7 +384,8 @@ pub fn read_sranipal_csv(
     // (previous raw ms, wraps so far) for the int32 millisecond counter.
     let mut ms_state: Option<(i64, i64)> = None;
 
-    read_rows(&mut csv, path, clock, |f| {
+    let cams = [left, right];
+    let mut stream = read_rows(&mut csv, path, clock, |f| {
         let raw_t = f.get(idx[0]).copied().unwrap_or("").trim();
         let int = raw_t
             .parse::<i64>()
@@ -269,15 +416,18 @@ pub fn read_sranipal_csv(
                 number(f, idx[d0 + 2], names[d0 + 2])?,
             ];
             if (mask >> SRANIPAL_GAZE_DIRECTION_BIT) & 1 == 1 {
-                *slot = project_sranipal(d, intrinsics);
+                *slot = project_direction(d, cams[k]);
             }
         }
-        Ok((t, combine(points[0], points[1])))
-    })
+        Ok(Row::per_eye(t, points[0], points[1]))
+    })?;
+    stream.per_eye = true;
+    Ok(stream)
 }
 
-/// A SRanipal gaze direction (+x left, +y up, +z forward) to the normalized image point.
-fn project_sranipal(d: [f64; 3], cam: &Pinhole) -> Option<[f64; 2]> {
+/// A gaze direction in the headset's frame (+x to the user's left, +y up, +z forward; SRanipal
+/// and Tobii HMD alike) to the normalized point of an image normal to +z through `cam`.
+fn project_direction(d: [f64; 3], cam: &Pinhole) -> Option<[f64; 2]> {
     // NaN or a direction away from the display: no point.
     if d[2].is_nan() || d[2] <= 0.0 || !d.iter().all(|x| x.is_finite()) {
         return None;
@@ -326,6 +476,6 @@ pub fn read_plain_csv(
             }),
             _ => None,
         };
-        Ok((t, point))
+        Ok(Row::one(t, point))
     })
 }

@@ -590,10 +590,15 @@ mod imp {
                 t_device_s: t,
                 t_session_s: clock.session_from_device(t),
                 point,
+                point_right: None,
             });
         }
         report.kept = samples.len() as u64;
-        Ok(GazeStream { samples, report })
+        Ok(GazeStream {
+            samples,
+            report,
+            ..Default::default()
+        })
     }
 
     pub fn robot(

@@ -10,8 +10,10 @@ pub mod gaze_csv;
 pub mod gripper_csv;
 pub mod hdf5_episode;
 pub mod lines;
+pub mod pupil_cloud;
 pub mod ros2_bag;
 pub mod rtde;
+pub mod sync_lines;
 pub mod tobii_g3;
 /// Video files through ffmpeg (moved to `gazeline_base::video`, which the exporters share).
 pub use gazeline_base::video;
@@ -86,7 +88,7 @@ pub fn load_session(dir: &Path) -> Result<Session> {
         || read_camera(&dir, &config, scratch.as_ref().map(|s| s.path())),
         || {
             rayon::join(
-                || read_gaze(&dir, gaze_cfg, &cam.intrinsics, row_rate_hz(&config)),
+                || read_gaze(&dir, gaze_cfg, cam, row_rate_hz(&config)),
                 || read_robot(&dir, robot_cfg),
             )
         },
@@ -214,17 +216,35 @@ fn robot_arm(dir: &Path, cfg: &RobotConfig) -> Result<gazeline_session::config::
     })
 }
 
-/// Read the gaze stream that `cfg` names (its file relative to `dir`). `intrinsics`: the
-/// camera's, for formats whose gaze is a direction (SRanipal) or in pixels (plain CSV);
-/// `row_rate_hz`: for formats whose rows carry no time (HDF5 episodes).
+/// Read the gaze stream that `cfg` names (its file relative to `dir`). `camera`: its
+/// intrinsics, for formats whose gaze is a direction per eye (Tobii Pro HMD, SRanipal) or in
+/// pixels (plain CSV, Pupil Cloud); `row_rate_hz`: for formats whose rows carry no time (HDF5
+/// episodes).
 pub fn read_gaze(
     dir: &Path,
     cfg: &GazeConfig,
-    intrinsics: &gazeline_base::geometry::Pinhole,
+    camera: &gazeline_session::config::CameraConfig,
     row_rate_hz: f64,
 ) -> Result<GazeStream> {
     let file = dir.join(&cfg.file);
     let time = cfg.time_column.as_deref();
+    let intrinsics = &camera.intrinsics;
+    let right_intrinsics = camera.right_intrinsics.as_ref().unwrap_or(intrinsics);
+    let image_size = cfg
+        .image_size_px
+        .unwrap_or([intrinsics.width_px, intrinsics.height_px]);
+    if cfg.displayed_image == gazeline_session::config::DisplayedImage::Right
+        && matches!(
+            cfg.format,
+            GazeFormat::TobiiProHmdCsv | GazeFormat::SranipalCsv
+        )
+    {
+        return Err(Error::invalid(
+            dir.join(SESSION_FILE),
+            "gaze.displayed_image = \"right\" does not apply to a tracker with a direction per \
+             eye: each eye's gaze goes into its own image; remove the key",
+        ));
+    }
     match cfg.format {
         GazeFormat::TobiiG3 => tobii_g3::read_gazedata(&file, &cfg.clock),
         GazeFormat::TobiiProCsv => gaze_csv::read_tobii_pro_csv(
@@ -238,11 +258,25 @@ pub fn read_gaze(
             cfg.min_confidence
                 .unwrap_or(gaze_csv::PUPIL_DEFAULT_MIN_CONFIDENCE),
         ),
+        GazeFormat::TobiiProHmdCsv => gaze_csv::read_tobii_pro_hmd_csv(
+            &file,
+            &cfg.clock,
+            time.unwrap_or(gaze_csv::TOBII_PRO_DEFAULT_TIME),
+            intrinsics,
+            right_intrinsics,
+        ),
+        GazeFormat::PupilCloud => pupil_cloud::read_export(
+            &file,
+            &cfg.clock,
+            image_size,
+            cfg.blinks.as_ref().map(|b| dir.join(b)).as_deref(),
+        ),
         GazeFormat::SranipalCsv => gaze_csv::read_sranipal_csv(
             &file,
             &cfg.clock,
             time.unwrap_or(gaze_csv::SRANIPAL_DEFAULT_TIME),
             intrinsics,
+            right_intrinsics,
         ),
         GazeFormat::Hdf5Episode => hdf5_episode::read_gaze(
             &file,
@@ -259,9 +293,7 @@ pub fn read_gaze(
                     "gaze.topic is required for gaze.format = \"ros2_bag\"",
                 )
             })?;
-            let [w, h] = cfg
-                .image_size_px
-                .unwrap_or([intrinsics.width_px, intrinsics.height_px]);
+            let [w, h] = image_size;
             let scale = match cfg.units.unwrap_or(GazeUnits::Px) {
                 GazeUnits::Px => [1.0 / w.max(1) as f64, 1.0 / h.max(1) as f64],
                 GazeUnits::Normalized => [1.0, 1.0],
@@ -279,15 +311,12 @@ pub fn read_gaze(
                 .columns
                 .clone()
                 .unwrap_or(gaze_csv::PLAIN_DEFAULT_COLUMNS.map(String::from));
-            let size = cfg
-                .image_size_px
-                .unwrap_or([intrinsics.width_px, intrinsics.height_px]);
             gaze_csv::read_plain_csv(
                 &file,
                 &cfg.clock,
                 [&names[0], &names[1], &names[2], &names[3]].map(|s| s.as_str()),
                 cfg.units.unwrap_or_default(),
-                size,
+                image_size,
             )
         }
     }
@@ -392,6 +421,12 @@ pub enum DetectedFormat {
     TobiiProCsv {
         tuples: bool,
     },
+    /// Tobii Pro SDK HMD gaze data as CSV (a gaze direction per eye).
+    TobiiProHmdCsv,
+    /// Pupil Labs Cloud `gaze.csv` (Neon, Invisible).
+    PupilCloudGaze,
+    /// Pupil Labs Cloud `blinks.csv`.
+    PupilCloudBlinks,
     /// Pupil Core `gaze_positions.csv`.
     PupilCore,
     /// SRanipal (HTC Vive Pro Eye) CSV logger.
@@ -438,6 +473,9 @@ impl DetectedFormat {
                 "Tobii Pro SDK gaze CSV (pandas tuple cells)".into()
             }
             DetectedFormat::TobiiProCsv { tuples: false } => "Tobii Pro SDK gaze CSV".into(),
+            DetectedFormat::TobiiProHmdCsv => "Tobii Pro SDK HMD gaze CSV".into(),
+            DetectedFormat::PupilCloudGaze => "Pupil Cloud gaze.csv (Neon, Invisible)".into(),
+            DetectedFormat::PupilCloudBlinks => "Pupil Cloud blinks.csv".into(),
             DetectedFormat::PupilCore => "Pupil Core gaze_positions.csv".into(),
             DetectedFormat::SranipalCsv => "SRanipal eye CSV".into(),
             DetectedFormat::PlainGazeCsv => "plain gaze CSV (time,x,y,valid)".into(),
@@ -521,6 +559,12 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
     if has("gaze_timestamp") && has("norm_pos_x") {
         return Ok(DetectedFormat::PupilCore);
     }
+    if has("timestamp [ns]") && has("gaze x [px]") {
+        return Ok(DetectedFormat::PupilCloudGaze);
+    }
+    if pupil_cloud::BLINK_COLUMNS.iter().all(|c| has(c)) {
+        return Ok(DetectedFormat::PupilCloudBlinks);
+    }
     if has("device_time_stamp") && has("system_time_stamp") {
         if has("left_gaze_point_on_display_area") {
             return Ok(DetectedFormat::TobiiProCsv { tuples: true });
@@ -528,9 +572,12 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
         if has("left_gaze_point_on_display_area_x") {
             return Ok(DetectedFormat::TobiiProCsv { tuples: false });
         }
+        if has("left_gaze_direction_unit_vector") {
+            return Ok(DetectedFormat::TobiiProHmdCsv);
+        }
         return Err(unknown(
             path,
-            "Tobii Pro SDK data without left_gaze_point_on_display_area (HMD gaze data has no 2-D point)",
+            "Tobii Pro SDK data with neither left_gaze_point_on_display_area nor left_gaze_direction_unit_vector",
         ));
     }
     if fields
@@ -569,7 +616,8 @@ fn unknown(path: &Path, found: &str) -> Error {
         path,
         format!(
             "unknown format: expected a session folder, camera timestamps CSV, Tobii G3 gazedata, \
-             Tobii Pro SDK CSV, Pupil Core gaze_positions.csv, SRanipal CSV, plain gaze CSV \
+             Tobii Pro SDK CSV (screen-based or HMD), Pupil Core gaze_positions.csv, Pupil Cloud \
+             gaze.csv or blinks.csv, SRanipal CSV, plain gaze CSV \
              (time,x,y,valid), RTDE or ur_rtde CSV, gripper CSV, JPEG/PNG image, MCAP file or \
              dataset folder; found {found}"
         ),

@@ -105,7 +105,11 @@ pub fn read_gazedata(path: &Path, clock: &ClockMap) -> Result<GazeStream> {
         }
     }
     report.kept = samples.len() as u64;
-    Ok(GazeStream { samples, report })
+    Ok(GazeStream {
+        samples,
+        report,
+        ..Default::default()
+    })
 }
 
 fn cut_off_what(gzip: bool) -> &'static str {
@@ -171,5 +175,6 @@ fn take_line(
         t_device_s: t,
         t_session_s: clock.session_from_device(t),
         point,
+        point_right: None,
     });
 }

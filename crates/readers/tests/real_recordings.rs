@@ -48,7 +48,7 @@ fn assert_close(got: &[f64], want: &[f64], tol: f64) {
 fn lost_lines(g: &GazeStream) -> Vec<u64> {
     g.samples
         .iter()
-        .filter(|s| s.point.is_none())
+        .filter(|s| s.point.is_none() && s.point_right.is_none())
         .map(|s| s.line)
         .collect()
 }
@@ -164,7 +164,7 @@ fn real_sranipal_csv_validity_bits_and_ticks() {
         cx_px: 640.0,
         cy_px: 360.0,
     };
-    let g = gaze_csv::read_sranipal_csv(&path, &ID, "time(100ns)", &vive).unwrap();
+    let g = gaze_csv::read_sranipal_csv(&path, &ID, "time(100ns)", &vive, &vive).unwrap();
     assert_accounted(&g.report);
     assert_eq!(
         (g.report.records, g.report.kept),
@@ -174,18 +174,11 @@ fn real_sranipal_csv_validity_bits_and_ticks() {
     // Lines count the header: row k is line k + 1.
     let rows: Vec<u64> = lost_lines(&g).iter().map(|l| l - 1).collect();
     assert_eq!(rows, u64s(&want["lost_rows"]));
-    let left = g
-        .samples
-        .iter()
-        .filter_map(|s| s.point)
-        .filter(|p| p.left_eye_seen)
-        .count();
-    let right = g
-        .samples
-        .iter()
-        .filter_map(|s| s.point)
-        .filter(|p| p.right_eye_seen)
-        .count();
+    // Each eye in its own image: the left eye's points in `point`, the right's in
+    // `point_right`.
+    assert!(g.per_eye);
+    let left = g.samples.iter().filter(|s| s.point.is_some()).count();
+    let right = g.samples.iter().filter(|s| s.point_right.is_some()).count();
     assert_eq!(left as u64, n(&want["left_has_direction"]));
     assert_eq!(right as u64, n(&want["right_has_direction"]));
     // .NET ticks to Unix seconds (the logger's local clock).
@@ -195,17 +188,23 @@ fn real_sranipal_csv_validity_bits_and_ticks() {
     );
     assert_close(
         &g.samples[0].point.unwrap().in_norm,
-        &f64s(&want["norm_point_row1"]),
+        &f64s(&want["norm_point_row1_left"]),
+        1e-9,
+    );
+    assert_close(
+        &g.samples[0].point_right.unwrap(),
+        &f64s(&want["norm_point_row1_right"]),
         1e-9,
     );
     let r = n(&want["right_only_row"]) as usize;
+    assert_eq!(g.samples[r - 1].point, None);
     assert_close(
-        &g.samples[r - 1].point.unwrap().in_norm,
+        &g.samples[r - 1].point_right.unwrap(),
         &f64s(&want["norm_point_right_only_row"]),
         1e-9,
     );
     // The int32 millisecond counter is negative in this recording; it still increases.
-    let ms = gaze_csv::read_sranipal_csv(&path, &ID, "time_stamp(ms)", &vive).unwrap();
+    let ms = gaze_csv::read_sranipal_csv(&path, &ID, "time_stamp(ms)", &vive, &vive).unwrap();
     assert_eq!(
         ms.samples[0].t_device_s,
         want["time_stamp_ms_first"].as_i64().unwrap() as f64 * 1e-3

@@ -83,6 +83,10 @@ pub struct CameraConfig {
     pub clock: ClockMap,
     /// Intrinsics of each eye in pixels of the stored frames.
     pub intrinsics: Pinhole,
+    /// The right eye's intrinsics when they differ from the left's (default `intrinsics`):
+    /// per-eye gaze directions (Tobii Pro HMD, SRanipal) are projected through them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub right_intrinsics: Option<Pinhole>,
     /// `base_from_camera` of the left eye (optical frame: x right, y down, z forward).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub base_from_left_camera: Option<PoseConfig>,
@@ -222,6 +226,10 @@ pub struct GazeConfig {
     /// `ros2_bag`: which time of a message is its device time (default `log_time`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stamp: Option<BagStamp>,
+    /// `pupil_cloud`: the blinks file (default `blinks.csv` beside `file`, used when it
+    /// exists); samples inside a blink are lost samples.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub blinks: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -232,6 +240,12 @@ pub enum GazeFormat {
     /// Tobii Pro SDK (screen-based) gaze data as CSV: split `_x`/`_y` columns or the
     /// `"(x, y)"` tuple cells of a pandas dump.
     TobiiProCsv,
+    /// Tobii Pro SDK HMD gaze data (`EYETRACKER_HMD_GAZE_DATA`) as CSV: a direction per eye,
+    /// projected into that eye's image.
+    TobiiProHmdCsv,
+    /// Pupil Labs Cloud export (Neon, Invisible): `gaze.csv` in scene-camera pixels, with
+    /// `blinks.csv` beside it.
+    PupilCloud,
     /// Pupil Core `gaze_positions.csv` (Pupil Player raw data exporter).
     PupilCore,
     /// HTC Vive Pro Eye SRanipal CSV logger (`;` separated).

@@ -191,14 +191,25 @@ pub struct GazeSample {
     pub line: u64,
     pub t_device_s: f64,
     pub t_session_s: f64,
-    /// `None` for a lost sample (blink or track loss).
+    /// `None` for a lost sample (blink or track loss). For a per-eye tracker
+    /// ([`GazeStream::per_eye`]) this is the left eye's point in the left image.
     pub point: Option<GazePoint>,
+    /// Per-eye trackers only: the right eye's point in the right image (normalized, origin
+    /// top-left); `None` when that eye was lost or for trackers with one 2-D point.
+    pub point_right: Option<[f64; 2]>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct GazeStream {
     pub samples: Vec<GazeSample>,
     pub report: StreamReport,
+    /// Each eye's gaze lands in its own image (Tobii Pro HMD, SRanipal: a direction per eye
+    /// projected through that eye's camera): `point` is the left image's, `point_right` the
+    /// right image's, whatever `gaze.displayed_image` says.
+    pub per_eye: bool,
+    /// Blink intervals the tracker reported beside its samples (Pupil Cloud `blinks.csv`);
+    /// samples inside one are lost samples.
+    pub blinks: Option<u64>,
 }
 
 /// One robot row: TCP pose in the base frame, and the gripper when it is in the same file.

@@ -158,6 +158,7 @@ fn session_config(run: &TrialRun, episode: &str) -> SessionConfig {
             columns: None,
             topic: None,
             stamp: None,
+            blinks: None,
         },
         robot: gazeline_synth::plan::robot_config(
             ROBOT_FILE,

@@ -24,6 +24,7 @@ pub mod jpeg;
 pub mod plan;
 pub mod render;
 pub mod scene;
+pub mod sync_ttl;
 pub mod trajectory;
 
 use std::io::Write;
@@ -55,13 +56,24 @@ pub fn generate_with(
     seed: u64,
     operator: &Operator,
 ) -> Result<Vec<PathBuf>> {
+    generate_rig(out, sessions, seed, operator, false)
+}
+
+/// [`generate_with`], with the TTL sync line of [`sync_ttl`] when `sync_ttl`.
+pub fn generate_rig(
+    out: &Path,
+    sessions: usize,
+    seed: u64,
+    operator: &Operator,
+    sync_ttl: bool,
+) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).at(out)?;
     (0..sessions)
         .into_par_iter()
         .map(|index| {
             let plan = plan_session_with(seed, index, operator);
             let dir = out.join(plan.session_id());
-            write_session(&plan, &dir)?;
+            write_session_with(&plan, &dir, sync_ttl)?;
             tracing::debug!(session = %plan.session_id(), "wrote synthetic session");
             Ok(dir)
         })
@@ -72,6 +84,11 @@ pub fn generate_with(
 /// run in the same folder are removed; `session.toml` is written last, so a folder that has it
 /// is complete.
 pub fn write_session(plan: &SessionPlan, dir: &Path) -> Result<()> {
+    write_session_with(plan, dir, false)
+}
+
+/// [`write_session`], with the TTL sync line of [`sync_ttl`] when `sync_ttl`.
+pub fn write_session_with(plan: &SessionPlan, dir: &Path, sync_ttl: bool) -> Result<()> {
     let left_dir = dir.join(plan::LEFT_DIR);
     let right_dir = dir.join(plan::RIGHT_DIR);
     for d in [&left_dir, &right_dir] {
@@ -80,7 +97,12 @@ pub fn write_session(plan: &SessionPlan, dir: &Path) -> Result<()> {
     write_frames(plan, &left_dir, &right_dir)?;
     write_timestamps(plan, &dir.join(plan::TIMESTAMPS_CSV))?;
     write_gaze(plan, &dir.join(plan::GAZE_FILE))?;
-    write_robot(plan, &dir.join(plan::ROBOT_FILE))?;
+    if sync_ttl {
+        // The robot CSV with the output column, and the glasses' events.
+        sync_ttl::write(plan, dir)?;
+    } else {
+        write_robot(plan, &dir.join(plan::ROBOT_FILE))?;
+    }
     write_bytes_atomic(
         &dir.join(ANNOTATIONS_FILE),
         plan.annotations().to_toml().as_bytes(),

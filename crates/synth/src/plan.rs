@@ -65,6 +65,7 @@ pub fn camera_config(rig: &crate::scene::StereoRig, clock: ClockMap) -> CameraCo
         video: None,
         clock,
         intrinsics: rig.intrinsics,
+        right_intrinsics: None,
         base_from_left_camera: Some(rig.pose_config()),
         baseline_m: Some(rig.baseline_m),
     }
@@ -474,6 +475,7 @@ impl SessionPlan {
                 columns: None,
                 topic: None,
                 stamp: None,
+                blinks: None,
             },
             robot: robot_config(ROBOT_FILE, self.robot_clock),
             annotations: Some(PathBuf::from(ANNOTATIONS_FILE)),

@@ -12,6 +12,7 @@
 //! | `/robot/tcp_pose` | `geometry_msgs/msg/PoseStamped` | robot row |
 //! | `/robot/gripper_raw` | `std_msgs/msg/Float64MultiArray` | gripper row (own file only) |
 //! | `/gaze/raw` | `geometry_msgs/msg/PointStamped` | eye-tracker sample (lost = NaN) |
+//! | `/gaze/raw_right` | `geometry_msgs/msg/PointStamped` | sample of a per-eye tracker: the right eye in the right image |
 //! | `/episode/state`, `/episode/action` | `sensor_msgs/msg/JointState` | episode frame |
 //! | `/episode/gaze` | `geometry_msgs/msg/PointStamped` | episode frame |
 //! | `/episode/subtask` | `std_msgs/msg/String` | episode frame |
@@ -57,6 +58,8 @@ pub const TOPIC_JOINT_STATES: &str = "/robot/joint_states";
 pub const TOPIC_TCP_POSE: &str = "/robot/tcp_pose";
 pub const TOPIC_GRIPPER_RAW: &str = "/robot/gripper_raw";
 pub const TOPIC_GAZE_RAW: &str = "/gaze/raw";
+/// A per-eye tracker's right eye in the right image (Tobii Pro HMD, SRanipal).
+pub const TOPIC_GAZE_RAW_RIGHT: &str = "/gaze/raw_right";
 pub const TOPIC_STATE: &str = "/episode/state";
 pub const TOPIC_ACTION: &str = "/episode/action";
 pub const TOPIC_EPISODE_GAZE: &str = "/episode/gaze";
@@ -162,6 +165,7 @@ enum Kind {
     TcpPose,
     GripperRaw,
     GazeRaw,
+    GazeRawRight,
     State,
     Action,
     EpisodeGaze,
@@ -327,7 +331,7 @@ fn schema_of(kind: Kind) -> (&'static str, String) {
         Kind::JointStates | Kind::State | Kind::Action => s::<JointState>(),
         Kind::TcpPose => s::<PoseStamped>(),
         Kind::GripperRaw | Kind::Staleness => s::<Float64MultiArray>(),
-        Kind::GazeRaw | Kind::EpisodeGaze => s::<PointStamped>(),
+        Kind::GazeRaw | Kind::GazeRawRight | Kind::EpisodeGaze => s::<PointStamped>(),
         Kind::Subtask => s::<StringMsg>(),
     }
 }
@@ -450,6 +454,13 @@ impl<'a> Plan<'a> {
                 kind: Kind::GazeRaw,
                 idx: idx(i),
             });
+            if session.gaze.per_eye {
+                items.push(Item {
+                    log_time_ns: ns(s.t_session_s),
+                    kind: Kind::GazeRawRight,
+                    idx: idx(i),
+                });
+            }
         }
         for (i, f) in episode.frames.iter().enumerate() {
             let t = ns(f.t_session_s);
@@ -495,6 +506,9 @@ impl<'a> Plan<'a> {
         if self.gripper_own_file {
             kinds.push(Kind::GripperRaw);
         }
+        if self.session.gaze.per_eye {
+            kinds.push(Kind::GazeRawRight);
+        }
         kinds
     }
 
@@ -510,6 +524,7 @@ impl<'a> Plan<'a> {
             Kind::TcpPose => TOPIC_TCP_POSE,
             Kind::GripperRaw => TOPIC_GRIPPER_RAW,
             Kind::GazeRaw => TOPIC_GAZE_RAW,
+            Kind::GazeRawRight => TOPIC_GAZE_RAW_RIGHT,
             Kind::State => TOPIC_STATE,
             Kind::Action => TOPIC_ACTION,
             Kind::EpisodeGaze => TOPIC_EPISODE_GAZE,
@@ -553,6 +568,7 @@ impl<'a> Plan<'a> {
                     .encode()
             }
             Kind::GazeRaw => self.gaze_raw(item).encode(),
+            Kind::GazeRawRight => self.gaze_raw_right(item).encode(),
             Kind::State | Kind::Action => self.state_or_action(item).encode(),
             Kind::EpisodeGaze => {
                 let f = planned(&e.frames, i);
@@ -670,6 +686,20 @@ impl<'a> Plan<'a> {
         };
         PointStamped {
             header: self.header(item, self.gaze_frame_id()),
+            point: Point { x, y, z: 0.0 },
+        }
+    }
+
+    /// A per-eye tracker's right eye, in pixels of the right image (NaN when it was lost).
+    fn gaze_raw_right(&self, item: &Item) -> PointStamped {
+        let e = self.episode;
+        let g = planned(&self.session.gaze.samples, item.idx as usize);
+        let [x, y] = match g.point_right {
+            Some(p) => [p[0] * e.width_px as f64, p[1] * e.height_px as f64],
+            None => [f64::NAN, f64::NAN],
+        };
+        PointStamped {
+            header: self.header(item, FRAME_CAMERA_RIGHT),
             point: Point { x, y, z: 0.0 },
         }
     }

@@ -41,6 +41,12 @@ pub enum Target {
     Detect,
     /// Tobii Pro SDK gaze CSV (pandas dumps with tuple cells).
     TobiiProCsv,
+    /// Tobii Pro SDK HMD gaze CSV (a direction per eye).
+    TobiiProHmdCsv,
+    /// Pupil Cloud `gaze.csv`, alone and with the same bytes as its `blinks.csv`.
+    PupilCloud,
+    /// TTL sync-line edges: the bytes as Glasses 3 events and as an RTDE CSV, then matched.
+    SyncLines,
     /// Pupil Core `gaze_positions.csv`.
     PupilCore,
     /// HTC Vive Pro Eye SRanipal CSV (`;`).
@@ -52,7 +58,7 @@ pub enum Target {
 }
 
 impl Target {
-    pub const ALL: [Target; 16] = [
+    pub const ALL: [Target; 19] = [
         Target::Rtde,
         Target::GripperCsv,
         Target::TobiiG3,
@@ -65,6 +71,9 @@ impl Target {
         Target::Image,
         Target::Detect,
         Target::TobiiProCsv,
+        Target::TobiiProHmdCsv,
+        Target::PupilCloud,
+        Target::SyncLines,
         Target::PupilCore,
         Target::Sranipal,
         Target::PlainGazeCsv,
@@ -86,6 +95,9 @@ impl Target {
             Target::Image => "image",
             Target::Detect => "detect",
             Target::TobiiProCsv => "tobii_pro_csv",
+            Target::TobiiProHmdCsv => "tobii_pro_hmd_csv",
+            Target::PupilCloud => "pupil_cloud",
+            Target::SyncLines => "sync_lines",
             Target::PupilCore => "pupil_core",
             Target::Sranipal => "sranipal",
             Target::PlainGazeCsv => "plain_gaze_csv",
@@ -178,19 +190,36 @@ pub fn run(target: Target, bytes: &[u8]) -> Result<()> {
             read_tobii_pro_csv(p, &clock, "device_time_stamp").map(drop)?;
             read_tobii_pro_csv(p, &clock, "system_time_stamp").map(drop)
         }),
+        Target::TobiiProHmdCsv => with_file(bytes, "gaze.csv", |p| {
+            use gazeline_readers::gaze_csv::read_tobii_pro_hmd_csv;
+            let cam = fuzz_intrinsics();
+            read_tobii_pro_hmd_csv(p, &clock, "device_time_stamp", &cam, &cam).map(drop)?;
+            read_tobii_pro_hmd_csv(p, &clock, "system_time_stamp", &cam, &cam).map(drop)
+        }),
+        Target::PupilCloud => with_file(bytes, "gaze.csv", |p| {
+            use gazeline_readers::pupil_cloud;
+            let size = pupil_cloud::NEON_SCENE_PX;
+            pupil_cloud::read_gaze(p, &clock, size, None).map(drop)?;
+            let blinks = pupil_cloud::read_blinks(p)?;
+            pupil_cloud::read_gaze(p, &clock, size, Some(&blinks)).map(drop)
+        }),
+        Target::SyncLines => with_file(bytes, "sync.txt", |p| {
+            use gazeline_readers::sync_lines;
+            let glasses = sync_lines::read_g3_syncport(p, "in");
+            let robot = sync_lines::read_rtde_bit(p, "actual_digital_output_bits", 0);
+            if let (Ok(g), Ok(r)) = (&glasses, &robot) {
+                // Any edges, matched against themselves shifted: a fit or a typed refusal.
+                let _ = crate::clocks::fit_ttl(&r.rising, &g.rising, 0.012);
+            }
+            glasses.map(drop)?;
+            robot.map(drop)
+        }),
         Target::PupilCore => with_file(bytes, "gaze_positions.csv", |p| {
             gazeline_readers::gaze_csv::read_pupil_core(p, &clock, 0.6).map(drop)
         }),
         Target::Sranipal => with_file(bytes, "sranipal.csv", |p| {
-            let intrinsics = gazeline_base::geometry::Pinhole {
-                width_px: 256,
-                height_px: 256,
-                fx_px: 200.0,
-                fy_px: 200.0,
-                cx_px: 128.0,
-                cy_px: 128.0,
-            };
-            gazeline_readers::gaze_csv::read_sranipal_csv(p, &clock, "time(100ns)", &intrinsics)
+            let cam = fuzz_intrinsics();
+            gazeline_readers::gaze_csv::read_sranipal_csv(p, &clock, "time(100ns)", &cam, &cam)
                 .map(drop)
         }),
         Target::PlainGazeCsv => with_file(bytes, "gaze.csv", |p| {
@@ -332,4 +361,16 @@ fn small_mcap(
         w.finish()?;
     }
     Ok(cursor.into_inner())
+}
+
+/// A 256x256 view for the readers that project gaze directions.
+fn fuzz_intrinsics() -> gazeline_base::geometry::Pinhole {
+    gazeline_base::geometry::Pinhole {
+        width_px: 256,
+        height_px: 256,
+        fx_px: 200.0,
+        fy_px: 200.0,
+        cx_px: 128.0,
+        cy_px: 128.0,
+    }
 }

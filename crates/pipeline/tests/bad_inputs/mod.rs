@@ -123,6 +123,95 @@ fn session_toml(dir: &Path, f: impl Fn(&str) -> String) {
     write(dir, "session.toml", t.as_bytes());
 }
 
+/// The base session's G3 gaze rewritten as another tracker's file: each record's time (s) and
+/// `gaze2d` (or `None` when lost), in file order.
+fn g3_records(dir: &Path) -> Vec<(f64, Option<[f64; 2]>)> {
+    let plain = String::from_utf8(gunzip(&read(dir, GAZE))).unwrap();
+    plain
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            let p = v["data"]["gaze2d"]
+                .as_array()
+                .map(|a| [a[0].as_f64().unwrap(), a[1].as_f64().unwrap()]);
+            (v["timestamp"].as_f64().unwrap(), p)
+        })
+        .collect()
+}
+
+/// Make the session's gaze Tobii Pro HMD CSV (`gaze/hmd.csv`): each G3 point turned back into
+/// the direction that projects onto it through the session's intrinsics (256 px, f 220, c 128),
+/// both eyes alike, µs of the same clock.
+fn to_tobii_hmd(dir: &Path) {
+    let mut csv = String::from("device_time_stamp,system_time_stamp");
+    for side in ["left", "right"] {
+        for c in gazeline_readers::gaze_csv::TOBII_HMD_EYE_COLUMNS {
+            csv.push_str(&format!(",{side}_{c}"));
+        }
+    }
+    csv.push('\n');
+    for (t, p) in g3_records(dir) {
+        let us = (t * 1e6).round() as i64;
+        let eye = match p {
+            Some([x, y]) => {
+                let d = [
+                    -(x * 256.0 - 128.0) / 220.0,
+                    -(y * 256.0 - 128.0) / 220.0,
+                    1.0,
+                ];
+                let n = (d[0] * d[0] + d[1] * d[1] + 1.0).sqrt();
+                format!(
+                    "\"({}, {}, {})\",1,\"(30.0, -1.0, -38.0)\",1,3.5,1,\"(0.5, 0.5)\",1",
+                    d[0] / n,
+                    d[1] / n,
+                    d[2] / n
+                )
+            }
+            None => "\"(nan, nan, nan)\",0,\"(nan, nan, nan)\",0,,0,\"(nan, nan)\",0".into(),
+        };
+        csv.push_str(&format!("{us},{us},{eye},{eye}\n"));
+    }
+    write(dir, "gaze/hmd.csv", csv.as_bytes());
+    session_toml(dir, |s| {
+        s.replace("format = \"tobii_g3\"", "format = \"tobii_pro_hmd_csv\"")
+            .replace("file = \"gaze/gazedata.gz\"", "file = \"gaze/hmd.csv\"")
+            .replace("displayed_image = \"left\"\n", "")
+    });
+}
+
+/// Make the session's gaze a Pupil Cloud export (`gaze/gaze.csv` in px of a 1600 x 1200 scene
+/// camera, ns of the same clock, lost records not worn) with a `blinks.csv` of one blink.
+fn to_pupil_cloud(dir: &Path) {
+    let mut csv = String::from(
+        "section id,recording id,timestamp [ns],gaze x [px],gaze y [px],worn,fixation id,blink id,azimuth [deg],elevation [deg]\n",
+    );
+    let records = g3_records(dir);
+    for (t, p) in &records {
+        let ns = (t * 1e9).round() as i64;
+        let [x, y] = p.unwrap_or([0.5, 0.5]);
+        let worn = u8::from(p.is_some());
+        csv.push_str(&format!(
+            "s,r,{ns},{},{},{worn},,,0.0,0.0\n",
+            x * 1600.0,
+            y * 1200.0
+        ));
+    }
+    write(dir, "gaze/gaze.csv", csv.as_bytes());
+    let b0 = (records[100].0 * 1e9).round() as i64;
+    write(
+        dir,
+        "gaze/blinks.csv",
+        format!("section id,recording id,blink id,start timestamp [ns],end timestamp [ns],duration [ms]\ns,r,1,{b0},{},100\n", b0 + 100_000_000).as_bytes(),
+    );
+    session_toml(dir, |s| {
+        s.replace(
+            "format = \"tobii_g3\"",
+            "format = \"pupil_cloud\"\nimage_size_px = [1600, 1200]",
+        )
+        .replace("file = \"gaze/gazedata.gz\"", "file = \"gaze/gaze.csv\"")
+    });
+}
+
 /// Remove the camera rows captured between `from_s` and `to_s` after the first frame: a stall.
 fn camera_stall(dir: &Path, from_s: f64, to_s: f64) {
     let ls = lines(&text(dir, STAMPS));
@@ -202,6 +291,36 @@ fn cases() -> Vec<Case> {
         Case { id: "gaze_missing_file", mutate: |d| std::fs::remove_file(d.join(GAZE)).unwrap(), expect:
             "FAILED <S>/gaze/gazedata.gz: missing file: expected the Tobii Glasses 3 gazedata (JSON lines, gzip or plain) here",
             why: "the session names a file that is not there: fail with what was expected" },
+        // Gaze: Tobii Pro HMD CSV and Pupil Cloud, made from the base session's gaze
+        Case { id: "hmd_direction_not_unit", mutate: |d| {
+            to_tobii_hmd(d);
+            edit_line(d, "gaze/hmd.csv", 40, |l| {
+                let (a, rest) = l.split_once("\"(").unwrap();
+                let (_, b) = rest.split_once(")\"").unwrap();
+                format!("{a}\"(0.0, 0.0, 2.0)\"{b}")
+            });
+        }, expect:
+            "ok frames=18; gaze: dropped [malformed=1], first warning \"<S>/gaze/hmd.csv:41: column left_gaze_direction_unit_vector: marked valid but its length is 2; expected a unit vector\"; gaze frames valid=18 invalid=0",
+            why: "a direction marked valid that is not a unit vector is not a direction: that row is dropped and counted, the column named; the rest converts" },
+        Case { id: "hmd_read_as_screen_based", mutate: |d| {
+            to_tobii_hmd(d);
+            session_toml(d, |s| s.replace("format = \"tobii_pro_hmd_csv\"", "format = \"tobii_pro_csv\""));
+        }, expect:
+            "FAILED <S>/gaze/hmd.csv:1: this is Tobii Pro HMD gaze data (left_gaze_direction_unit_vector ...), not screen-based data: set gaze.format = \"tobii_pro_hmd_csv\" in session.toml",
+            why: "HMD data under the screen-based format has no point on a display: fail and name the format to set" },
+        Case { id: "pupil_cloud_blink_row_unreadable", mutate: |d| {
+            to_pupil_cloud(d);
+            edit_line(d, "gaze/blinks.csv", 1, |l| l.replacen(",1,", ",1,x", 1));
+        }, expect:
+            "FAILED <S>/gaze/blinks.csv:2: column start timestamp [ns]: expected integer nanoseconds, got \"x1007611000\"; fix or remove the row",
+            why: "a blink that cannot be read would leave closed-eye samples in the gaze unseen: fail the session, naming the blinks file and line" },
+        Case { id: "pupil_cloud_never_worn", mutate: |d| {
+            to_pupil_cloud(d);
+            let t = text(d, "gaze/gaze.csv").replace(",1,,,0.0,0.0", ",0,,,0.0,0.0");
+            write(d, "gaze/gaze.csv", t.as_bytes());
+        }, expect:
+            "ok frames=18; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gaze.csv: no valid gaze in any frame (483 records, 0 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"",
+            why: "glasses that were never worn give a well-formed file without gaze: convert, every frame's gaze invalid, and say so" },
         // Robot: RTDE record.py CSV
         Case { id: "robot_empty_file", mutate: |d| write(d, ROBOT, b""), expect:
             "FAILED <S>/robot/robot_data.csv:1: empty file: expected a header of RTDE field names (timestamp actual_TCP_pose_0 ...)",

@@ -1,0 +1,225 @@
+//! `gazeline clocks`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{bail, Context};
+
+use gazeline_pipeline::clocks::{fit_ttl, TtlFit};
+use gazeline_readers::sync_lines;
+use gazeline_session::config::{GazeFormat, RobotFormat};
+use gazeline_session::{SessionConfig, SESSION_FILE};
+
+/// Find the gaze clock's mapping (`gaze.clock` in session.toml) from a TTL sync line that the
+/// robot and the eye tracker both logged: the edges of robot digital output BIT in the RTDE
+/// CSV (on the robot clock of session.toml) against the Glasses 3 sync-port events. Prints
+/// each matched edge with its residual; writes the mapping only with --write.
+#[derive(clap::Args)]
+#[command(
+    after_help = "Examples:\n  gazeline clocks sessions/replace_s1_0000\n  gazeline clocks SESSION --robot-column actual_digital_output_bits --bit 3 --write\n\nThe line should be pulsed at irregular intervals (e.g. 0.3-2 s apart) for the whole recording:\nthe pattern of intervals tells which edge is which, so a missed edge does not break the match.\nExit codes: 0 a mapping was found (and written with --write), 1 none could be found."
+)]
+pub struct Args {
+    /// A session folder (or its session.toml).
+    session: PathBuf,
+    /// The glasses' event file holding the sync-port events (default: eventdata.gz beside the
+    /// gaze file).
+    #[arg(long)]
+    events: Option<PathBuf>,
+    /// The robot CSV column that logs the line: a bit mask (actual_digital_output_bits,
+    /// actual_digital_input_bits) or a Boolean register column.
+    #[arg(long, default_value = "actual_digital_output_bits")]
+    robot_column: String,
+    /// The bit of --robot-column (0-7 standard, 8-15 configurable, 16-17 tool).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..64))]
+    bit: u32,
+    /// The sync-port direction the glasses logged the line in: "in" when the robot drives it.
+    #[arg(long, default_value = "in")]
+    direction: String,
+    /// How far (s) a matched edge may sit from its partner (default 1.5 robot rows).
+    #[arg(long)]
+    tolerance_s: Option<f64>,
+    /// Write the found mapping into session.toml's [gaze.clock] (the rest of the file is kept
+    /// as it is, comments included).
+    #[arg(long)]
+    write: bool,
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let dir = if args.session.is_file() {
+        args.session
+            .parent()
+            .unwrap_or(Path::new("."))
+            .to_path_buf()
+    } else {
+        args.session.clone()
+    };
+    let config = SessionConfig::load(&dir)?;
+    if !matches!(
+        config.robot.format,
+        RobotFormat::RtdeCsv | RobotFormat::UrRtdeCsv
+    ) {
+        bail!(
+            "{}: clocks reads the sync line from an RTDE CSV robot log; this session's robot.format is {:?}",
+            dir.join(SESSION_FILE).display(),
+            config.robot.format
+        );
+    }
+    if config.gaze.format != GazeFormat::TobiiG3 {
+        bail!(
+            "{}: clocks reads the sync line from Tobii Glasses 3 sync-port events; this session's gaze.format is {:?}",
+            dir.join(SESSION_FILE).display(),
+            config.gaze.format
+        );
+    }
+    let gaze_file = dir.join(&config.gaze.file);
+    let events = match &args.events {
+        Some(p) => p.clone(),
+        None => gaze_file.with_file_name("eventdata.gz"),
+    };
+    let robot_file = dir.join(&config.robot.file);
+    let robot = sync_lines::read_rtde_bit(&robot_file, &args.robot_column, args.bit)?;
+    let glasses = sync_lines::read_g3_syncport(&events, &args.direction)?;
+    for (what, e) in [("robot", &robot), ("glasses", &glasses)] {
+        if e.unreadable_count > 0 {
+            eprintln!(
+                "warning: {what}: {} record(s) could not be read; first: {}",
+                e.unreadable_count,
+                e.unreadable.join("; ")
+            );
+        }
+    }
+    let row = robot.row_interval_s.unwrap_or(0.008);
+    let tolerance = args.tolerance_s.unwrap_or(1.5 * row);
+    // The robot's edges on session time, through its clock in session.toml.
+    let reference: Vec<(f64, u64)> = robot
+        .rising
+        .iter()
+        .map(|&(t, l)| (config.robot.clock.session_from_device(t), l))
+        .collect();
+    let fit = fit_ttl(&reference, &glasses.rising, tolerance).with_context(|| {
+        format!(
+            "matching {} rising edges of {} bit {} in {} with {} sync-port edges in {}",
+            robot.rising.len(),
+            args.robot_column,
+            args.bit,
+            robot_file.display(),
+            glasses.rising.len(),
+            events.display()
+        )
+    })?;
+    print_fit(&fit, &config, &robot_file, &events, row)?;
+    if fit.residual_rms_s > row.max(1e-3) {
+        eprintln!(
+            "warning: the residual RMS ({:.3} ms) is above one robot row ({:.3} ms): check the pairing before trusting it",
+            fit.residual_rms_s * 1e3,
+            row * 1e3
+        );
+        if args.write {
+            bail!("not writing a mapping whose residuals exceed one robot row");
+        }
+    }
+    if args.write {
+        write_gaze_clock(&dir.join(SESSION_FILE), &fit)?;
+        outln!("wrote [gaze.clock] to {}", dir.join(SESSION_FILE).display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_fit(
+    fit: &TtlFit,
+    config: &SessionConfig,
+    robot_file: &Path,
+    events: &Path,
+    row_s: f64,
+) -> anyhow::Result<()> {
+    outln!(
+        "{} edge pairs: {} (robot, session time) and {} (glasses, device time)",
+        fit.pairs.len(),
+        robot_file.display(),
+        events.display()
+    );
+    outln!("  robot line  session s     glasses line  device s      residual ms");
+    for p in &fit.pairs {
+        outln!(
+            "  {:>10}  {:>12.6}  {:>12}  {:>12.6}  {:>+10.3}",
+            p.reference_line,
+            p.reference_s,
+            p.device_line,
+            p.device_s,
+            p.residual_s * 1e3
+        );
+    }
+    let lines = |v: &[u64]| {
+        v.iter()
+            .map(|l| l.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    if !fit.unmatched_reference.is_empty() {
+        outln!(
+            "  robot edges without a glasses edge (missed by the glasses?): lines {}",
+            lines(&fit.unmatched_reference)
+        );
+    }
+    if !fit.unmatched_device.is_empty() {
+        outln!(
+            "  glasses edges without a robot edge (spurious?): lines {}",
+            lines(&fit.unmatched_device)
+        );
+    }
+    outln!(
+        "residuals: RMS {:.3} ms, max {:.3} ms (one robot row: {:.3} ms)",
+        fit.residual_rms_s * 1e3,
+        fit.residual_max_s * 1e3,
+        row_s * 1e3
+    );
+    let now = config.gaze.clock;
+    outln!(
+        "gaze clock found:      offset_s = {:.6}, drift_ppm = {:.3}",
+        fit.clock.offset_s,
+        fit.clock.drift_ppm
+    );
+    outln!(
+        "gaze clock in session: offset_s = {:.6}, drift_ppm = {:.3} (differs by {:+.3} ms at the first edge)",
+        now.offset_s,
+        now.drift_ppm,
+        fit.pairs
+            .first()
+            .map_or(0.0, |p| (fit.clock.session_from_device(p.device_s)
+                - now.session_from_device(p.device_s))
+                * 1e3)
+    );
+    outln!(
+        "\n[gaze.clock]\noffset_s = {}\ndrift_ppm = {}",
+        fit.clock.offset_s,
+        fit.clock.drift_ppm
+    );
+    Ok(())
+}
+
+/// Set `gaze.clock` in `session.toml`, keeping every other line, then rename over it.
+fn write_gaze_clock(path: &Path, fit: &TtlFit) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut doc: toml_edit::DocumentMut = text
+        .parse()
+        .with_context(|| format!("parsing {}", path.display()))?;
+    let gaze = doc["gaze"]
+        .as_table_like_mut()
+        .with_context(|| format!("{}: no [gaze] table", path.display()))?;
+    let mut clock = toml_edit::InlineTable::new();
+    clock.insert("offset_s", fit.clock.offset_s.into());
+    clock.insert("drift_ppm", fit.clock.drift_ppm.into());
+    match gaze.get_mut("clock") {
+        Some(item) if item.is_table() => {
+            let t = item.as_table_mut().expect("a table");
+            t["offset_s"] = toml_edit::value(fit.clock.offset_s);
+            t["drift_ppm"] = toml_edit::value(fit.clock.drift_ppm);
+        }
+        _ => {
+            gaze.insert("clock", toml_edit::Item::Value(clock.into()));
+        }
+    }
+    gazeline_base::fsutil::write_bytes_atomic(path, doc.to_string().as_bytes())?;
+    Ok(())
+}

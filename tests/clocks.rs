@@ -1,0 +1,119 @@
+//! `gazeline clocks` on sessions `synth --sync-ttl` writes: the gaze clock found from the TTL
+//! line's edges must be the one the synthetic rig ran on (its `session.toml` before we spoil
+//! it), to 1 ms and 1 ppm, with an edge the glasses missed.
+
+use std::io::{Read, Write};
+use std::path::Path;
+use std::process::Command;
+
+const BIN: &str = env!("CARGO_BIN_EXE_gazeline");
+
+fn gaze_clock(dir: &Path) -> (f64, f64) {
+    let t: toml::Table = std::fs::read_to_string(dir.join("session.toml"))
+        .unwrap()
+        .parse()
+        .unwrap();
+    let c = &t["gaze"]["clock"];
+    (
+        c["offset_s"].as_float().unwrap(),
+        c["drift_ppm"].as_float().unwrap(),
+    )
+}
+
+fn events(dir: &Path) -> String {
+    let mut text = String::new();
+    flate2::read::MultiGzDecoder::new(std::fs::File::open(dir.join("gaze/eventdata.gz")).unwrap())
+        .read_to_string(&mut text)
+        .unwrap();
+    text
+}
+
+fn write_events(dir: &Path, text: &str) {
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    gz.write_all(text.as_bytes()).unwrap();
+    std::fs::write(dir.join("gaze/eventdata.gz"), gz.finish().unwrap()).unwrap();
+}
+
+#[test]
+fn clocks_finds_the_gaze_clock_from_ttl_edges_with_one_missing_and_writes_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let op = gazeline_synth::Operator::default();
+    let dir = gazeline_synth::generate_rig(tmp.path(), 1, 5, &op, true)
+        .unwrap()
+        .remove(0);
+    let truth = gaze_clock(&dir);
+    // The robot log has the line; the glasses saw every edge but the third pulse.
+    let header = std::fs::read_to_string(dir.join("robot/robot_data.csv")).unwrap();
+    assert!(header
+        .lines()
+        .next()
+        .unwrap()
+        .ends_with(" actual_digital_output_bits"));
+    let text = events(&dir);
+    let lines: Vec<&str> = text.lines().collect();
+    assert!(lines.len() >= 12, "{} sync events", lines.len());
+    assert!(lines[4].contains("\"value\":1") && lines[5].contains("\"value\":0"));
+    let kept: String = lines
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| *i != 4 && *i != 5)
+        .map(|(_, l)| format!("{l}\n"))
+        .collect();
+    write_events(&dir, &kept);
+    // A gaze clock typed in wrong by 0.25 s and 80 ppm.
+    let toml_text = std::fs::read_to_string(dir.join("session.toml")).unwrap();
+    let wrong = toml_text.replacen(
+        &format!(
+            "[gaze.clock]\noffset_s = {}\ndrift_ppm = {}",
+            truth.0, "0.0"
+        ),
+        &format!(
+            "[gaze.clock]\noffset_s = {}\ndrift_ppm = 80.0",
+            truth.0 + 0.25
+        ),
+        1,
+    );
+    assert_ne!(
+        wrong, toml_text,
+        "the [gaze.clock] table as synth writes it"
+    );
+    std::fs::write(dir.join("session.toml"), &wrong).unwrap();
+
+    // Without --write: printed, not written.
+    let o = Command::new(BIN).arg("clocks").arg(&dir).output().unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        stdout.contains("robot edges without a glasses edge"),
+        "{stdout}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("session.toml")).unwrap(),
+        wrong
+    );
+
+    let o = Command::new(BIN)
+        .args(["clocks", "--write"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let found = gaze_clock(&dir);
+    assert!((found.0 - truth.0).abs() < 1e-3, "{found:?} vs {truth:?}");
+    assert!((found.1 - truth.1).abs() < 1.0, "{found:?} vs {truth:?}");
+    // The rest of session.toml is as it was, and it still loads.
+    let after = std::fs::read_to_string(dir.join("session.toml")).unwrap();
+    assert!(after.contains("[robot.clock]") && after.contains("task = \"replace\""));
+    gazeline_readers::load_session(&dir).unwrap();
+
+    // No sync line in the session: the error names the file.
+    std::fs::remove_file(dir.join("gaze/eventdata.gz")).unwrap();
+    let o = Command::new(BIN).arg("clocks").arg(&dir).output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr.contains("eventdata.gz"), "{stderr}");
+}
