@@ -17,14 +17,14 @@ use gazeline_session::config::GazeUnits;
 use gazeline_session::{DropReason, GazePoint, GazeSample, GazeStream, StreamReport};
 
 /// One parsed row: its device time, its point, and (per-eye trackers) the right image's point.
-struct Row {
+pub(crate) struct Row {
     t: f64,
     point: Option<GazePoint>,
     point_right: Option<[f64; 2]>,
 }
 
 impl Row {
-    fn one(t: f64, point: Option<GazePoint>) -> Row {
+    pub(crate) fn one(t: f64, point: Option<GazePoint>) -> Row {
         Row {
             t,
             point,
@@ -82,7 +82,7 @@ fn push(
 }
 
 /// Every row of `csv` through `parse` (its time and point, or why it is malformed).
-fn read_rows(
+pub(crate) fn read_rows(
     csv: &mut CsvFile,
     path: &Path,
     clock: &ClockMap,

@@ -10,10 +10,11 @@
 
 use std::path::Path;
 
+use crate::gaze_csv::{read_rows, Row};
 use crate::lines::{number, number_or_empty, CsvFile};
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{Error, Result};
-use gazeline_session::{DropReason, GazePoint, GazeSample, GazeStream, StreamReport};
+use gazeline_session::{GazePoint, GazeStream, StreamReport};
 
 /// The columns of Pupil Cloud's `gaze.csv` that gazeline reads.
 pub const GAZE_COLUMNS: [&str; 5] = [
@@ -124,65 +125,33 @@ pub fn read_gaze(
         1.0 / size_px[0].max(1) as f64,
         1.0 / size_px[1].max(1) as f64,
     ];
-    let mut report = StreamReport::new(path);
-    let mut samples: Vec<GazeSample> = Vec::new();
-    let mut next_blink = 0usize;
-    csv.rows(&mut report, |no, f, report| {
-        let parse = || -> std::result::Result<(i64, Option<[f64; 2]>), String> {
-            let ns = int_ns(f, idx[0], GAZE_COLUMNS[0])?;
-            let x = number(f, idx[1], GAZE_COLUMNS[1])?;
-            let y = number(f, idx[2], GAZE_COLUMNS[2])?;
-            let worn = match worn_col {
-                Some(c) => number_or_empty(f, c, GAZE_COLUMNS[3])?.is_none_or(|w| w != 0.0),
-                None => true,
-            };
-            let in_blink_cell =
-                blink_col.is_some_and(|c| !f.get(c).copied().unwrap_or("").trim().is_empty());
-            let seen = worn && !in_blink_cell && x.is_finite() && y.is_finite();
-            Ok((ns, seen.then_some([x * scale[0], y * scale[1]])))
+    let mut stream = read_rows(&mut csv, path, clock, |f| {
+        let ns = int_ns(f, idx[0], GAZE_COLUMNS[0])?;
+        let x = number(f, idx[1], GAZE_COLUMNS[1])?;
+        let y = number(f, idx[2], GAZE_COLUMNS[2])?;
+        let worn = match worn_col {
+            Some(c) => number_or_empty(f, c, GAZE_COLUMNS[3])?.is_none_or(|w| w != 0.0),
+            None => true,
         };
-        let (ns, mut point) = match parse() {
-            Ok(v) => v,
-            Err(msg) => return report.drop_record(DropReason::Malformed, no, msg),
-        };
-        if let Some(blinks) = blinks {
-            // Samples come in time order (a sample that does not is dropped below), so the
-            // blinks are walked once.
-            while next_blink < blinks.len() && blinks[next_blink].end_ns < ns {
-                next_blink += 1;
-            }
-            if blinks
-                .get(next_blink)
-                .is_some_and(|b| b.start_ns <= ns && ns <= b.end_ns)
-            {
-                point = None;
-            }
-        }
-        let t = ns_to_s(ns);
-        let prev = samples.last().map(|p| (p.t_device_s, p.line));
-        if super::drop_unless_increasing(report, no, t, prev) {
-            return;
-        }
-        samples.push(GazeSample {
-            line: no,
-            t_device_s: t,
-            t_session_s: clock.session_from_device(t),
-            point: point.map(|in_norm| GazePoint {
-                in_norm,
-                // Cloud gaze is binocular: both eye cameras feed every sample.
-                left_eye_seen: true,
-                right_eye_seen: true,
-            }),
-            point_right: None,
+        let in_blink_cell =
+            blink_col.is_some_and(|c| !f.get(c).copied().unwrap_or("").trim().is_empty());
+        // The first blink not over before this sample (blinks are sorted by start and do
+        // not overlap, so also by end).
+        let in_blink = blinks.is_some_and(|b| {
+            b.get(b.partition_point(|b| b.end_ns < ns))
+                .is_some_and(|b| b.start_ns <= ns)
         });
+        let seen = worn && !in_blink_cell && !in_blink && x.is_finite() && y.is_finite();
+        let point = seen.then_some(GazePoint {
+            in_norm: [x * scale[0], y * scale[1]],
+            // Cloud gaze is binocular: both eye cameras feed every sample.
+            left_eye_seen: true,
+            right_eye_seen: true,
+        });
+        Ok(Row::one(ns_to_s(ns), point))
     })?;
-    report.kept = samples.len() as u64;
-    Ok(GazeStream {
-        samples,
-        report,
-        per_eye: false,
-        blinks: blinks.map(|b| b.len() as u64),
-    })
+    stream.blinks = blinks.map(|b| b.len() as u64);
+    Ok(stream)
 }
 
 /// `gaze.csv` with the `blinks.csv` beside it when there is one (`blinks` overrides where).
