@@ -282,7 +282,9 @@ fn hmd_eye(
         return Ok(None);
     }
     let norm = direction.iter().map(|x| x * x).sum::<f64>().sqrt();
-    if !((1.0 - norm).abs() <= UNIT_VECTOR_TOLERANCE) {
+    let off = (1.0 - norm).abs();
+    // NaN counts as off: a valid direction must be a number.
+    if off.is_nan() || off > UNIT_VECTOR_TOLERANCE {
         return Err(format!(
             "column {}: marked valid but its length is {norm}; expected a unit vector",
             names[0]
