@@ -591,6 +591,20 @@ fn pupil_cloud_gaze_with_blinks_and_worn() {
         lost
     );
 
+    // Neon Player's export (timestamp [ns], gaze x [px], gaze y [px] only): every sample worn.
+    let player = tmp.path().join("player").join("gaze.csv");
+    std::fs::create_dir_all(player.parent().unwrap()).unwrap();
+    let three: String = std::fs::read_to_string(&gaze)
+        .unwrap()
+        .lines()
+        .map(|l| l.split(',').skip(2).take(3).collect::<Vec<_>>().join(",") + "\n")
+        .collect();
+    std::fs::write(&player, three).unwrap();
+    assert_eq!(detect(&player).unwrap(), DetectedFormat::PupilCloudGaze);
+    let g = pupil_cloud::read_export(&player, &ID, pupil_cloud::NEON_SCENE_PX, None).unwrap();
+    assert_eq!((g.report.kept, g.blinks), (rows, None));
+    assert!(g.samples.iter().all(|s| s.point.is_some()));
+
     // A blinks.csv row that cannot be read fails the file, naming the line.
     let bad = tmp.path().join("blinks.csv");
     std::fs::write(
