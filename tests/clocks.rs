@@ -117,3 +117,51 @@ fn clocks_finds_the_gaze_clock_from_ttl_edges_with_one_missing_and_writes_it() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr.contains("eventdata.gz"), "{stderr}");
 }
+
+/// The shift `clocks --hand` prints.
+fn hand_shift(dir: &Path) -> f64 {
+    let o = Command::new(BIN)
+        .args(["clocks", "--hand"])
+        .arg(dir)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let s = stdout
+        .split("best at s = ")
+        .nth(1)
+        .unwrap_or_else(|| panic!("{stdout}"));
+    s.split(' ').next().unwrap().parse().unwrap()
+}
+
+#[test]
+fn without_a_sync_line_the_hand_check_finds_a_gaze_clock_off_by_seconds() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = gazeline_synth::generate(tmp.path(), 1, 3)
+        .unwrap()
+        .remove(0);
+    // The synthetic operator's eyes reach each target before the hand: with the right clock
+    // the best shift is that lead, negative and within the plausible range.
+    let right = hand_shift(&dir);
+    let (lo, hi) = gazeline_pipeline::clocks::PLAUSIBLE_HAND_SHIFT_S;
+    assert!((lo..=hi).contains(&right), "{right}");
+    // The gaze clock 3 s late: the best shift moves by those 3 s (within the lead's spread).
+    let (offset, _) = gaze_clock(&dir);
+    let text = std::fs::read_to_string(dir.join("session.toml")).unwrap();
+    let late = text.replacen(
+        &format!("[gaze.clock]\noffset_s = {offset}\n"),
+        &format!("[gaze.clock]\noffset_s = {}\n", offset + 3.0),
+        1,
+    );
+    assert_ne!(late, text);
+    std::fs::write(dir.join("session.toml"), late).unwrap();
+    let shifted = hand_shift(&dir);
+    assert!(
+        (shifted - right - 3.0).abs() < 0.3,
+        "{right} then {shifted}"
+    );
+}

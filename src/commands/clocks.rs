@@ -42,6 +42,11 @@ pub struct Args {
     /// as it is, comments included).
     #[arg(long)]
     write: bool,
+    /// Without a sync line: a coarse check of gaze.clock from how the gaze follows the hand
+    /// (the TCP seen through camera.base_from_left_camera); finds offsets of seconds, not
+    /// milliseconds, and never writes.
+    #[arg(long, conflicts_with = "write")]
+    hand: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -53,6 +58,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     } else {
         args.session.clone()
     };
+    if args.hand {
+        return hand_check(&dir);
+    }
     let config = SessionConfig::load(&dir)?;
     if !matches!(
         config.robot.format,
@@ -77,8 +85,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         None => gaze_file.with_file_name("eventdata.gz"),
     };
     let robot_file = dir.join(&config.robot.file);
-    let robot = sync_lines::read_rtde_bit(&robot_file, &args.robot_column, args.bit)?;
-    let glasses = sync_lines::read_g3_syncport(&events, &args.direction)?;
+    let no_line = "reading the sync line (a session without one: `gazeline clocks --hand` checks the gaze clock coarsely)";
+    let robot =
+        sync_lines::read_rtde_bit(&robot_file, &args.robot_column, args.bit).context(no_line)?;
+    let glasses = sync_lines::read_g3_syncport(&events, &args.direction).context(no_line)?;
     for (what, e) in [("robot", &robot), ("glasses", &glasses)] {
         if e.unreadable_count > 0 {
             eprintln!(
@@ -195,6 +205,68 @@ fn print_fit(
         fit.clock.drift_ppm
     );
     Ok(())
+}
+
+/// `--hand`: cross-correlate the gaze with the TCP's point in the left image.
+fn hand_check(dir: &Path) -> anyhow::Result<ExitCode> {
+    let session = gazeline_readers::load_session(dir)?;
+    let cam = &session.config.camera;
+    let Some(pose) = &cam.base_from_left_camera else {
+        bail!(
+            "{}: --hand needs camera.base_from_left_camera (where the camera sees the robot from)",
+            dir.join(SESSION_FILE).display()
+        );
+    };
+    let camera_from_base = pose.isometry().inverse();
+    let k = &cam.intrinsics;
+    let hand: Vec<(f64, [f64; 2])> = session
+        .robot
+        .samples
+        .iter()
+        .filter_map(|r| {
+            let px = k.project(camera_from_base.transform(r.tcp_in_base_m))?;
+            Some((
+                r.t_session_s,
+                [px[0] / k.width_px as f64, px[1] / k.height_px as f64],
+            ))
+        })
+        .collect();
+    let gaze: Vec<(f64, [f64; 2])> = session
+        .gaze
+        .samples
+        .iter()
+        .filter_map(|g| g.point.map(|p| (g.t_session_s, p.in_norm)))
+        .collect();
+    let Some(fit) = gazeline_pipeline::clocks::gaze_hand_shift(&gaze, &hand, 5.0, 0.02) else {
+        bail!(
+            "{}: gaze and hand overlap too little to compare (need 2 s or more of both)",
+            dir.display()
+        );
+    };
+    let (lo, hi) = gazeline_pipeline::clocks::PLAUSIBLE_HAND_SHIFT_S;
+    outln!(
+        "gaze(t + s) follows the hand's image point best at s = {:+.2} s (correlation {:.2}; the best at least 1 s away: {:.2}; {} instants)",
+        fit.shift_s,
+        fit.correlation,
+        fit.runner_up,
+        fit.pairs
+    );
+    outln!(
+        "with a right gaze clock s lies in {lo:+.1}..{hi:+.1} s (the eyes reach each target before the hand); sessions of one rig and operator have similar s (within about a second), so one whose s differs from the others' by several seconds, d, has gaze.clock off by about d (offset_s -= d)"
+    );
+    if !(lo..=hi).contains(&fit.shift_s) {
+        eprintln!(
+            "warning: s = {:+.2} s is outside {lo:+.1}..{hi:+.1} s: gaze.clock (offset_s = {}) is likely off by seconds",
+            fit.shift_s, session.config.gaze.clock.offset_s
+        );
+    }
+    if fit.correlation - fit.runner_up < 0.1 {
+        eprintln!(
+            "warning: the peak stands out little from the rest (margin {:.2}): do not trust this shift",
+            fit.correlation - fit.runner_up
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Set `gaze.clock` in `session.toml`, keeping every other line, then rename over it.

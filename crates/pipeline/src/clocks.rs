@@ -217,6 +217,112 @@ fn least_squares(pairs: &[(usize, usize)], r: &[f64], d: &[f64]) -> (f64, f64) {
     (r0 + my - b * (d0 + mx), b)
 }
 
+/// Where a session has no sync line: how the gaze lines up with the hand. People look where
+/// the hand is going before it gets there (0.3-1 s in eye-hand studies of pick-and-place; up
+/// to a whole reach when the eyes wait on the target, as the synthetic operator's do), so the
+/// gaze point and the TCP's image point move together with the gaze ahead: the best shift is
+/// negative and within a few seconds. A gaze clock that is off by seconds moves it by as much.
+/// Coarse (the lead varies with task, operator and session, by a second or so): it finds
+/// offsets of seconds, not milliseconds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HandFit {
+    /// The shift s at which gaze(t + s) best matches the hand's image point at t (s).
+    pub shift_s: f64,
+    /// The correlation there (Pearson, mean of x and y), and the best one at least 1 s away.
+    pub correlation: f64,
+    pub runner_up: f64,
+    /// Grid instants that entered the correlation at the best shift.
+    pub pairs: usize,
+}
+
+/// The shifts a right gaze clock gives (s): the eyes ahead of the hand by up to a few seconds.
+pub const PLAUSIBLE_HAND_SHIFT_S: (f64, f64) = (-3.0, 0.1);
+
+/// Cross-correlate `gaze` with `hand` (session time, normalized image point; the gaze's lost
+/// samples left out) over shifts within `max_shift_s`, on a `step_s` grid. `None` when fewer
+/// than 100 instants overlap at every shift.
+pub fn gaze_hand_shift(
+    gaze: &[(f64, [f64; 2])],
+    hand: &[(f64, [f64; 2])],
+    max_shift_s: f64,
+    step_s: f64,
+) -> Option<HandFit> {
+    let (h0, h1) = (hand.first()?.0, hand.last()?.0);
+    let n = ((h1 - h0) / step_s).floor() as usize + 1;
+    let at = |k: usize| h0 + k as f64 * step_s;
+    let h: Vec<Option<[f64; 2]>> = (0..n)
+        .map(|k| interpolate(hand, at(k), f64::INFINITY))
+        .collect();
+    let lags = (max_shift_s / step_s).round() as i64;
+    // The gaze on the same grid, extended by the largest shift both ways; a gap of more than
+    // two grid steps without a sample is no value.
+    let g_at = |k: i64| interpolate(gaze, h0 + k as f64 * step_s, 2.0 * step_s);
+    let g: Vec<Option<[f64; 2]>> = (-lags..n as i64 + lags).map(g_at).collect();
+    let mut scores = Vec::new();
+    for lag in -lags..=lags {
+        let pairs: Vec<([f64; 2], [f64; 2])> = (0..n)
+            .filter_map(|k| {
+                let gi = (k as i64 + lag + lags) as usize;
+                Some((g[gi]?, h[k]?))
+            })
+            .collect();
+        if pairs.len() < 100 {
+            continue;
+        }
+        let r = (pearson(&pairs, 0) + pearson(&pairs, 1)) / 2.0;
+        if r.is_finite() {
+            scores.push((lag as f64 * step_s, r, pairs.len()));
+        }
+    }
+    let best = scores.iter().copied().max_by(|a, b| a.1.total_cmp(&b.1))?;
+    let runner_up = scores
+        .iter()
+        .filter(|s| (s.0 - best.0).abs() >= 1.0)
+        .map(|s| s.1)
+        .fold(f64::NEG_INFINITY, f64::max);
+    Some(HandFit {
+        shift_s: best.0,
+        correlation: best.1,
+        runner_up,
+        pairs: best.2,
+    })
+}
+
+/// The value at `t` by linear interpolation between the samples around it, when they are at
+/// most `max_gap_s` apart.
+fn interpolate(s: &[(f64, [f64; 2])], t: f64, max_gap_s: f64) -> Option<[f64; 2]> {
+    let i = s.partition_point(|p| p.0 < t);
+    let b = s.get(i)?;
+    if b.0 == t {
+        return Some(b.1);
+    }
+    let a = s.get(i.checked_sub(1)?)?;
+    if b.0 - a.0 > max_gap_s {
+        return None;
+    }
+    let w = (t - a.0) / (b.0 - a.0);
+    Some([
+        a.1[0] + w * (b.1[0] - a.1[0]),
+        a.1[1] + w * (b.1[1] - a.1[1]),
+    ])
+}
+
+fn pearson(pairs: &[([f64; 2], [f64; 2])], axis: usize) -> f64 {
+    let n = pairs.len() as f64;
+    let (mx, my) = pairs
+        .iter()
+        .fold((0.0, 0.0), |(x, y), (g, h)| (x + g[axis], y + h[axis]));
+    let (mx, my) = (mx / n, my / n);
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (g, h) in pairs {
+        let (x, y) = (g[axis] - mx, h[axis] - my);
+        sxy += x * y;
+        sxx += x * x;
+        syy += y * y;
+    }
+    sxy / (sxx * syy).sqrt()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -286,5 +392,33 @@ mod tests {
             fit_ttl(&lines(&session[..2]), &lines(&device), 0.01),
             Err(FitError::TooFewEdges { found: 2, .. })
         ));
+    }
+
+    #[test]
+    fn the_hand_check_finds_how_far_the_gaze_is_ahead() {
+        // The hand wanders smoothly; the gaze shows where it will be 0.7 s later, at 120 Hz
+        // with a lost stretch; the robot logs at 125 Hz.
+        let path = |t: f64| {
+            [
+                0.5 + 0.3 * (0.9 * t).sin() * (0.31 * t).cos(),
+                0.5 + 0.2 * (1.3 * t).cos(),
+            ]
+        };
+        let hand: Vec<(f64, [f64; 2])> = (0..2500)
+            .map(|k| k as f64 * 0.008)
+            .map(|t| (t, path(t)))
+            .collect();
+        let gaze: Vec<(f64, [f64; 2])> = (0..2400)
+            .map(|k| k as f64 / 120.0)
+            .filter(|t| !(5.0..5.4).contains(t))
+            .map(|t| (t, path(t + 0.7)))
+            .collect();
+        let fit = gaze_hand_shift(&gaze, &hand, 5.0, 0.02).unwrap();
+        assert!((fit.shift_s + 0.7).abs() < 0.011, "{fit:?}");
+        assert!(
+            fit.correlation > 0.99 && fit.runner_up < fit.correlation,
+            "{fit:?}"
+        );
+        assert_eq!(gaze_hand_shift(&gaze[..50], &hand[..50], 5.0, 0.02), None);
     }
 }
