@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use gazeline::inspect::{inspect, InspectReport};
 use gazeline_readers::{detect, hdf5_episode, load_session, DetectedFormat};
-use gazeline_session::config::{Arm, ChannelOrder, DisplayedImage, Hdf5Images};
+use gazeline_session::config::{Arm, ChannelOrder, Hdf5Images};
 use gazeline_session::{DropReason, TcpFrom};
 
 const T: usize = 11;
@@ -145,7 +145,6 @@ intrinsics = { width_px = 256, height_px = 144, fx_px = 135.7, fy_px = 135.7, cx
 [gaze]
 format = "hdf5_episode"
 file = "Pick_0.h5"
-displayed_image = "left"
 clock = { offset_s = 0.0 }
 
 [robot]
@@ -222,6 +221,12 @@ fn pick_episode_reads_into_a_session_and_an_episode() {
         (g[0] - 143.4).abs() < 1e-3 && (g[1] - 133.68889).abs() < 1e-3,
         "{g:?}"
     );
+    // The right eye's (630, 380) of its own 1280 x 720 image.
+    let g = episode.frames[0].gaze_right_px.unwrap();
+    assert!(
+        (g[0] - 126.0).abs() < 1e-3 && (g[1] - 135.11111).abs() < 1e-3,
+        "{g:?}"
+    );
 
     // inspect on the lone file: datasets, 11 rows, 5 Hz, 10 of 11 gaze points.
     let text = inspect(&h5).unwrap().to_string();
@@ -272,16 +277,21 @@ fn foveated_images_bgr_and_the_left_arm() {
         (p[0] + 0.81725).abs() < 1e-12 && (p[1] + 0.19145).abs() < 1e-12,
         "{p:?}"
     );
-    let right_eye = hdf5_episode::read_gaze(
+    let both = hdf5_episode::read_gaze(
         &h5,
-        DisplayedImage::Right,
         [1280, 720],
         5.0,
         &gazeline_base::clock::ClockMap::IDENTITY,
     )
     .unwrap();
+    // Each eye in its own image: the left eye's point and the right eye's.
+    assert!(both.per_eye);
     assert_eq!(
-        right_eye.samples[0].point.unwrap().in_norm,
+        both.samples[0].point.unwrap().in_norm,
+        [717.0 / 1280.0, 376.0 / 720.0]
+    );
+    assert_eq!(
+        both.samples[0].point_right.unwrap(),
         [630.0 / 1280.0, 380.0 / 720.0]
     );
 }
@@ -585,11 +595,10 @@ fn h5py_defaults_float64_and_a_variable_length_desc() {
     // A variable-length `desc` is not read (the sample's is fixed-length): no instruction.
     assert_eq!(summary.instruction, None);
     let clock = gazeline_base::clock::ClockMap::IDENTITY;
-    let gaze =
-        hdf5_episode::read_gaze(&src, DisplayedImage::Right, [1280, 720], 5.0, &clock).unwrap();
+    let gaze = hdf5_episode::read_gaze(&src, [1280, 720], 5.0, &clock).unwrap();
     assert_eq!(gaze.samples.len(), 4);
     assert_eq!(
-        gaze.samples[2].point.unwrap().in_norm,
+        gaze.samples[2].point_right.unwrap(),
         [602.0 / 1280.0, 350.0 / 720.0]
     );
     let (right, grip) = hdf5_episode::read_robot(&src, Arm::Right, 5.0, &clock).unwrap();
@@ -813,7 +822,6 @@ fn a_filter_the_library_lacks_is_named_with_the_way_to_get_it() {
     let src = h5py_fixture("pick_zstd.h5");
     let err = hdf5_episode::read_gaze(
         &src,
-        DisplayedImage::Left,
         hdf5_episode::GAZE_IMAGE_SIZE_PX,
         5.0,
         &gazeline_base::clock::ClockMap::IDENTITY,

@@ -76,7 +76,7 @@ pub struct Hdf5Inspect {
     pub summary: gazeline_readers::hdf5_episode::EpisodeSummary,
     /// The row rate assumed (the file has no timestamps).
     pub rate_hz: f64,
-    /// Gaze (left eye), then the left and the right arm where present.
+    /// Gaze (both eyes, each in its own image), then the left and the right arm where present.
     pub streams: Vec<StreamInspect>,
 }
 
@@ -425,7 +425,7 @@ fn read_gaze_csv(path: &Path, format: &DetectedFormat) -> Result<GazeStream> {
     }
 }
 
-/// An HDF5 episode: its datasets, the left-eye gaze and each arm that is there.
+/// An HDF5 episode: its datasets, the gaze of both eyes and each arm that is there.
 fn inspect_hdf5(path: &Path, format: &DetectedFormat) -> Result<Hdf5Inspect> {
     let summary = gazeline_readers::hdf5_episode::summary(path)?;
     let id = ClockMap::IDENTITY;
@@ -433,7 +433,6 @@ fn inspect_hdf5(path: &Path, format: &DetectedFormat) -> Result<Hdf5Inspect> {
     let mut streams = vec![gaze_inspect(
         &gazeline_readers::hdf5_episode::read_gaze(
             path,
-            gazeline_session::config::DisplayedImage::Left,
             gazeline_readers::hdf5_episode::GAZE_IMAGE_SIZE_PX,
             rate,
             &id,

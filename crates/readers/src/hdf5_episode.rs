@@ -17,7 +17,7 @@ use std::path::Path;
 
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{Error, Result};
-use gazeline_session::config::{Arm, ChannelOrder, DisplayedImage, Hdf5Images};
+use gazeline_session::config::{Arm, ChannelOrder, Hdf5Images};
 use gazeline_session::{CameraStream, GazeStream, GripperStream, RobotStream};
 
 /// The dataset's rate (its README: "the data frequency set at 5Hz").
@@ -87,13 +87,7 @@ mod imp {
     ) -> Result<CameraStream> {
         Err(unsupported(path))
     }
-    pub fn gaze(
-        path: &Path,
-        _: DisplayedImage,
-        _: [u32; 2],
-        _: f64,
-        _: &ClockMap,
-    ) -> Result<GazeStream> {
+    pub fn gaze(path: &Path, _: [u32; 2], _: f64, _: &ClockMap) -> Result<GazeStream> {
         Err(unsupported(path))
     }
     pub fn robot(
@@ -561,7 +555,6 @@ mod imp {
 
     pub fn gaze(
         path: &Path,
-        eye: DisplayedImage,
         size_px: [u32; 2],
         rate_hz: f64,
         clock: &ClockMap,
@@ -569,35 +562,38 @@ mod imp {
         let file = open(path)?;
         let (ds, shape) = dataset(&file, path, "gaze", &[None, Some(4)])?;
         let values = read::<f32>(&ds, path, "gaze")?;
-        let col = match eye {
-            DisplayedImage::Left => 0,
-            DisplayedImage::Right => 2,
-        };
         let mut report = StreamReport::new(path);
         let mut samples = Vec::with_capacity(shape[0]);
+        let norm = |x: f32, y: f32| {
+            let (x, y) = (x as f64, y as f64);
+            // No validity in the file: a NaN point is a lost eye.
+            (x.is_finite() && y.is_finite())
+                .then_some([x / size_px[0] as f64, y / size_px[1] as f64])
+        };
         for (k, row) in values.chunks_exact(4).enumerate() {
             report.records += 1;
             let t = k as f64 / rate_hz;
-            let (x, y) = (row[col] as f64, row[col + 1] as f64);
-            // No validity in the file: a NaN point is a lost sample.
-            let point = (x.is_finite() && y.is_finite()).then_some(GazePoint {
-                in_norm: [x / size_px[0] as f64, y / size_px[1] as f64],
-                left_eye_seen: row[0].is_finite() && row[1].is_finite(),
-                right_eye_seen: row[2].is_finite() && row[3].is_finite(),
-            });
+            // Each eye's point is in its own image: the left eye's in the left image, the
+            // right's in the right one.
+            let (left, right) = (norm(row[0], row[1]), norm(row[2], row[3]));
             samples.push(GazeSample {
                 line: k as u64 + 1,
                 t_device_s: t,
                 t_session_s: clock.session_from_device(t),
-                point,
-                point_right: None,
+                point: left.map(|in_norm| GazePoint {
+                    in_norm,
+                    left_eye_seen: true,
+                    right_eye_seen: right.is_some(),
+                }),
+                point_right: right,
             });
         }
         report.kept = samples.len() as u64;
         Ok(GazeStream {
             samples,
             report,
-            ..Default::default()
+            per_eye: true,
+            blinks: None,
         })
     }
 
@@ -704,15 +700,15 @@ pub fn video_beside(path: &Path, images: Hdf5Images) -> std::path::PathBuf {
     path.with_file_name(format!("{stem}_{}.mp4", images.as_str()))
 }
 
-/// The gaze of the eye whose image is displayed, normalized by `size_px` (1280x720).
+/// The gaze of both eyes, each in its own image (the left eye's as `point`, the right's as
+/// `point_right`), normalized by `size_px` (1280x720).
 pub fn read_gaze(
     path: &Path,
-    eye: DisplayedImage,
     size_px: [u32; 2],
     rate_hz: f64,
     clock: &ClockMap,
 ) -> Result<GazeStream> {
-    imp::gaze(path, eye, size_px, rate_hz, clock)
+    imp::gaze(path, size_px, rate_hz, clock)
 }
 
 /// One arm's state: the robot stream (TCP by UR5 forward kinematics) and its gripper value.
@@ -756,9 +752,7 @@ pub fn probe(path: &Path, clock: &ClockMap) -> Result<()> {
         results
             .push(read_camera(path, images, order, None, DEFAULT_RATE_HZ, clock, &dir).map(drop));
     }
-    for eye in [DisplayedImage::Left, DisplayedImage::Right] {
-        results.push(read_gaze(path, eye, GAZE_IMAGE_SIZE_PX, DEFAULT_RATE_HZ, clock).map(drop));
-    }
+    results.push(read_gaze(path, GAZE_IMAGE_SIZE_PX, DEFAULT_RATE_HZ, clock).map(drop));
     for arm in [Arm::Left, Arm::Right] {
         results.push(read_robot(path, arm, DEFAULT_RATE_HZ, clock).map(drop));
     }

@@ -236,7 +236,7 @@ pub fn read_gaze(
     if cfg.displayed_image == gazeline_session::config::DisplayedImage::Right
         && matches!(
             cfg.format,
-            GazeFormat::TobiiProHmdCsv | GazeFormat::SranipalCsv
+            GazeFormat::TobiiProHmdCsv | GazeFormat::SranipalCsv | GazeFormat::Hdf5Episode
         )
     {
         return Err(Error::invalid(
@@ -280,7 +280,6 @@ pub fn read_gaze(
         ),
         GazeFormat::Hdf5Episode => hdf5_episode::read_gaze(
             &file,
-            cfg.displayed_image,
             cfg.image_size_px
                 .unwrap_or(hdf5_episode::GAZE_IMAGE_SIZE_PX),
             row_rate_hz,
