@@ -76,9 +76,9 @@ pub fn fit_ttl(
     let r: Vec<f64> = reference.iter().map(|e| e.0).collect();
     let d: Vec<f64> = device.iter().map(|e| e.0).collect();
     // Anchors: with drift unknown, edges near the anchor match best; the anchor with the most
-    // matches under a pure offset (drift 0) starts the refinement. The span-dependent slack
-    // admits drifts up to MAX_DRIFT_PPM far from the anchor.
-    let mut best: Option<(usize, f64, Vec<(usize, usize)>)> = None;
+    // matches under a pure offset (drift 0) starts the refinement (ties: the smaller sum of
+    // distances). The span-dependent slack admits drifts up to ANCHOR_DRIFT_PPM far from it.
+    let mut best: Option<(Vec<(usize, usize)>, f64)> = None;
     for &ri in &r {
         for &dj in d.iter().take(ANCHOR_EDGES) {
             let map = (ri - dj, 1.0);
@@ -87,16 +87,15 @@ pub fn fit_ttl(
                 .iter()
                 .map(|&(a, b)| (r[a] - (map.0 + map.1 * d[b])).abs())
                 .sum();
-            let better = match &best {
-                None => true,
-                Some((n, c, _)) => pairs.len() > *n || (pairs.len() == *n && cost < *c),
-            };
+            let better = best.as_ref().is_none_or(|(p, c)| {
+                pairs.len() > p.len() || (pairs.len() == p.len() && cost < *c)
+            });
             if better {
-                best = Some((pairs.len(), cost, pairs));
+                best = Some((pairs, cost));
             }
         }
     }
-    let (_, _, mut pairs) = best.expect("at least one anchor");
+    let (mut pairs, _) = best.expect("at least one anchor");
     let mut map = (0.0, 1.0);
     for _ in 0..8 {
         if pairs.len() < 3 {
@@ -123,6 +122,19 @@ pub fn fit_ttl(
         offset_s: map.0,
         drift_ppm,
     };
+    // The edges of each side that no pair uses, by their lines.
+    let unmatched = |edges: &[(f64, u64)], used: &mut dyn Iterator<Item = usize>| {
+        let mut paired = vec![false; edges.len()];
+        used.for_each(|i| paired[i] = true);
+        edges
+            .iter()
+            .zip(paired)
+            .filter(|(_, p)| !p)
+            .map(|(e, _)| e.1)
+            .collect::<Vec<u64>>()
+    };
+    let unmatched_reference = unmatched(reference, &mut pairs.iter().map(|p| p.0));
+    let unmatched_device = unmatched(device, &mut pairs.iter().map(|p| p.1));
     let pairs: Vec<EdgePair> = pairs
         .iter()
         .map(|&(a, b)| EdgePair {
@@ -133,11 +145,6 @@ pub fn fit_ttl(
             residual_s: r[a] - clock.session_from_device(d[b]),
         })
         .collect();
-    let unmatched = |n: usize, used: &dyn Fn(usize) -> bool, lines: &[(f64, u64)]| -> Vec<u64> {
-        (0..n).filter(|&i| !used(i)).map(|i| lines[i].1).collect()
-    };
-    let used_r = |i: usize| pairs.iter().any(|p| p.reference_line == reference[i].1);
-    let used_d = |i: usize| pairs.iter().any(|p| p.device_line == device[i].1);
     let rms = (pairs
         .iter()
         .map(|p| p.residual_s * p.residual_s)
@@ -147,8 +154,8 @@ pub fn fit_ttl(
     let max = pairs.iter().map(|p| p.residual_s.abs()).fold(0.0, f64::max);
     Ok(TtlFit {
         clock,
-        unmatched_reference: unmatched(r.len(), &used_r, reference),
-        unmatched_device: unmatched(d.len(), &used_d, device),
+        unmatched_reference,
+        unmatched_device,
         pairs,
         residual_rms_s: rms,
         residual_max_s: max,

@@ -233,19 +233,7 @@ pub fn read_gaze(
     let image_size = cfg
         .image_size_px
         .unwrap_or([intrinsics.width_px, intrinsics.height_px]);
-    if cfg.displayed_image == gazeline_session::config::DisplayedImage::Right
-        && matches!(
-            cfg.format,
-            GazeFormat::TobiiProHmdCsv | GazeFormat::SranipalCsv | GazeFormat::Hdf5Episode
-        )
-    {
-        return Err(Error::invalid(
-            dir.join(SESSION_FILE),
-            "gaze.displayed_image = \"right\" does not apply to a tracker with a direction per \
-             eye: each eye's gaze goes into its own image; remove the key",
-        ));
-    }
-    match cfg.format {
+    let stream = match cfg.format {
         GazeFormat::TobiiG3 => tobii_g3::read_gazedata(&file, &cfg.clock),
         GazeFormat::TobiiProCsv => gaze_csv::read_tobii_pro_csv(
             &file,
@@ -318,7 +306,16 @@ pub fn read_gaze(
                 image_size,
             )
         }
+    }?;
+    // A per-eye stream fills both images; there is no one displayed image to choose.
+    if stream.per_eye && cfg.displayed_image == gazeline_session::config::DisplayedImage::Right {
+        return Err(Error::invalid(
+            dir.join(SESSION_FILE),
+            "gaze.displayed_image = \"right\" does not apply to a tracker with a direction per \
+             eye: each eye's gaze goes into its own image; remove the key",
+        ));
     }
+    Ok(stream)
 }
 
 /// Read the robot stream that `cfg` names (its file relative to `dir`).

@@ -47,10 +47,15 @@ impl LineEdges {
     }
 
     fn unreadable(&mut self, line: u64, why: impl AsRef<str>) {
+        let message = format!("{}:{line}: {}", self.file.display(), why.as_ref());
+        self.note_unreadable(message);
+    }
+
+    /// Count one unreadable record; keep the first few messages (`file:line: why`).
+    fn note_unreadable(&mut self, message: String) {
         self.unreadable_count += 1;
         if self.unreadable.len() < 5 {
-            self.unreadable
-                .push(format!("{}:{line}: {}", self.file.display(), why.as_ref()));
+            self.unreadable.push(message);
         }
     }
 }
@@ -156,13 +161,11 @@ pub fn read_rtde_bit(path: &Path, column: &str, bit: u32) -> Result<LineEdges> {
     for (no, why) in bad {
         out.unreadable(no, why);
     }
-    for w in report.warnings {
-        // Rows of the wrong width, already "file:line: why".
-        out.unreadable_count += 1;
-        if out.unreadable.len() < 5 {
-            out.unreadable.push(w);
-        }
-    }
+    // Rows of the wrong width, already "file:line: why".
+    report
+        .warnings
+        .into_iter()
+        .for_each(|w| out.note_unreadable(w));
     let mut dt: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
     dt.sort_by(f64::total_cmp);
     out.row_interval_s = dt.get(dt.len() / 2).copied();

@@ -97,11 +97,11 @@ pub fn write_session_with(plan: &SessionPlan, dir: &Path, sync_ttl: bool) -> Res
     write_frames(plan, &left_dir, &right_dir)?;
     write_timestamps(plan, &dir.join(plan::TIMESTAMPS_CSV))?;
     write_gaze(plan, &dir.join(plan::GAZE_FILE))?;
-    if sync_ttl {
-        // The robot CSV with the output column, and the glasses' events.
-        sync_ttl::write(plan, dir)?;
-    } else {
-        write_robot(plan, &dir.join(plan::ROBOT_FILE))?;
+    let rows = plan.robot_rows();
+    let line = sync_ttl.then(|| sync_ttl::SyncLine::of(plan, rows.len()));
+    write_robot(plan, &rows, line.as_ref(), &dir.join(plan::ROBOT_FILE))?;
+    if let Some(line) = &line {
+        sync_ttl::write_events(plan, &rows, line, dir)?;
     }
     write_bytes_atomic(
         &dir.join(ANNOTATIONS_FILE),
@@ -181,14 +181,30 @@ fn write_gaze(plan: &SessionPlan, path: &Path) -> Result<()> {
     })
 }
 
-fn write_robot(plan: &SessionPlan, path: &Path) -> Result<()> {
+/// The RTDE CSV; with a sync line, its output column last (as a recipe listing it last).
+fn write_robot(
+    plan: &SessionPlan,
+    rows: &[formats::RtdeRow],
+    line: Option<&sync_ttl::SyncLine>,
+    path: &Path,
+) -> Result<()> {
     let eol = formats::rtde_line_ending(plan.windows_line_endings());
-    let rows = plan.robot_rows();
-    let mut s = String::with_capacity(rows.len() * 300);
+    let mut s = String::with_capacity(rows.len() * 310);
     s.push_str(&formats::rtde_header().join(" "));
+    if line.is_some() {
+        s.push(' ');
+        s.push_str(sync_ttl::COLUMN);
+    }
     s.push_str(eol);
-    for row in &rows {
-        formats::push_rtde_row(&mut s, row, eol);
+    for (k, row) in rows.iter().enumerate() {
+        match line {
+            Some(line) => {
+                formats::push_rtde_row(&mut s, row, "");
+                s.push_str(if line.high[k] { " 1" } else { " 0" });
+                s.push_str(eol);
+            }
+            None => formats::push_rtde_row(&mut s, row, eol),
+        }
     }
     write_bytes_atomic(path, s.as_bytes())
 }

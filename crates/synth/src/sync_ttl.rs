@@ -15,10 +15,10 @@ use std::io::Write;
 use std::path::Path;
 
 use gazeline_base::error::{IoContext, Result};
-use gazeline_base::fsutil::{write_atomic, write_bytes_atomic};
+use gazeline_base::fsutil::write_atomic;
 use gazeline_base::rng::Rng;
 
-use crate::formats;
+use crate::formats::{self, RtdeRow};
 use crate::plan::{SessionPlan, ROBOT_PERIOD_S};
 
 /// The Glasses 3 event file, beside the gaze data.
@@ -29,47 +29,44 @@ pub const BIT: u32 = 0;
 /// How long each pulse stays high.
 pub const PULSE_S: f64 = 0.1;
 
-/// The robot rows where the line goes high and where it goes low again.
-pub fn pulses(plan: &SessionPlan, rows: usize) -> Vec<(usize, usize)> {
-    let mut rng = Rng::stream(plan.session_seed(), "sync_ttl");
-    let width = (PULSE_S / ROBOT_PERIOD_S).round() as usize;
-    let mut out = Vec::new();
-    let mut k = (rng.uniform(0.3, 2.0) / ROBOT_PERIOD_S) as usize;
-    while k + width < rows {
-        out.push((k, k + width));
-        k += (rng.uniform(0.3, 2.0) / ROBOT_PERIOD_S) as usize;
-    }
-    out
+/// The line over the session's robot rows.
+pub struct SyncLine {
+    /// The rows where the line goes high and where it goes low again.
+    pub pulses: Vec<(usize, usize)>,
+    /// The line's level at each row (the RTDE column's bit `BIT`).
+    pub high: Vec<bool>,
 }
 
-/// Write the robot CSV with the output column and the glasses' event file (replacing the
-/// robot CSV `write_session` wrote).
-pub fn write(plan: &SessionPlan, dir: &Path) -> Result<()> {
-    let rows = plan.robot_rows();
-    let pulses = pulses(plan, rows.len());
-    let mut high = vec![false; rows.len()];
-    for &(a, b) in &pulses {
-        high[a..b].iter_mut().for_each(|h| *h = true);
+impl SyncLine {
+    /// The seeded pulses of `plan` over its `rows` robot rows.
+    pub fn of(plan: &SessionPlan, rows: usize) -> SyncLine {
+        let mut rng = Rng::stream(plan.session_seed(), "sync_ttl");
+        let width = (PULSE_S / ROBOT_PERIOD_S).round() as usize;
+        let mut pulses = Vec::new();
+        let mut k = (rng.uniform(0.3, 2.0) / ROBOT_PERIOD_S) as usize;
+        while k + width < rows {
+            pulses.push((k, k + width));
+            k += (rng.uniform(0.3, 2.0) / ROBOT_PERIOD_S) as usize;
+        }
+        let mut high = vec![false; rows];
+        for &(a, b) in &pulses {
+            high[a..b].iter_mut().for_each(|h| *h = true);
+        }
+        SyncLine { pulses, high }
     }
-    let eol = formats::rtde_line_ending(plan.windows_line_endings());
-    let mut s = String::with_capacity(rows.len() * 310);
-    s.push_str(&formats::rtde_header().join(" "));
-    s.push(' ');
-    s.push_str(COLUMN);
-    s.push_str(eol);
-    let mut line = String::new();
-    for (row, h) in rows.iter().zip(&high) {
-        line.clear();
-        formats::push_rtde_row(&mut line, row, eol);
-        s.push_str(line.trim_end_matches(['\r', '\n']));
-        s.push_str(if *h { " 1" } else { " 0" });
-        s.push_str(eol);
-    }
-    write_bytes_atomic(&dir.join(crate::plan::ROBOT_FILE), s.as_bytes())?;
+}
 
+/// Write the glasses' event file: each edge of `line`, at its robot row's time on the gaze
+/// clock, to the microsecond.
+pub fn write_events(
+    plan: &SessionPlan,
+    rows: &[RtdeRow],
+    line: &SyncLine,
+    dir: &Path,
+) -> Result<()> {
     let (robot, gaze) = (plan.robot_clock(), plan.gaze_clock());
     let mut events = String::new();
-    for &(a, b) in &pulses {
+    for &(a, b) in &line.pulses {
         for (k, value) in [(a, 1), (b, 0)] {
             let t_session = robot.session_from_device(rows[k].timestamp);
             let us = (gaze.device_from_session(t_session) * 1e6).round() as u64;
