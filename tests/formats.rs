@@ -547,6 +547,65 @@ fn pupil_cloud_oracle(dir: &Path) -> (u64, u64, i64) {
 }
 
 #[test]
+fn pupil_cloud_and_sync_line_bad_records_name_file_and_line() {
+    use gazeline_readers::{pupil_cloud, sync_lines};
+    let tmp = tempfile::tempdir().unwrap();
+    // gaze.csv: a timestamp that is not integer ns, a coordinate that is not a number.
+    let path = tmp.path().join("gaze.csv");
+    let text = std::fs::read_to_string(fixture("pupil_cloud_neon/gaze.csv")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    lines[2] = lines[2].replacen(",1700000000127456789,", ",1.7e18,", 1);
+    lines[3] = lines[3].replacen(",802.0,", ",x,", 1);
+    std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+    let g = pupil_cloud::read_gaze(&path, &ID, pupil_cloud::NEON_SCENE_PX, None).unwrap();
+    assert_accounted(&g.report);
+    assert_eq!(dropped(&g.report, DropReason::Malformed), 2);
+    let p = path.display();
+    assert_eq!(
+        g.report.warnings,
+        [
+            format!("{p}:3: column timestamp [ns]: expected integer nanoseconds, got \"1.7e18\""),
+            format!("{p}:4: column gaze x [px]: expected a number, got \"x\""),
+        ]
+    );
+
+    // Glasses 3 events and an RTDE output column with one unreadable record each.
+    let events = tmp.path().join("eventdata");
+    std::fs::write(
+        &events,
+        "{\"type\":\"syncport\",\"timestamp\":1.0,\"data\":{\"direction\":\"in\",\"value\":1}}\n\
+         {\"type\":\"syncport\",\"timestamp\":1.1,\"data\":{\"direction\":\"in\"}}\n\
+         {\"type\":\"syncport\",\"timestamp\":1.2,\"data\":{\"direction\":\"in\",\"value\":0}}\n",
+    )
+    .unwrap();
+    let e = sync_lines::read_g3_syncport(&events, "in").unwrap();
+    assert_eq!((e.rising.len(), e.falling, e.unreadable_count), (1, 1, 1));
+    assert_eq!(
+        e.unreadable,
+        [format!(
+            "{}:2: a syncport event without an integer data.value (0 or 1)",
+            events.display()
+        )]
+    );
+    let rtde = tmp.path().join("robot.csv");
+    std::fs::write(
+        &rtde,
+        "timestamp actual_digital_output_bits\n1.0 0\n1.008 5\n1.016 maybe\n1.024 4\n",
+    )
+    .unwrap();
+    let r = sync_lines::read_rtde_bit(&rtde, "actual_digital_output_bits", 0).unwrap();
+    assert_eq!(r.rising, [(1.008, 3)]);
+    assert_eq!(r.falling, 1);
+    assert_eq!(
+        r.unreadable,
+        [format!(
+            "{}:4: expected a finite timestamp and an integer bit mask or True/False in actual_digital_output_bits, got \"maybe\"",
+            rtde.display()
+        )]
+    );
+}
+
+#[test]
 fn pupil_cloud_gaze_with_blinks_and_worn() {
     use gazeline_readers::pupil_cloud;
     let dir = fixture("pupil_cloud_neon");
