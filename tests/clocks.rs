@@ -38,9 +38,18 @@ fn write_events(dir: &Path, text: &str) {
 fn clocks_finds_the_gaze_clock_from_ttl_edges_with_one_missing_and_writes_it() {
     let tmp = tempfile::tempdir().unwrap();
     let op = gazeline_synth::Operator::default();
-    let dir = gazeline_synth::generate_rig(tmp.path(), 1, 5, &op, true)
-        .unwrap()
-        .remove(0);
+    let dir = gazeline_synth::generate_rig(
+        tmp.path(),
+        1,
+        5,
+        &op,
+        gazeline_synth::Rig {
+            sync_ttl: true,
+            lsl: false,
+        },
+    )
+    .unwrap()
+    .remove(0);
     let truth = gaze_clock(&dir);
     // The robot log has the line; the glasses saw every edge but the third pulse.
     let header = std::fs::read_to_string(dir.join("robot/robot_data.csv")).unwrap();
@@ -164,4 +173,61 @@ fn without_a_sync_line_the_hand_check_finds_a_gaze_clock_off_by_seconds() {
         (shifted - right - 3.0).abs() < 0.3,
         "{right} then {shifted}"
     );
+}
+
+/// `synth --lsl`: the same session recorded through Lab Streaming Layer (gaze, robot and
+/// frame times as three streams on three clocks in one XDF file, with LabRecorder's jittered
+/// clock offsets) ingests into the episode the device files give: the offsets are applied.
+#[test]
+fn an_lsl_recording_ingests_into_the_episode_of_the_device_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let op = gazeline_synth::Operator::default();
+    let mut dirs = Vec::new();
+    for (name, lsl) in [("files", false), ("lsl", true)] {
+        let out = tmp.path().join(name);
+        let rig = gazeline_synth::Rig {
+            sync_ttl: false,
+            lsl,
+        };
+        gazeline_synth::generate_rig(&out, 1, 7, &op, rig).unwrap();
+        let ds = tmp.path().join(format!("ds_{name}"));
+        let run = Command::new(BIN)
+            .args(["-q", "ingest"])
+            .arg(&out)
+            .arg("--out")
+            .arg(&ds)
+            .output()
+            .unwrap();
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        dirs.push(ds.join("episodes/replace_s7_0000.parquet"));
+    }
+    let xdf_session = tmp.path().join("lsl/replace_s7_0000");
+    assert!(xdf_session.join("lsl/recording.xdf").is_file());
+    assert!(!xdf_session.join("gaze").exists() && !xdf_session.join("robot").exists());
+    let [a, b] =
+        [&dirs[0], &dirs[1]].map(|p| gazeline_formats::frame_table::read_episode(p).unwrap());
+    assert_eq!(a.frames.len(), b.frames.len());
+    let mut gaze_px = 0.0f32;
+    let mut state = 0.0f32;
+    for (x, y) in a.frames.iter().zip(&b.frames) {
+        // The same frame on each tick, the same subtask.
+        assert_eq!(x.camera_frame_index, y.camera_frame_index);
+        assert_eq!(x.subtask_index, y.subtask_index);
+        assert_eq!(x.image_left, y.image_left);
+        assert!((x.t_camera_session_s - y.t_camera_session_s).abs() < 1e-4);
+        for (p, q) in x.state.iter().zip(&y.state) {
+            state = state.max((p - q).abs());
+        }
+        assert_eq!(x.gaze_left_px.is_some(), y.gaze_left_px.is_some());
+        if let (Some(p), Some(q)) = (x.gaze_left_px, y.gaze_left_px) {
+            gaze_px = gaze_px.max((p[0] - q[0]).abs().max((p[1] - q[1]).abs()));
+        }
+    }
+    // Tens of microseconds of clock error move a 1 m/s arm by tens of micrometres.
+    assert!(state < 1e-4, "state differs by {state}");
+    assert!(gaze_px < 0.01, "gaze differs by {gaze_px} px");
 }

@@ -25,6 +25,11 @@ pub struct Args {
     /// clocks` finds the gaze clock from it
     #[arg(long)]
     sync_ttl: bool,
+    /// Record gaze, robot and camera frame times through Lab Streaming Layer: one XDF file
+    /// (lsl/recording.xdf) with three streams on their own clocks and LabRecorder's clock
+    /// offsets, instead of the device files
+    #[arg(long, conflicts_with = "sync_ttl")]
+    lsl: bool,
 }
 
 fn non_negative(s: &str) -> Result<f64, String> {
@@ -44,12 +49,19 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         seed,
         approach_miss_m,
         sync_ttl,
+        lsl,
     } = args;
     let operator = gazeline_synth::Operator {
         approach_miss_sd_m: approach_miss_m,
     };
-    let dirs = gazeline_synth::generate_rig(&out, sessions, seed, &operator, sync_ttl)
-        .with_context(|| format!("writing synthetic sessions to {}", out.display()))?;
+    let dirs = gazeline_synth::generate_rig(
+        &out,
+        sessions,
+        seed,
+        &operator,
+        gazeline_synth::Rig { sync_ttl, lsl },
+    )
+    .with_context(|| format!("writing synthetic sessions to {}", out.display()))?;
     for d in &dirs {
         outln!("{}", d.display());
     }

@@ -68,6 +68,16 @@ pub enum InspectReport {
     Ros2Bag(BagInspect),
     /// An HDF5 episode: its datasets, and the gaze and arm streams at the dataset's rate.
     Hdf5(Hdf5Inspect),
+    /// An XDF recording: its streams, each on the recorder's clock.
+    Xdf(XdfInspect),
+}
+
+/// An XDF file: every stream with its samples and clock, and the damage found.
+#[derive(Debug, Clone, Serialize)]
+pub struct XdfInspect {
+    pub path: PathBuf,
+    pub streams: Vec<gazeline_readers::xdf::StreamSummary>,
+    pub problems: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -343,6 +353,18 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
             }))
         }
         DetectedFormat::Mcap => Ok(InspectReport::Mcap(outputs::inspect_mcap(path)?)),
+        DetectedFormat::Xdf => {
+            let file = gazeline_readers::xdf::read(path)?;
+            let mut problems = file.problems.clone();
+            for s in &file.streams {
+                problems.extend(s.problems.iter().map(|p| format!("stream {}: {p}", s.id)));
+            }
+            Ok(InspectReport::Xdf(XdfInspect {
+                path: path.to_path_buf(),
+                streams: file.summaries(),
+                problems,
+            }))
+        }
         DetectedFormat::Hdf5 => Ok(InspectReport::Hdf5(inspect_hdf5(path, &format)?)),
         DetectedFormat::Ros2Bag { .. } => {
             let files = gazeline_readers::ros2_bag::bag_files(path)?;
@@ -919,6 +941,94 @@ impl fmt::Display for InspectReport {
                     })
                     .collect();
                 write_problems(f, &problems)
+            }
+            InspectReport::Xdf(x) => {
+                writeln!(
+                    f,
+                    "XDF recording: {} ({} streams; times on the recorder's clock)",
+                    x.path.display(),
+                    x.streams.len()
+                )?;
+                let nw = x
+                    .streams
+                    .iter()
+                    .map(|s| s.info.name.len())
+                    .max()
+                    .unwrap_or(0)
+                    .max(4);
+                let tw = x
+                    .streams
+                    .iter()
+                    .map(|s| s.info.kind.len())
+                    .max()
+                    .unwrap_or(0)
+                    .max(4);
+                writeln!(
+                    f,
+                    "  {:>4} {:<nw$} {:<tw$} {:>8} {:>8} {:>8} {:>9} {:>7}  recorder clock s",
+                    "id", "name", "type", "channels", "format", "samples", "rate Hz", "offsets"
+                )?;
+                for s in &x.streams {
+                    let span = match (s.first_time_s, s.last_time_s) {
+                        (Some(a), Some(b)) => format!("{a:.3}..{b:.3}"),
+                        _ => "-".into(),
+                    };
+                    let rate = match s.effective_srate {
+                        Some(r) => format!("{r:.2}"),
+                        None if s.info.nominal_srate == 0.0 => "irregular".into(),
+                        None => "-".into(),
+                    };
+                    let format = s.info.channel_format.as_str();
+                    writeln!(
+                        f,
+                        "  {:>4} {:<nw$} {:<tw$} {:>8} {:>8} {:>8} {:>9} {:>7}  {}",
+                        s.id,
+                        s.info.name,
+                        s.info.kind,
+                        s.info.channel_count,
+                        format,
+                        s.samples,
+                        rate,
+                        s.clock_offsets,
+                        span
+                    )?;
+                    if s.clock_segments.len() > 1 {
+                        writeln!(
+                            f,
+                            "       {} clock segments (a clock reset): {}",
+                            s.clock_segments.len(),
+                            s.clock_segments
+                                .iter()
+                                .map(|c| format!(
+                                    "samples {}..{} at {:.3}..{:.3} s",
+                                    c.segment.samples.0,
+                                    c.segment.samples.1,
+                                    c.first_time_s,
+                                    c.last_time_s
+                                ))
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        )?;
+                    }
+                    if !s.info.labels.is_empty() {
+                        let shown: Vec<&str> =
+                            s.info.labels.iter().take(8).map(String::as_str).collect();
+                        writeln!(
+                            f,
+                            "       channels: {}{}",
+                            shown.join(", "),
+                            if s.info.labels.len() > 8 { ", ..." } else { "" }
+                        )?;
+                    }
+                    if s.unreadable_samples > 0 || s.dropped_extra > 0 {
+                        writeln!(
+                            f,
+                            "       lost: {} samples in unreadable chunks, {} dropped past the footer's count",
+                            s.unreadable_samples, s.dropped_extra
+                        )?;
+                    }
+                }
+                write_problems(f, &x.problems)
             }
             InspectReport::Ros2Bag(b) => {
                 writeln!(

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The real-library oracles (tests/oracles/README.md): ingest with the gazeline binary that
-# `cargo test` built, then check every MCAP with the Python mcap / mcap-ros2-support reader.
+# `cargo test` built, then check every MCAP with the Python mcap / mcap-ros2-support reader,
+# and the XDF reader against pyxdf.
 # Usage: tests/oracles/run.sh [path/to/gazeline]   (default target/debug/gazeline)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -15,4 +16,11 @@ failed=0
 # A ROS 2 bag written by the rosbags package, not by gazeline, read as a session.
 "$GAZELINE" ingest tests/fixtures/ros2_bag_rosbags_writer --out "$tmp/bag_ds" -q
 "$PYTHON" tests/oracles/check_mcap.py "$tmp/bag_ds" --sessions tests/fixtures || failed=1
+# XDF: the format's public example files and a session recorded through LSL by `synth --lsl`
+# (its streams against pyxdf, then the episode it ingests into against the mcap reader).
+"$GAZELINE" synth --out "$tmp/lsl" --sessions 1 --seed 3 --lsl -q >/dev/null
+"$PYTHON" tests/oracles/check_xdf.py "$GAZELINE" tests/fixtures/xdf/*.xdf \
+    "$tmp"/lsl/*/lsl/recording.xdf || failed=1
+"$GAZELINE" ingest "$tmp/lsl" --out "$tmp/lsl_ds" -q
+"$PYTHON" tests/oracles/check_mcap.py "$tmp/lsl_ds" --sessions "$tmp/lsl" || failed=1
 exit $failed

@@ -74,6 +74,25 @@ fn synth_session_toml_matches_the_session_schema() {
 }
 
 #[test]
+fn an_lsl_session_toml_matches_the_session_schema() {
+    let root = schema("session.schema.json");
+    let tmp = tempfile::tempdir().unwrap();
+    let rig = gazeline_synth::Rig {
+        sync_ttl: false,
+        lsl: true,
+    };
+    let dir = gazeline_synth::generate_rig(tmp.path(), 1, 7, &Default::default(), rig)
+        .unwrap()
+        .remove(0);
+    let text = std::fs::read_to_string(dir.join("session.toml")).unwrap();
+    assert!(text.contains("format = \"xdf\"") && text.contains("timestamps_stream"));
+    let value: Value = serde_json::to_value(toml::from_str::<toml::Value>(&text).unwrap()).unwrap();
+    let mut errors = Vec::new();
+    check(&root, &root, &value, "session", &mut errors);
+    assert!(errors.is_empty(), "{errors:#?}");
+}
+
+#[test]
 fn an_unknown_key_is_caught_by_both_schema_and_reader() {
     let root = schema("session.schema.json");
     let cfg = gazeline_synth::plan_session(7, 0).config();

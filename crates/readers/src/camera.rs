@@ -28,6 +28,58 @@ pub fn read_camera(
     read_rows(timestamps, Some((&left, &right)), clock)
 }
 
+/// The frames of both folders timed by a stream of an XDF recording (`stream`: its name or
+/// type; one sample per frame pair, the frame index in a channel, see
+/// [`crate::xdf::read_camera_times`]), as the timestamp CSV's rows would time them.
+pub fn read_camera_xdf(
+    xdf: &Path,
+    stream: &str,
+    left_dir: &Path,
+    right_dir: &Path,
+    clock: &ClockMap,
+) -> Result<CameraStream> {
+    let left = list_frames(left_dir, "left camera frames")?;
+    let right = list_frames(right_dir, "right camera frames")?;
+    let (times, mut report) = crate::xdf::read_camera_times(xdf, stream)?;
+    let mut rows = Rows::new(Some((&left, &right)), xdf, clock);
+    for ft in times {
+        let Some(frame_index) = ft.frame_index else {
+            report.drop_record(
+                DropReason::Malformed,
+                ft.sample,
+                format!(
+                    "stream {stream:?} sample {}: the frame index is not a whole number",
+                    ft.sample
+                ),
+            );
+            continue;
+        };
+        let raw = ft.t_s.to_string();
+        let row = TimestampRow {
+            frame_index,
+            t_left: ft.t_s,
+            t_right: ft.t_s,
+            raw: [&raw, &raw],
+        };
+        rows.add_row(row, ft.sample, &mut report);
+    }
+    report_orphans((&left, &right), &rows.named, xdf, &mut report);
+    report.kept = rows.frames.len() as u64;
+    Ok(CameraStream {
+        frames: rows.frames,
+        report,
+    })
+}
+
+/// Whether `path` is an XDF file (by its first bytes).
+pub fn is_xdf(path: &Path) -> bool {
+    let mut magic = [0u8; 4];
+    std::fs::File::open(path)
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut magic))
+        .is_ok()
+        && magic == *crate::xdf::XDF_MAGIC
+}
+
 /// Read only the timestamp CSV (no image folders checked): for `inspect` on a lone CSV.
 /// Frames get the paths `<csv folder>/left|right/<index>.jpg`, which may not exist.
 pub fn read_camera_timestamps(timestamps: &Path, clock: &ClockMap) -> Result<CameraStream> {
@@ -86,14 +138,7 @@ fn read_rows(
 ) -> Result<CameraStream> {
     let (mut csv, idx) = open_timestamps(timestamps)?;
     let mut report = StreamReport::new(timestamps);
-    let mut rows = Rows {
-        folders,
-        default_dir: timestamps.parent().unwrap_or(Path::new(".")),
-        clock,
-        frames: Vec::new(),
-        named: BTreeSet::new(),
-        last_index: None,
-    };
+    let mut rows = Rows::new(folders, timestamps, clock);
     // No width check: the columns are looked up, and a short row is malformed in `parse_row`.
     csv.lines(&mut report, |line, report| rows.add(&line, idx, report))?;
     if let Some(folders) = folders {
@@ -149,24 +194,39 @@ struct TimestampRow<'a> {
     raw: [&'a str; 2],
 }
 
-impl Rows<'_> {
+impl<'a> Rows<'a> {
+    /// No frames yet; a lone file's frames are said to be beside `times_file`.
+    fn new(folders: Option<Folders<'a>>, times_file: &'a Path, clock: &'a ClockMap) -> Self {
+        Rows {
+            folders,
+            default_dir: times_file.parent().unwrap_or(Path::new(".")),
+            clock,
+            frames: Vec::new(),
+            named: BTreeSet::new(),
+            last_index: None,
+        }
+    }
+
     /// Keep one row as a frame, or drop it and say why.
     fn add(&mut self, line: &CsvLine<'_>, idx: [usize; 3], report: &mut StreamReport) {
-        let Some(row) = parse_row(line, idx, report) else {
-            return;
-        };
+        if let Some(row) = parse_row(line, idx, report) {
+            self.add_row(row, line.no, report);
+        }
+    }
+
+    /// Keep a parsed row (record `no`) as a frame, or drop it and say why.
+    fn add_row(&mut self, row: TimestampRow<'_>, no: u64, report: &mut StreamReport) {
         self.named.insert(row.frame_index);
-        if self.drop_out_of_order(&row, line.no, report) {
+        if self.drop_out_of_order(&row, no, report) {
             return;
         }
-        let Some((left_path, right_path)) = self.image_paths(row.frame_index, line.no, report)
-        else {
+        let Some((left_path, right_path)) = self.image_paths(row.frame_index, no, report) else {
             return;
         };
         self.last_index = Some(row.frame_index);
         self.frames.push(CameraFrame {
             frame_index: row.frame_index,
-            line: line.no,
+            line: no,
             t_left_device_s: row.t_left,
             t_right_device_s: row.t_right,
             t_session_s: self.clock.session_from_device(row.t_left),

@@ -103,7 +103,7 @@ pub(crate) fn read_rows(
 }
 
 /// The mean of the eyes' points that exist; which eyes they were.
-fn combine(left: Option<[f64; 2]>, right: Option<[f64; 2]>) -> Option<GazePoint> {
+pub(crate) fn combine(left: Option<[f64; 2]>, right: Option<[f64; 2]>) -> Option<GazePoint> {
     let in_norm = match (left, right) {
         (Some(l), Some(r)) => [(l[0] + r[0]) * 0.5, (l[1] + r[1]) * 0.5],
         (Some(p), None) | (None, Some(p)) => p,

@@ -15,6 +15,7 @@ pub mod ros2_bag;
 pub mod rtde;
 pub mod sync_lines;
 pub mod tobii_g3;
+pub mod xdf;
 /// Video files through ffmpeg (moved to `gazeline_base::video`, which the exporters share).
 pub use gazeline_base::video;
 
@@ -143,12 +144,24 @@ fn read_camera(
     let cam = &config.camera;
     let file = dir.join(SESSION_FILE);
     match cam.format {
-        CameraFormat::ImageFolder => camera::read_camera(
-            &dir.join(cam.required(&cam.timestamps, "timestamps", &file)?),
-            &dir.join(cam.required(&cam.left, "left", &file)?),
-            &dir.join(cam.required(&cam.right, "right", &file)?),
-            &cam.clock,
-        ),
+        CameraFormat::ImageFolder => {
+            let timestamps = dir.join(cam.required(&cam.timestamps, "timestamps", &file)?);
+            let (left, right) = (
+                dir.join(cam.required(&cam.left, "left", &file)?),
+                dir.join(cam.required(&cam.right, "right", &file)?),
+            );
+            if camera::is_xdf(&timestamps) {
+                let stream = xdf::required_selector(
+                    cam.timestamps_stream.as_deref(),
+                    "camera.timestamps_stream",
+                    &file,
+                    &timestamps,
+                )?;
+                camera::read_camera_xdf(&timestamps, stream, &left, &right, &cam.clock)
+            } else {
+                camera::read_camera(&timestamps, &left, &right, &cam.clock)
+            }
+        }
         CameraFormat::Hdf5Episode => {
             let path = cam.file.as_ref().ok_or_else(|| {
                 Error::invalid(
@@ -293,6 +306,19 @@ pub fn read_gaze(
                 scale,
             )
         }
+        GazeFormat::Xdf => xdf::read_gaze(
+            &file,
+            xdf::required_selector(
+                cfg.stream.as_deref(),
+                "gaze.stream",
+                &dir.join(SESSION_FILE),
+                &file,
+            )?,
+            cfg.channels.as_deref(),
+            cfg.units,
+            image_size,
+            &cfg.clock,
+        ),
         GazeFormat::PlainCsv => {
             let names = cfg
                 .columns
@@ -377,6 +403,16 @@ fn read_robot_stream(dir: &Path, cfg: &RobotConfig) -> Result<RobotStream> {
     }
     let grip = &cfg.gripper;
     let column_here = grip.file.is_none().then_some(grip.column.as_str());
+    if cfg.format == RobotFormat::Xdf {
+        let file = dir.join(&cfg.file);
+        let stream = xdf::required_selector(
+            cfg.stream.as_deref(),
+            "robot.stream",
+            &dir.join(SESSION_FILE),
+            &file,
+        )?;
+        return xdf::read_robot(&file, stream, &cfg.clock, column_here, cfg.tcp);
+    }
     let opts = rtde::RtdeOptions {
         rate_hz: cfg.rate_hz,
         tcp: cfg.tcp,
@@ -444,6 +480,8 @@ pub enum DetectedFormat {
     },
     /// An HDF5 file (the group's episodes: `Pick_0.h5`).
     Hdf5,
+    /// A Lab Streaming Layer recording (XDF, LabRecorder).
+    Xdf,
 }
 
 impl DetectedFormat {
@@ -479,6 +517,7 @@ impl DetectedFormat {
             DetectedFormat::Image { encoding } => format!("{} image", encoding.as_str()),
             DetectedFormat::Mcap => "MCAP".into(),
             DetectedFormat::Hdf5 => "HDF5 episode".into(),
+            DetectedFormat::Xdf => "XDF recording (Lab Streaming Layer)".into(),
             DetectedFormat::Ros2Bag { files } => format!(
                 "ROS 2 bag folder ({files} MCAP file{})",
                 if *files == 1 { "" } else { "s" }
@@ -516,6 +555,9 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
     }
     if head.starts_with(hdf5_episode::HDF5_MAGIC) {
         return Ok(DetectedFormat::Hdf5);
+    }
+    if head.starts_with(xdf::XDF_MAGIC) {
+        return Ok(DetectedFormat::Xdf);
     }
     if let Some(encoding) = ImageEncoding::sniff(&head) {
         return Ok(DetectedFormat::Image { encoding });

@@ -263,7 +263,12 @@ fn read_samples(
                 line.fields.get(col).copied().unwrap_or(""),
             )
         };
-        match parse_row(line.fields, layout, row_index) {
+        let fields = line.fields;
+        match parse_row(
+            |col| fields.get(col).and_then(|f| parse_f64(f)),
+            layout,
+            row_index,
+        ) {
             Err(RowError::NotANumber(col)) => {
                 let (name, value) = cell(col);
                 report.drop_record(
@@ -339,17 +344,15 @@ enum RowError {
     NonFinite(usize),
 }
 
-/// A row's values by `layout`, or the first column that is not a finite number.
+/// A row's values by `layout`, or the first column that is not a finite number. `cell`: the
+/// number in a column, `None` when it is not one.
 fn parse_row(
-    fields: &[&str],
+    cell: impl Fn(usize) -> Option<f64>,
     layout: &Layout,
     row_index: u64,
 ) -> std::result::Result<Row, RowError> {
     let num = |col: usize| -> std::result::Result<f64, RowError> {
-        let v = fields
-            .get(col)
-            .and_then(|f| parse_f64(f))
-            .ok_or(RowError::NotANumber(col))?;
+        let v = cell(col).ok_or(RowError::NotANumber(col))?;
         if v.is_finite() {
             Ok(v)
         } else {
@@ -370,15 +373,90 @@ fn parse_row(
     };
     let pose = six(layout.pose)?.unwrap_or([0.0; 6]);
     let joints = six(layout.joints)?;
-    let gripper = layout
-        .gripper
-        .and_then(|col| fields.get(col).and_then(|f| parse_f64(f)))
-        .filter(|v| v.is_finite());
+    let gripper = layout.gripper.and_then(&cell).filter(|v| v.is_finite());
     Ok(Row {
         t,
         pose,
         joints,
         gripper,
+    })
+}
+
+/// Robot samples from rows that are numbers already: an XDF stream whose channels are labelled
+/// as RTDE fields (`names`), each row its record number, time and values. The columns are
+/// chosen as for a CSV (pose columns, or the joints by forward kinematics; the gripper column);
+/// `what` names the stream in errors; `report` has the stream's records so far.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn read_numeric_rows<'a>(
+    path: &Path,
+    what: &str,
+    names: &[String],
+    rows: impl Iterator<Item = (u64, f64, &'a [f64])>,
+    clock: &ClockMap,
+    gripper_column: Option<&str>,
+    tcp: TcpSource,
+    mut report: StreamReport,
+) -> Result<RobotStream> {
+    // Column 0 is the time stamp; the channels follow.
+    let mut columns = vec!["timestamp".to_string()];
+    columns.extend(names.iter().cloned());
+    let header = CsvHeader {
+        path: path.to_path_buf(),
+        line: 0,
+        columns,
+        delim: crate::lines::Delimiter::Comma,
+    };
+    let opts = RtdeOptions {
+        tcp,
+        ..Default::default()
+    };
+    let layout = Layout::of_header(&header, gripper_column, &opts).map_err(|e| match e {
+        Error::Parse { message, .. } => Error::invalid(
+            path,
+            format!("{what}: {message} (the stream's channel labels are its columns)"),
+        ),
+        other => other,
+    })?;
+    let mut fk_check = (layout.pose.is_some() && layout.joints.is_some()).then(FkCheck::default);
+    let mut samples: Vec<RobotSample> = Vec::new();
+    for (no, t, values) in rows {
+        let cell = |col: usize| {
+            if col == 0 {
+                Some(t)
+            } else {
+                values.get(col - 1).copied()
+            }
+        };
+        match parse_row(cell, &layout, no - 1) {
+            Err(RowError::NotANumber(col) | RowError::NonFinite(col)) => report.drop_record(
+                DropReason::NonFinite,
+                no,
+                format!(
+                    "{what} sample {no}: channel {} is not a finite number",
+                    header.columns.get(col).map_or("?", |s| s.as_str())
+                ),
+            ),
+            Ok(row) => {
+                let prev = samples.last().map(|p| (p.t_device_s, p.line));
+                if super::drop_unless_increasing(&mut report, no, row.t, prev) {
+                    continue;
+                }
+                samples.push(sample_of(&row, no, &layout, clock, &mut fk_check));
+            }
+        }
+    }
+    report.kept = samples.len() as u64;
+    Ok(RobotStream {
+        samples,
+        report,
+        columns: names.to_vec(),
+        time: RobotTime::TimestampColumn,
+        tcp: if layout.use_fk {
+            TcpFrom::ForwardKinematics
+        } else {
+            TcpFrom::PoseColumns
+        },
+        fk_check,
     })
 }
 

@@ -17,6 +17,7 @@ use gazeline_session::{DropReason, ImageEncoding, StreamReport};
 
 mod real_recordings;
 mod rosbags_bag;
+mod xdf;
 
 const ID: ClockMap = ClockMap::IDENTITY;
 

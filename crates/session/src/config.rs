@@ -52,9 +52,14 @@ pub struct CameraConfig {
     pub left: Option<PathBuf>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub right: Option<PathBuf>,
-    /// `image_folder`: CSV `frame_index,t_left_s,t_right_s` in the host clock.
+    /// `image_folder`: CSV `frame_index,t_left_s,t_right_s` in the host clock, or an XDF
+    /// recording holding the frame times (with `timestamps_stream`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub timestamps: Option<PathBuf>,
+    /// `image_folder` with an XDF `timestamps`: the name or type of the LSL stream with one
+    /// sample per frame pair (the frame index in its `frame_index` channel, else its first).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timestamps_stream: Option<String>,
     /// `ros2_bag`: the bag (one `.mcap` file, or a rosbag2 folder with `metadata.yaml`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bag: Option<PathBuf>,
@@ -230,6 +235,13 @@ pub struct GazeConfig {
     /// exists); samples inside a blink are lost samples.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub blinks: Option<PathBuf>,
+    /// `xdf`: the name (or, when no name matches, the type) of the LSL gaze stream.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stream: Option<String>,
+    /// `xdf`: the channel labels of the gaze point, `[x, y]` or `[left_x, left_y, right_x,
+    /// right_y]` (default: channels labelled so, or the stream's two channels).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channels: Option<Vec<String>>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -256,6 +268,8 @@ pub enum GazeFormat {
     Ros2Bag,
     /// `gaze` (T, 4) of an HDF5 episode: px of the 1280x720 image of each eye (feature `hdf5`).
     Hdf5Episode,
+    /// A gaze stream of a Lab Streaming Layer recording (XDF), on the recorder's clock.
+    Xdf,
 }
 
 /// Units of a plain CSV's gaze point.
@@ -298,6 +312,9 @@ pub struct RobotConfig {
     /// `ros2_bag`: which time of a message is its device time (default `log_time`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stamp: Option<BagStamp>,
+    /// `xdf`: the name (or type) of the LSL robot stream, its channels labelled as RTDE fields.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stream: Option<String>,
     /// `hdf5_episode`: the arm whose state is the robot stream (required there).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub arm: Option<Arm>,
@@ -323,6 +340,9 @@ pub enum RobotFormat {
     Ros2Bag,
     /// `<arm>_state` (T, 7) of an HDF5 episode: six UR5 joints + gripper (feature `hdf5`).
     Hdf5Episode,
+    /// A robot stream of a Lab Streaming Layer recording (XDF): channels labelled as RTDE
+    /// fields (`actual_TCP_pose_0..5`, `actual_q_0..5`, the gripper column).
+    Xdf,
 }
 
 /// Where a robot row's TCP pose comes from.

@@ -110,6 +110,15 @@ impl StreamReport {
         }
     }
 
+    /// Keep a warning about the whole file (no one record: damage a format recovers from), as
+    /// `path: message`.
+    pub fn warn_file(&mut self, message: impl AsRef<str>) {
+        if self.warnings.len() < MAX_WARNINGS_KEPT {
+            self.warnings
+                .push(format!("{}: {}", self.file.display(), message.as_ref()));
+        }
+    }
+
     /// Count a dropped record that is a file of its own (an image no timestamp row names); its
     /// message is kept as `path: message`.
     pub fn drop_file(&mut self, reason: DropReason, path: &Path, message: impl AsRef<str>) {

@@ -159,6 +159,8 @@ fn session_config(run: &TrialRun, episode: &str) -> SessionConfig {
             topic: None,
             stamp: None,
             blinks: None,
+            stream: None,
+            channels: None,
         },
         robot: gazeline_synth::plan::robot_config(
             ROBOT_FILE,

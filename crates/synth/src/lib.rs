@@ -21,6 +21,7 @@
 pub mod formats;
 pub mod gaze;
 pub mod jpeg;
+pub mod lsl;
 pub mod plan;
 pub mod render;
 pub mod scene;
@@ -56,24 +57,40 @@ pub fn generate_with(
     seed: u64,
     operator: &Operator,
 ) -> Result<Vec<PathBuf>> {
-    generate_rig(out, sessions, seed, operator, false)
+    generate_rig(out, sessions, seed, operator, Rig::default())
 }
 
-/// [`generate_with`], with the TTL sync line of [`sync_ttl`] when `sync_ttl`.
+/// How the synthetic rig records beyond the default device files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Rig {
+    /// The TTL sync line of [`sync_ttl`].
+    pub sync_ttl: bool,
+    /// Gaze, robot and frame times through Lab Streaming Layer into one XDF file ([`lsl`])
+    /// instead of the device files.
+    pub lsl: bool,
+}
+
+/// [`generate_with`], recorded as `rig` says.
 pub fn generate_rig(
     out: &Path,
     sessions: usize,
     seed: u64,
     operator: &Operator,
-    sync_ttl: bool,
+    rig: Rig,
 ) -> Result<Vec<PathBuf>> {
+    if rig.sync_ttl && rig.lsl {
+        return Err(Error::Usage(
+            "--sync-ttl and --lsl do not combine: an LSL recording carries its own clock offsets"
+                .into(),
+        ));
+    }
     std::fs::create_dir_all(out).at(out)?;
     (0..sessions)
         .into_par_iter()
         .map(|index| {
             let plan = plan_session_with(seed, index, operator);
             let dir = out.join(plan.session_id());
-            write_session_with(&plan, &dir, sync_ttl)?;
+            write_session_with(&plan, &dir, rig)?;
             tracing::debug!(session = %plan.session_id(), "wrote synthetic session");
             Ok(dir)
         })
@@ -84,17 +101,27 @@ pub fn generate_rig(
 /// run in the same folder are removed; `session.toml` is written last, so a folder that has it
 /// is complete.
 pub fn write_session(plan: &SessionPlan, dir: &Path) -> Result<()> {
-    write_session_with(plan, dir, false)
+    write_session_with(plan, dir, Rig::default())
 }
 
-/// [`write_session`], with the TTL sync line of [`sync_ttl`] when `sync_ttl`.
-pub fn write_session_with(plan: &SessionPlan, dir: &Path, sync_ttl: bool) -> Result<()> {
+/// [`write_session`], recorded as `rig` says.
+pub fn write_session_with(plan: &SessionPlan, dir: &Path, rig: Rig) -> Result<()> {
     let left_dir = dir.join(plan::LEFT_DIR);
     let right_dir = dir.join(plan::RIGHT_DIR);
     for d in [&left_dir, &right_dir] {
         std::fs::create_dir_all(d).at(d)?;
     }
     write_frames(plan, &left_dir, &right_dir)?;
+    if rig.lsl {
+        let mut config = plan.config();
+        lsl::write(plan, &plan.robot_rows(), dir, &mut config)?;
+        write_bytes_atomic(
+            &dir.join(ANNOTATIONS_FILE),
+            plan.annotations().to_toml().as_bytes(),
+        )?;
+        return write_bytes_atomic(&dir.join(SESSION_FILE), config.to_toml().as_bytes());
+    }
+    let sync_ttl = rig.sync_ttl;
     write_timestamps(plan, &dir.join(plan::TIMESTAMPS_CSV))?;
     write_gaze(plan, &dir.join(plan::GAZE_FILE))?;
     let rows = plan.robot_rows();

@@ -55,10 +55,12 @@ pub enum Target {
     PlainGazeCsv,
     /// A rosbag2 MCAP file: topics, then camera, gaze and robot streams.
     Ros2Bag,
+    /// An XDF recording: chunks, clock sync, and every stream as gaze, robot and frame times.
+    Xdf,
 }
 
 impl Target {
-    pub const ALL: [Target; 19] = [
+    pub const ALL: [Target; 20] = [
         Target::Rtde,
         Target::GripperCsv,
         Target::TobiiG3,
@@ -78,6 +80,7 @@ impl Target {
         Target::Sranipal,
         Target::PlainGazeCsv,
         Target::Ros2Bag,
+        Target::Xdf,
     ];
 
     /// The fuzz target's name (`fuzz/fuzz_targets/<name>.rs`, `fuzz/corpus/<name>/`).
@@ -102,6 +105,7 @@ impl Target {
             Target::Sranipal => "sranipal",
             Target::PlainGazeCsv => "plain_gaze_csv",
             Target::Ros2Bag => "ros2_bag",
+            Target::Xdf => "xdf",
         }
     }
 
@@ -229,6 +233,7 @@ pub fn run(target: Target, bytes: &[u8]) -> Result<()> {
             read_plain_csv(p, &clock, cols, GazeUnits::Normalized, [256, 256]).map(drop)?;
             read_plain_csv(p, &clock, cols, GazeUnits::Px, [256, 256]).map(drop)
         }),
+        Target::Xdf => run_xdf(bytes, &clock),
         Target::Ros2Bag => with_file(bytes, "bag.mcap", |p| {
             use gazeline_session::config::BagStamp;
             let files = gazeline_readers::ros2_bag::bag_files(p)?;
@@ -243,6 +248,28 @@ pub fn run(target: Target, bytes: &[u8]) -> Result<()> {
             Ok(())
         }),
     }
+}
+
+/// The XDF bytes parsed, every stream synchronized and read in each role it could have.
+fn run_xdf(bytes: &[u8], clock: &ClockMap) -> Result<()> {
+    use gazeline_readers::xdf;
+    let file = xdf::parse(bytes, Path::new("recording.xdf"))?;
+    let _ = file.summaries();
+    with_file(bytes, "recording.xdf", |p| {
+        for s in &file.streams {
+            let name = &s.info.name;
+            let _ = xdf::read_gaze(p, name, None, None, [256, 256], clock);
+            let _ = xdf::read_robot(
+                p,
+                name,
+                clock,
+                Some("gripper"),
+                gazeline_session::config::TcpSource::Auto,
+            );
+            let _ = xdf::read_camera_times(p, name);
+        }
+        Ok(())
+    })
 }
 
 /// Write `bytes` to a fresh temp file named `name` and call `f` on its path.

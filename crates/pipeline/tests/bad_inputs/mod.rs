@@ -212,6 +212,46 @@ fn to_pupil_cloud(dir: &Path) {
     });
 }
 
+/// Make the session's gaze an LSL stream of an XDF recording (`gaze/recording.xdf`, stream
+/// `g3_gaze`: x, y normalized, NaN when lost), on the glasses' clock with zero offsets.
+fn to_xdf(dir: &Path) {
+    use gazeline_synth::lsl::{LslStream, XdfWriter};
+    let samples: Vec<(f64, f64, Vec<f64>)> = g3_records(dir)
+        .into_iter()
+        .map(|(t, p)| (t, t, p.unwrap_or([f64::NAN; 2]).to_vec()))
+        .collect();
+    let (t0, t1) = (samples[0].0, samples[samples.len() - 1].0);
+    let stream = LslStream {
+        name: "g3_gaze".into(),
+        kind: "Gaze".into(),
+        nominal_srate: 100.0,
+        source_id: "g3".into(),
+        hostname: "relay".into(),
+        channels: vec![
+            ("x".into(), "normalized".into()),
+            ("y".into(), "normalized".into()),
+        ],
+        samples,
+        clock_offsets: vec![(t0, 0.0), (t1, 0.0)],
+        footer_sample_count: None,
+    };
+    write(
+        dir,
+        "gaze/recording.xdf",
+        &XdfWriter::write(&[stream], "bad-input corpus"),
+    );
+    session_toml(dir, |s| {
+        s.replace(
+            "format = \"tobii_g3\"",
+            "format = \"xdf\"\nstream = \"g3_gaze\"",
+        )
+        .replace(
+            "file = \"gaze/gazedata.gz\"",
+            "file = \"gaze/recording.xdf\"",
+        )
+    });
+}
+
 /// Remove the camera rows captured between `from_s` and `to_s` after the first frame: a stall.
 fn camera_stall(dir: &Path, from_s: f64, to_s: f64) {
     let ls = lines(&text(dir, STAMPS));
@@ -321,6 +361,19 @@ fn cases() -> Vec<Case> {
         }, expect:
             "ok frames=18; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gaze.csv: no valid gaze in any frame (483 records, 0 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"",
             why: "glasses that were never worn give a well-formed file without gaze: convert, every frame's gaze invalid, and say so" },
+        Case { id: "xdf_gaze_stream_not_in_file", mutate: |d| {
+            to_xdf(d);
+            session_toml(d, |s| s.replace("stream = \"g3_gaze\"", "stream = \"Tobii\""));
+        }, expect:
+            "FAILED <S>/gaze/recording.xdf: no stream named or typed \"Tobii\" for the gaze; the file has: \"g3_gaze\" (type \"Gaze\", 2 x double64)",
+            why: "a stream name that is not in the recording: fail, listing the streams the file has, so the user can pick one" },
+        Case { id: "xdf_recording_cut_off", mutate: |d| {
+            to_xdf(d);
+            let b = read(d, "gaze/recording.xdf");
+            write(d, "gaze/recording.xdf", &b[..b.len() * 3 / 4]);
+        }, expect:
+            "ok frames=18; gaze: dropped [truncated=50], first warning \"<S>/gaze/recording.xdf: byte 9479: the chunk claims 1258 bytes, the file ends after 372: the recording was cut off here (50 samples of stream 1 lost)\"; gaze frames valid=12 invalid=6; sync warning \"<S>/gaze/recording.xdf:351: the gaze stream ends at session time 2.179 s, 1.287 s before the camera's last frame: the frames after it have no gaze\"",
+            why: "a recording cut off inside a chunk (the recorder crashed): keep every chunk before it, count the cut chunk's samples as truncated, and say where" },
         // Robot: RTDE record.py CSV
         Case { id: "robot_empty_file", mutate: |d| write(d, ROBOT, b""), expect:
             "FAILED <S>/robot/robot_data.csv:1: empty file: expected a header of RTDE field names (timestamp actual_TCP_pose_0 ...)",
