@@ -789,20 +789,8 @@ fn synchronize(s: &XdfStream) -> Synchronized {
         })
         .collect();
     let t = &mut out.time_s;
-    if ranges.len() == 1 {
-        let (a, b) = coefs[0];
-        for v in t.iter_mut() {
-            *v += a + b * *v;
-        }
-        out.segments.push(ClockSegment {
-            samples: (0, n - 1),
-            offset_s: a,
-            slope: b,
-        });
-        return out;
-    }
     // Each sample goes with the segment whose last offset time is nearer than the next one's
-    // first (the stamps are in recording order).
+    // first (the stamps are in recording order); one segment takes every sample.
     let mut start = 0;
     for (k, (&(_, end), &(a, b))) in ranges.iter().zip(&coefs).enumerate() {
         let stop = if end + 1 < offsets.len() {

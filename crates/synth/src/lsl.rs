@@ -178,11 +178,7 @@ impl XdfWriter {
                 while next_offset[k] < s.clock_offsets.len()
                     && reached.is_some_and(|r| s.clock_offsets[next_offset[k]].0 <= r)
                 {
-                    let (time, value) = s.clock_offsets[next_offset[k]];
-                    let mut c = (k as u32 + 1).to_le_bytes().to_vec();
-                    c.extend_from_slice(&time.to_le_bytes());
-                    c.extend_from_slice(&value.to_le_bytes());
-                    push_chunk(&mut self.out, 4, &c);
+                    self.clock_offset(k as u32 + 1, s.clock_offsets[next_offset[k]]);
                     next_offset[k] += 1;
                 }
             }
@@ -197,13 +193,18 @@ impl XdfWriter {
         }
         // Offsets measured after the last sample.
         for (k, s) in streams.iter().enumerate() {
-            for &(time, value) in &s.clock_offsets[next_offset[k]..] {
-                let mut c = (k as u32 + 1).to_le_bytes().to_vec();
-                c.extend_from_slice(&time.to_le_bytes());
-                c.extend_from_slice(&value.to_le_bytes());
-                push_chunk(&mut self.out, 4, &c);
+            for &offset in &s.clock_offsets[next_offset[k]..] {
+                self.clock_offset(k as u32 + 1, offset);
             }
         }
+    }
+
+    /// One ClockOffset chunk: stream id, collection time, offset value.
+    fn clock_offset(&mut self, id: u32, (time, value): (f64, f64)) {
+        let mut c = id.to_le_bytes().to_vec();
+        c.extend_from_slice(&time.to_le_bytes());
+        c.extend_from_slice(&value.to_le_bytes());
+        push_chunk(&mut self.out, 4, &c);
     }
 
     fn samples(
