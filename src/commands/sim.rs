@@ -14,7 +14,7 @@ use gazeline_sim::Config;
 /// trials, each rollout an episode of a dataset.
 #[derive(clap::Args)]
 #[command(
-    after_help = "Examples:\n  gazeline sim --model sample_logs/models/gaze_transformer --policy sample_logs/models/policy_transformer --trials 20 --seed 1 --out /tmp/sim\n  gazeline sim --models-dir sample_logs/models --archs transformer,lstm,nonseq --trials 50 --seed 1 --out /tmp/sim3\n  gazeline sim --model M --policy P --compare-exclusion --trials 50 --out /tmp/sim_ablation\n  gazeline analyze /tmp/sim/transformer/dataset --model sample_logs/models/gaze_transformer --figures /tmp/sim/figures\n\nWrites OUT/report.json, OUT/success.png and OUT/success.svg and, per system, OUT/<system>/dataset (MCAP + Parquet, as ingest writes), OUT/<system>/trials/<episode>.json and OUT/<system>/rrd/<episode>.rrd (Rerun, with the feature rerun). See docs/sim.md."
+    after_help = "Examples:\n  gazeline sim --model sample_logs/models/gaze_transformer --policy sample_logs/models/policy_transformer --trials 20 --seed 1 --out /tmp/sim\n  gazeline sim --models-dir sample_logs/models --archs transformer,lstm,nonseq --trials 50 --seed 1 --out /tmp/sim3\n  gazeline sim --model M --policy P --compare-exclusion --trials 50 --out /tmp/sim_ablation\n  gazeline analyze /tmp/sim/transformer/dataset --model sample_logs/models/gaze_transformer --figures /tmp/sim/figures\n\nWrites OUT/report.json, OUT/success.png and OUT/success.svg and, per system, OUT/<system>/dataset (MCAP + Parquet, as ingest writes), OUT/<system>/trials/<episode>.json and OUT/<system>/rrd/<episode>.rrd (Rerun, with the feature rerun). See docs/sim.md.\n\nDAgger round: gazeline sim --model M --policy P --no-exclusion --expert-labels --trials 100 --seed 3000 --out /tmp/dagger1\n  gazeline train DEMOS /tmp/dagger1/transformer-no-exclusion/dataset --net policy --init P --out P2"
 )]
 pub struct Args {
     /// Gaze model folder (with --policy: one system).
@@ -48,6 +48,11 @@ pub struct Args {
     /// Keep the raw session folders of the rollouts (OUT/<system>/sessions).
     #[arg(long)]
     keep_sessions: bool,
+    /// DAgger: label every step with the state-feedback expert's action; the rollout dataset
+    /// then holds the expert's actions (not the policy's) and splits 90/10, ready to train on
+    /// beside the demonstrations (`gazeline train DEMOS OUT/<system>/dataset`).
+    #[arg(long)]
+    expert_labels: bool,
     #[arg(long)]
     out: PathBuf,
     /// cpu, or cuda / cuda:N in a build with `--features cuda`.
@@ -143,6 +148,7 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
             time_limit_s: args.time_limit,
             exclusion: plan.exclusion,
             threshold: args.threshold,
+            expert_labels: args.expert_labels,
             ..Config::default()
         };
         let agent = ModelAgent::load(

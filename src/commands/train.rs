@@ -17,6 +17,9 @@ use gazeline_nn::{Arch, Net};
 pub struct Args {
     /// A dataset folder (`gazeline ingest`) or training shards (`gazeline export --format shards`).
     input: PathBuf,
+    /// More datasets or shards to train on with it (each keeps its own split), e.g. the
+    /// expert-labelled rollouts of `gazeline sim --expert-labels` beside the demonstrations.
+    more_inputs: Vec<PathBuf>,
     #[arg(long, default_value = "gaze", value_parser = net_parser())]
     net: Net,
     #[arg(long, default_value = "transformer", value_parser = arch_parser())]
@@ -113,6 +116,7 @@ fn options(args: &Args, progress: bool) -> TrainOptions {
     opts.command = command_line();
     opts.state_noise_m = args.state_noise_m;
     opts.init = args.init.clone();
+    opts.extra_inputs = args.more_inputs.clone();
     opts
 }
 

@@ -239,3 +239,44 @@ fn training_refuses_what_it_cannot_use() {
     let err = train(ds, &dir, &other).unwrap_err().to_string();
     assert!(err.contains("another model config"), "{err}");
 }
+
+/// Several inputs train as the union of their episodes: the sample sessions ingested as two
+/// datasets (one, then two sessions) train the same weights as all three in one dataset, and
+/// an episode in two inputs is refused.
+#[test]
+fn more_inputs_train_as_their_union() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let s = sample_logs();
+    let o = IngestOptions::default();
+    ingest::run(&[s.join("replace_s7_0000")], &a, &o).unwrap();
+    ingest::run(
+        &[s.join("replace_s7_0001"), s.join("replace_s7_0002")],
+        &b,
+        &o,
+    )
+    .unwrap();
+    let mut opts = small(Net::Policy, Arch::Transformer);
+    opts.epochs = 1;
+    let whole = tmp.path().join("whole");
+    train(dataset(), &whole, &opts).unwrap();
+    let mut parts = opts.clone();
+    parts.extra_inputs = vec![b.clone()];
+    let joined = tmp.path().join("joined");
+    let summary = train(&a, &joined, &parts).unwrap();
+    let info = summary.config.training.unwrap();
+    assert_eq!(info.train_episodes, 3);
+    assert!(info.dataset.contains(" + "), "{}", info.dataset);
+    assert!(
+        read(&whole.join("model.safetensors")) == read(&joined.join("model.safetensors")),
+        "two inputs trained other weights than their union"
+    );
+    parts.extra_inputs = vec![dataset().to_path_buf()];
+    let err = train(&a, &tmp.path().join("dup"), &parts)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("replace_s7_0000") && err.contains("distinct"),
+        "{err}"
+    );
+}

@@ -66,6 +66,18 @@ pub struct IngestOptions {
     /// A gazeline executable to read HDF5 episodes in first, in a child process
     /// (`hdf5_episode::probe_in_child`); `None` reads them in this process only.
     pub hdf5_probe_exe: Option<PathBuf>,
+    /// Actions from a labeller, by session id, one per episode frame, written in place of
+    /// `state[t+1] - state[t]` (DAgger: an expert's answer at the states a policy reached).
+    /// A labelled session must ingest as one episode of exactly that many frames.
+    pub action_labels: BTreeMap<String, ActionLabels>,
+}
+
+/// One session's relabelled actions ([`IngestOptions::action_labels`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActionLabels {
+    /// Who gave them, for the episode's report (e.g. `"gazeline sim expert"`).
+    pub source: String,
+    pub actions: Vec<[f32; 10]>,
 }
 
 impl Default for IngestOptions {
@@ -78,6 +90,7 @@ impl Default for IngestOptions {
             split_seed: 0,
             progress: false,
             hdf5_probe_exe: None,
+            action_labels: BTreeMap::new(),
         }
     }
 }
@@ -344,8 +357,27 @@ fn ingest_session(
         &session.gaze.report,
         &session.robot.report,
     ];
+    let labels = opts.action_labels.get(&session.config.session_id);
+    if let Some(l) = labels {
+        let frames: Vec<usize> = parts.iter().map(|(e, _)| e.frames.len()).collect();
+        if frames != [l.actions.len()] {
+            return Err(Error::invalid(
+                dir,
+                format!(
+                    "{} relabelled actions given, but the session ingests as episode(s) of {frames:?} frames; labels need one episode with one action per frame",
+                    l.actions.len()
+                ),
+            ));
+        }
+    }
     let mut summaries = Vec::with_capacity(parts.len());
     for (p, (mut episode, sync_report)) in parts.into_iter().enumerate() {
+        if let Some(l) = labels {
+            for (f, a) in episode.frames.iter_mut().zip(&l.actions) {
+                f.action = *a;
+                f.action_is_pad = false;
+            }
+        }
         let seg = segment_session(&session, &mut episode, &task);
         if let Some(w) = &seg.warning {
             tracing::warn!("{}: {w}", episode.id);
@@ -372,6 +404,7 @@ fn ingest_session(
             sync: sync_report.clone(),
             segmentation: seg.clone(),
             mcap_messages: mcap_stats.messages_per_topic.clone(),
+            action_labels: labels.map(|l| l.source.clone()),
         };
         report.write(&out.join(&entry.report))?;
         dataset::write_episode_entry(out, &entry)?;
@@ -673,6 +706,7 @@ mod tests {
                 warning: None,
             },
             mcap_messages: BTreeMap::from([("/gaze/raw".to_string(), 40)]),
+            action_labels: Some("gazeline sim expert".into()),
         }
     }
 

@@ -34,6 +34,10 @@ pub struct EpisodeReport {
     pub sync: SyncReport,
     pub segmentation: Segmentation,
     pub mcap_messages: BTreeMap<String, u64>,
+    /// Who gave the episode's actions when they are not `state[t+1] - state[t]` (DAgger
+    /// relabelling, `IngestOptions::action_labels`); absent for a recording.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_labels: Option<String>,
 }
 
 impl EpisodeReport {

@@ -392,7 +392,10 @@ pub fn synchronize_parts(
     )?;
     let (t_start, t_end) = (spans.start, spans.end);
     let dt = 1.0 / opts.fps as f64;
-    let n_ticks = ((t_end - t_start) / dt + 1e-9).floor() as u64 + 1;
+    // A last sample that is on a tick but read as a hair before it still makes that tick:
+    // Unix times in seconds as f64 carry up to 0.12 us of rounding (a frame stamped
+    // 1800000029.800000 reads 29.7999999 s into the session).
+    let n_ticks = ((t_end - t_start + GRID_END_SLACK_S) / dt).floor() as u64 + 1;
     let tick_time = |k: u64| t_start + k as f64 * dt;
     let mut warnings = Vec::new();
     stream_warnings(session, (t_start, t_end), &mut warnings);
@@ -698,6 +701,10 @@ fn stream_span(
         )),
     }
 }
+
+/// How far (s) the streams' common end may fall short of a tick and still make it: a
+/// microsecond, well above f64 rounding of Unix-time stamps, well below any sample period.
+const GRID_END_SLACK_S: f64 = 1e-6;
 
 /// The time range that camera, robot and gripper all cover: the episode's. An empty or
 /// implausibly long overlap is a clock problem, reported with every stream's span.

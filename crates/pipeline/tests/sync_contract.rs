@@ -71,7 +71,7 @@ fn ingest_with(sessions: &Path, out: &Path, sync: SyncOptions) -> ingest::Ingest
 /// Ticks from the first tick at `t0` to `t1`, and which of them are farther than `TOL` from
 /// every one of `times`: the oracle for the grid and the camera flags.
 fn expected_grid(t0: f64, t1: f64, times: &[f64]) -> Vec<(f64, bool)> {
-    let n = ((t1 - t0) * FPS + 1e-9).floor() as usize + 1;
+    let n = ((t1 - t0 + 1e-6) * FPS).floor() as usize + 1;
     (0..n)
         .map(|k| {
             let t = t0 + k as f64 / FPS;

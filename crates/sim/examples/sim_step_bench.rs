@@ -66,6 +66,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 state: world.state(),
                 frames: Some([&images[0], &images[1]]),
                 trial: &trial,
+                world: &world,
             })?;
             let t2 = Instant::now();
             world.apply(&decision.action, &trial.scene, &cfg);

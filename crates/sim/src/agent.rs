@@ -20,7 +20,8 @@ use gazeline_nn::policy::PolicyStream;
 use gazeline_nn::{GazePredictor, PolicyPredictor};
 use gazeline_synth::trajectory::Trajectory;
 
-use crate::env::{encode_state, Trial};
+use crate::env::{encode_state, Trial, World};
+use crate::expert::Expert;
 use crate::Result;
 
 /// What an agent sees at one step.
@@ -32,6 +33,9 @@ pub struct Observation<'a> {
     /// the agent said it does not look ([`Agent::needs_frames`]).
     pub frames: Option<[&'a RgbImage; 2]>,
     pub trial: &'a Trial,
+    /// The world itself: privileged, for the scripted agents only (a model agent sees the
+    /// state and the frames).
+    pub world: &'a World,
 }
 
 /// What an agent decided at one step.
@@ -302,6 +306,30 @@ impl Agent for PlannerReplay {
         }
         Ok(Decision {
             action,
+            ..Decision::default()
+        })
+    }
+
+    fn needs_frames(&self) -> bool {
+        false
+    }
+}
+
+/// The state-feedback operator of [`crate::expert`] as an agent: blind (it reads the world),
+/// so its trials skip the rendering.
+#[derive(Debug, Clone, Default)]
+pub struct ExpertAgent {
+    pub expert: Expert,
+}
+
+impl Agent for ExpertAgent {
+    fn reset(&mut self, _trial: &Trial) -> Result<()> {
+        Ok(())
+    }
+
+    fn act(&mut self, obs: &Observation<'_>) -> Result<Decision> {
+        Ok(Decision {
+            action: self.expert.action(obs.world, obs.trial),
             ..Decision::default()
         })
     }

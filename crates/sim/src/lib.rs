@@ -14,6 +14,9 @@
 //! - [`env`]: the world, its rules, the trial's seeded scene, the renderers.
 //! - [`agent`]: what acts: [`agent::ModelAgent`] (the networks + Algorithm 1) and the scripted
 //!   agents the tests use ([`agent::PlannerReplay`]).
+//! - [`expert`]: a state-feedback operator that carries on with the task from any world: the
+//!   DAgger labeller (`--expert-labels`) and a test that every state the rules allow can be
+//!   recovered.
 //! - [`rollout`]: one trial, start to end, with its per-step record.
 //! - [`success`]: the paper's per-subtask success and Wilson intervals.
 //! - [`report`]: the table, the JSON report, the figure (like the paper's Fig. accuracy).
@@ -26,6 +29,7 @@
 
 pub mod agent;
 pub mod env;
+pub mod expert;
 pub mod record;
 pub mod report;
 pub mod rollout;
@@ -77,6 +81,9 @@ pub struct Config {
     pub substeps: usize,
     /// JPEG quality of the stored frames (synth's), so the networks see what training saw.
     pub jpeg_quality: u8,
+    /// Label every step with the [`expert::Expert`]'s action, and write the rollout dataset
+    /// with those actions in place of `s_{t+1} - s_t` (DAgger's relabelling).
+    pub expert_labels: bool,
 }
 
 impl Default for Config {
@@ -95,6 +102,7 @@ impl Default for Config {
             workspace_max_m: [0.8, 0.45, 0.5],
             substeps: 8,
             jpeg_quality: gazeline_synth::JPEG_QUALITY,
+            expert_labels: false,
         }
     }
 }

@@ -19,7 +19,7 @@ use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{IoContext, Result};
 use gazeline_base::fsutil::write_bytes_atomic;
 use gazeline_base::geometry::Quat;
-use gazeline_pipeline::ingest::{self, IngestOptions, IngestSummary};
+use gazeline_pipeline::ingest::{self, ActionLabels, IngestOptions, IngestSummary};
 use gazeline_pipeline::sync::SyncOptions;
 use gazeline_session::annotations::SceneFacts;
 use gazeline_session::config::{
@@ -62,6 +62,9 @@ pub struct StepSidecar {
     pub r: Option<f32>,
     pub events: Vec<Event>,
     pub apples_in_base: [[f64; 3]; 2],
+    /// The state-feedback operator's action at this state (`--expert-labels`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expert_action: Option<[f32; 10]>,
 }
 
 /// `trials/<episode>.json`.
@@ -105,6 +108,7 @@ impl TrialSidecar {
                     r: s.r,
                     events: s.events.clone(),
                     apples_in_base: s.apples_in_base,
+                    expert_action: s.expert_action,
                 })
                 .collect(),
             attention: run
@@ -260,21 +264,45 @@ pub fn write_session(run: &TrialRun, episode: &str, fps: u32, dir: &Path) -> Res
     Ok(())
 }
 
-/// Ingest the session folders under `sessions` into the dataset `out` at `fps`, every episode
-/// on the `val` side (rollouts are evaluation data; `analyze`'s default split finds them).
+/// Who [`ExpertLabels`] name as the labeller in each episode's report.
+pub const EXPERT_LABEL_SOURCE: &str = "gazeline sim: state-feedback expert (DAgger relabelling)";
+
+/// The expert's actions of each labelled trial, by episode id (`--expert-labels`).
+pub type ExpertLabels = BTreeMap<String, Vec<[f32; 10]>>;
+
+/// The expert's actions of a trial, when it was labelled.
+pub fn expert_actions(run: &TrialRun) -> Option<Vec<[f32; 10]>> {
+    run.steps.iter().map(|s| s.expert_action).collect()
+}
+
+/// Ingest the session folders under `sessions` into the dataset `out` at `fps`. Plain
+/// rollouts are evaluation data: every episode on the `val` side (`analyze`'s default split
+/// finds them). Rollouts with expert labels are training data for the next policy: their
+/// actions are the expert's and they split 90/10 like any ingest.
 pub fn ingest_sessions(
     sessions: &Path,
     out: &Path,
     fps: u32,
     progress: bool,
+    labels: &ExpertLabels,
 ) -> Result<IngestSummary> {
     let opts = IngestOptions {
         sync: SyncOptions {
             fps,
             ..SyncOptions::default()
         },
-        val_fraction: 1.0,
+        val_fraction: if labels.is_empty() { 1.0 } else { 0.1 },
         progress,
+        action_labels: labels
+            .iter()
+            .map(|(id, actions)| {
+                let l = ActionLabels {
+                    source: EXPERT_LABEL_SOURCE.to_string(),
+                    actions: actions.clone(),
+                };
+                (id.clone(), l)
+            })
+            .collect(),
         ..IngestOptions::default()
     };
     ingest::run(&[sessions.to_path_buf()], out, &opts)

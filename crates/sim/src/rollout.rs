@@ -14,6 +14,7 @@ use gazeline_synth::render::{encode_jpeg, DynamicState};
 
 use crate::agent::{Agent, Observation};
 use crate::env::{Event, Eyes, Trial, World};
+use crate::expert::Expert;
 use crate::success::Outcome;
 use crate::{Config, Result};
 
@@ -36,6 +37,8 @@ pub struct StepRecord {
     pub apples_in_base: [[f64; 3]; 2],
     /// The stored frames of s_t (JPEG), left then right.
     pub jpeg: [Vec<u8>; 2],
+    /// What the state-feedback operator would have done at s_t ([`Config::expert_labels`]).
+    pub expert_action: Option<[f32; 10]>,
 }
 
 /// One finished trial.
@@ -120,7 +123,11 @@ pub fn run_trial(trial: &Trial, agent: &mut dyn Agent, cfg: &Config) -> Result<T
             state,
             frames: images.as_ref().map(|[l, r]| [l, r]),
             trial,
+            world: &world,
         })?;
+        let expert_action = cfg
+            .expert_labels
+            .then(|| Expert::default().action(&world, trial));
         let events = world.apply(&decision.action, &trial.scene, cfg);
         for e in &events {
             outcome.observe(*e, step, trial.scene.green_plate);
@@ -137,6 +144,7 @@ pub fn run_trial(trial: &Trial, agent: &mut dyn Agent, cfg: &Config) -> Result<T
             events,
             apples_in_base,
             jpeg,
+            expert_action,
         });
         if outcome.decided {
             break;

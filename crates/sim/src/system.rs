@@ -15,7 +15,9 @@ use std::path::Path;
 use gazeline_base::error::{Error, IoContext};
 
 use crate::agent::Agent;
-use crate::record::{episode_id, ingest_sessions, write_session, TrialSidecar};
+use crate::record::{
+    episode_id, expert_actions, ingest_sessions, write_session, ExpertLabels, TrialSidecar,
+};
 use crate::report::{SystemReport, TrialSummary};
 use crate::rollout::run_trials;
 use crate::{Config, Result};
@@ -72,18 +74,22 @@ where
         }
         bar.inc(1);
         tracing::debug!(episode = %id, outcome = ?trial_run.outcome, "trial done");
-        Ok(TrialSummary {
+        let labels = expert_actions(&trial_run).map(|a| (id.clone(), a));
+        let summary = TrialSummary {
             trial: trial_run.trial.index,
             episode: id,
             green_plate: sidecar.green_plate.clone(),
             outcome: trial_run.outcome,
             steps: trial_run.steps.len(),
             excluded_steps: sidecar.excluded_steps.len(),
-        })
+        };
+        Ok((summary, labels))
     })?;
     bar.finish_and_clear();
+    let (summaries, labels): (Vec<TrialSummary>, Vec<_>) = summaries.into_iter().unzip();
+    let labels: ExpertLabels = labels.into_iter().flatten().collect();
     let dataset = dir.join(DATASET_DIR);
-    let summary = ingest_sessions(&sessions, &dataset, cfg.fps, run.progress)?;
+    let summary = ingest_sessions(&sessions, &dataset, cfg.fps, run.progress, &labels)?;
     if let Some((path, e)) = summary.failures.first() {
         return Err(Error::invalid(
             path,

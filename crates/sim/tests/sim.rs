@@ -266,6 +266,23 @@ mod recording {
     use super::*;
     use gazeline_sim::record::{episode_id, ingest_sessions, write_session};
 
+    /// A scripted agent that looks (so frames are rendered and stored).
+    #[derive(Clone)]
+    struct Looking(PlannerReplay);
+    impl gazeline_sim::agent::Agent for Looking {
+        fn reset(&mut self, t: &Trial) -> gazeline_sim::Result<()> {
+            self.0.reset(t)
+        }
+        fn act(
+            &mut self,
+            obs: &gazeline_sim::agent::Observation<'_>,
+        ) -> gazeline_sim::Result<gazeline_sim::agent::Decision> {
+            let mut d = self.0.act(obs)?;
+            d.gaze_left_px = Some([128.0, 100.5]);
+            Ok(d)
+        }
+    }
+
     /// A rollout written as a session and ingested: one episode, a frame per step, the
     /// simulator's states in the frame table, the subtasks found from its gripper events.
     #[test]
@@ -275,29 +292,20 @@ mod recording {
             ..Config::default()
         };
         let trial = Trial::new(1, 0);
-        // A scripted agent that looks (so frames are rendered and stored).
-        #[derive(Clone)]
-        struct Looking(PlannerReplay);
-        impl gazeline_sim::agent::Agent for Looking {
-            fn reset(&mut self, t: &Trial) -> gazeline_sim::Result<()> {
-                self.0.reset(t)
-            }
-            fn act(
-                &mut self,
-                obs: &gazeline_sim::agent::Observation<'_>,
-            ) -> gazeline_sim::Result<gazeline_sim::agent::Decision> {
-                let mut d = self.0.act(obs)?;
-                d.gaze_left_px = Some([128.0, 100.5]);
-                Ok(d)
-            }
-        }
         let run = run_trial(&trial, &mut Looking(PlannerReplay::new(cfg.fps)), &cfg).unwrap();
         assert_eq!(run.outcome.as_array(), [true; 4]);
         let dir = tempfile::tempdir().unwrap();
         let id = episode_id("scripted", 1, 0);
         write_session(&run, &id, cfg.fps, &dir.path().join("sessions").join(&id)).unwrap();
         let out = dir.path().join("dataset");
-        let summary = ingest_sessions(&dir.path().join("sessions"), &out, cfg.fps, false).unwrap();
+        let summary = ingest_sessions(
+            &dir.path().join("sessions"),
+            &out,
+            cfg.fps,
+            false,
+            &Default::default(),
+        )
+        .unwrap();
         assert!(summary.failures.is_empty(), "{:?}", summary.failures);
         assert_eq!(summary.episodes.len(), 1);
         let table = gazeline_formats::frame_table::read_episode(
@@ -320,5 +328,250 @@ mod recording {
         let subtasks: Vec<Option<u8>> = table.frames.iter().map(|f| f.subtask_index).collect();
         assert_eq!(subtasks.first(), Some(&Some(0)));
         assert_eq!(subtasks.last(), Some(&Some(3)));
+        // Unlabelled: actions are the state differences, the last one a pad.
+        assert!(table.frames.last().unwrap().action_is_pad);
+    }
+
+    /// `expert_labels`: every step carries the expert's action, and the ingested episode holds
+    /// those actions (not the state differences, none padded), says so in its report, and
+    /// splits like training data.
+    #[test]
+    fn expert_labelled_rollouts_ingest_with_the_experts_actions() {
+        let cfg = Config {
+            expert_labels: true,
+            ..Config::default()
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let mut labels = gazeline_sim::record::ExpertLabels::new();
+        let mut runs = Vec::new();
+        for index in 0..3 {
+            let trial = Trial::new(4, index);
+            // The planner's plan acts; the expert only labels.
+            let run = run_trial(&trial, &mut Looking(PlannerReplay::new(cfg.fps)), &cfg).unwrap();
+            let id = episode_id("labelled", 4, index);
+            write_session(&run, &id, cfg.fps, &dir.path().join("sessions").join(&id)).unwrap();
+            let actions = gazeline_sim::record::expert_actions(&run).expect("every step labelled");
+            assert_eq!(actions.len(), run.steps.len());
+            labels.insert(id.clone(), actions);
+            runs.push((id, run));
+        }
+        let out = dir.path().join("dataset");
+        let summary =
+            ingest_sessions(&dir.path().join("sessions"), &out, cfg.fps, false, &labels).unwrap();
+        assert!(summary.failures.is_empty(), "{:?}", summary.failures);
+        assert!(summary
+            .episodes
+            .iter()
+            .any(|e| e.split == Some(gazeline_pipeline::split::Side::Train)));
+        for (id, run) in &runs {
+            let table = gazeline_formats::frame_table::read_episode(
+                &out.join("episodes").join(format!("{id}.parquet")),
+            )
+            .unwrap();
+            let mut differs = 0;
+            for (f, s) in table.frames.iter().zip(&run.steps) {
+                assert_eq!(
+                    Some(f.action),
+                    s.expert_action,
+                    "{id} frame {}",
+                    f.frame_index
+                );
+                assert!(!f.action_is_pad);
+                let next_minus_now = s.action;
+                differs += usize::from(f.action != next_minus_now);
+            }
+            assert!(differs > 0, "{id}: the labels are the executed actions");
+            let report = gazeline_pipeline::report::EpisodeReport::read(
+                &out.join("reports").join(format!("{id}.json")),
+            )
+            .unwrap();
+            assert_eq!(
+                report.action_labels.as_deref(),
+                Some(gazeline_sim::record::EXPERT_LABEL_SOURCE)
+            );
+        }
+        // A trial that runs to the time limit keeps its last frame too (its camera stamp,
+        // Unix time as f64, reads a hair before the last tick: the grid's 1 us slack).
+        #[derive(Clone)]
+        struct Still;
+        impl gazeline_sim::agent::Agent for Still {
+            fn reset(&mut self, _: &Trial) -> gazeline_sim::Result<()> {
+                Ok(())
+            }
+            fn act(
+                &mut self,
+                _: &gazeline_sim::agent::Observation<'_>,
+            ) -> gazeline_sim::Result<gazeline_sim::agent::Decision> {
+                Ok(gazeline_sim::agent::Decision {
+                    gaze_left_px: Some([100.0, 100.0]),
+                    ..Default::default()
+                })
+            }
+        }
+        let full = Config {
+            time_limit_s: 30.0,
+            ..cfg.clone()
+        };
+        let run = run_trial(&Trial::new(4, 9), &mut Still, &full).unwrap();
+        assert_eq!(run.steps.len(), full.max_steps());
+        let id = episode_id("still", 4, 9);
+        let sessions = dir.path().join("still");
+        write_session(&run, &id, full.fps, &sessions.join(&id)).unwrap();
+        let mut one = gazeline_sim::record::ExpertLabels::new();
+        one.insert(
+            id.clone(),
+            gazeline_sim::record::expert_actions(&run).unwrap(),
+        );
+        let s = ingest_sessions(
+            &sessions,
+            &dir.path().join("still_ds"),
+            full.fps,
+            false,
+            &one,
+        )
+        .unwrap();
+        assert!(s.failures.is_empty(), "{:?}", s.failures);
+        assert_eq!(s.episodes[0].frames, 150);
+
+        // Labels that do not fit the episode are refused, naming the session.
+        let (id, run) = &runs[0];
+        let mut short = gazeline_sim::record::ExpertLabels::new();
+        short.insert(id.clone(), vec![[0.0; 10]; run.steps.len() - 1]);
+        let sessions = dir.path().join("sessions").join(id);
+        let s =
+            ingest_sessions(&sessions, &dir.path().join("bad"), cfg.fps, false, &short).unwrap();
+        let (path, e) = &s.failures[0];
+        assert!(
+            path.ends_with(id) && e.to_string().contains("relabelled actions"),
+            "{e}"
+        );
+    }
+}
+
+mod expert {
+    use super::*;
+    use gazeline_sim::agent::ExpertAgent;
+    use gazeline_sim::expert::Expert;
+    use gazeline_sim::success::Outcome;
+
+    /// Steps `world` under the expert until the trial is decided; the outcome and the steps.
+    fn finish(world: &mut World, trial: &Trial, outcome: &mut Outcome, cfg: &Config) -> usize {
+        let expert = Expert::default();
+        for step in 0..cfg.max_steps() {
+            let a = expert.action(world, trial);
+            for e in world.apply(&a, &trial.scene, cfg) {
+                outcome.observe(e, step, trial.scene.green_plate);
+            }
+            if outcome.decided {
+                return step + 1;
+            }
+        }
+        cfg.max_steps()
+    }
+
+    /// From the start, over three run seeds (both source plates asserted to occur).
+    #[test]
+    fn the_expert_does_the_task_in_every_seed() {
+        let cfg = Config::default();
+        let mut plates = [0usize; 2];
+        let mut steps = Vec::new();
+        for seed in [1u64, 7, 2025] {
+            for index in 0..8 {
+                let trial = Trial::new(seed, index);
+                plates[trial.scene.green_plate] += 1;
+                let run = run_trial(&trial, &mut ExpertAgent::default(), &cfg).unwrap();
+                assert_eq!(
+                    run.outcome.as_array(),
+                    [true; 4],
+                    "seed {seed} trial {index}"
+                );
+                // About a demonstration's length (15-20 s), well inside the limit.
+                assert!(run.steps.len() < 100, "{} steps", run.steps.len());
+                steps.push(run.steps.len());
+            }
+        }
+        assert!(plates[0] > 0 && plates[1] > 0, "{plates:?}");
+        println!(
+            "expert: {}-{} steps",
+            steps.iter().min().unwrap(),
+            steps.iter().max().unwrap()
+        );
+    }
+
+    /// The states a policy gets itself into: closed on air 2.5 cm beside the apple, the green
+    /// apple dropped on the table, the red apple picked first. The expert opens, goes back
+    /// and finishes the task from each.
+    #[test]
+    fn the_expert_recovers_from_a_policys_mistakes() {
+        let cfg = Config::default();
+        for index in 0..6 {
+            let trial = Trial::new(9, index);
+            let g = trial.scene.green_start_in_base;
+            let r = trial.scene.red_start_in_base;
+            let mut outcome = Outcome::default();
+            let observe = |o: &mut Outcome, events: Vec<Event>| {
+                for e in events {
+                    o.observe(e, 0, trial.scene.green_plate);
+                }
+            };
+            let mut close = [0f32; 10];
+            close[9] = 1.0;
+            let mut open = [0f32; 10];
+            open[9] = -1.0;
+            let goto = |w: &mut World, p: [f64; 3]| {
+                for _ in 0..10 {
+                    let s = w.state();
+                    let mut a = [0f32; 10];
+                    for k in 0..3 {
+                        a[k] = p[k] as f32 - s[k];
+                    }
+                    w.apply(&a, &trial.scene, &cfg);
+                }
+            };
+
+            // Closed on air beside the green apple.
+            let mut w = trial.initial_world();
+            goto(&mut w, [g[0] + 0.025, g[1], g[2]]);
+            for _ in 0..3 {
+                assert!(w.apply(&close, &trial.scene, &cfg).is_empty());
+            }
+            let steps = finish(&mut w, &trial, &mut outcome, &cfg);
+            assert_eq!(outcome.as_array(), [true; 4], "trial {index}, missed grasp");
+            assert!(steps < 120, "{steps}");
+
+            // Green grasped, then dropped on the table beside the plates.
+            let mut outcome = Outcome::default();
+            let mut w = trial.initial_world();
+            goto(&mut w, g);
+            for _ in 0..3 {
+                observe(&mut outcome, w.apply(&close, &trial.scene, &cfg));
+            }
+            goto(&mut w, [0.3, -0.35, g[2] + 0.01]);
+            for _ in 0..3 {
+                observe(&mut outcome, w.apply(&open, &trial.scene, &cfg));
+            }
+            assert!(
+                matches!(w.apples[0], AppleState::Resting { plate: None, .. }),
+                "{:?}",
+                w.apples[0]
+            );
+            finish(&mut w, &trial, &mut outcome, &cfg);
+            assert_eq!(
+                outcome.as_array(),
+                [true; 4],
+                "trial {index}, dropped apple"
+            );
+
+            // The red apple picked first: it goes back, then the task.
+            let mut outcome = Outcome::default();
+            let mut w = trial.initial_world();
+            goto(&mut w, r);
+            for _ in 0..3 {
+                observe(&mut outcome, w.apply(&close, &trial.scene, &cfg));
+            }
+            assert_eq!(w.held(), Some(AppleId::Red));
+            finish(&mut w, &trial, &mut outcome, &cfg);
+            assert_eq!(outcome.as_array(), [true; 4], "trial {index}, red first");
+        }
     }
 }

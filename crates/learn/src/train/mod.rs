@@ -71,6 +71,10 @@ pub struct TrainOptions {
     /// Recorded in `config.json` through the command line. Ignored when `--resume` finds a
     /// checkpoint (the checkpoint's weights win).
     pub init: Option<PathBuf>,
+    /// More datasets (or shards) whose episodes join the input's, each with its own split:
+    /// demonstrations plus the expert-labelled rollouts of a DAgger round. Episode ids must
+    /// differ across them.
+    pub extra_inputs: Vec<PathBuf>,
 }
 
 impl TrainOptions {
@@ -90,6 +94,7 @@ impl TrainOptions {
             command: String::new(),
             state_noise_m: 0.0,
             init: None,
+            extra_inputs: Vec::new(),
         }
     }
 }
@@ -262,13 +267,26 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
     let dev = opts.device.open()?;
     tracing::info!("training on {}", opts.device);
     let source = Source::detect(input)?;
-    let episodes = data::load(
-        &source,
-        LoadOptions {
-            fovea: opts.model.net == Net::Policy,
-            encoded: false,
-        },
-    )?;
+    let load_opts = LoadOptions {
+        fovea: opts.model.net == Net::Policy,
+        encoded: false,
+    };
+    let mut episodes = data::load(&source, load_opts)?;
+    let mut names = vec![source.path().display().to_string()];
+    for extra in &opts.extra_inputs {
+        let more = data::load(&Source::detect(extra)?, load_opts)?;
+        if let Some(e) = more.iter().find(|e| episodes.iter().any(|o| o.id == e.id)) {
+            return Err(Error::invalid(
+                extra,
+                format!(
+                    "episode {} is also in {}: train on datasets with distinct episodes",
+                    e.id, names[0]
+                ),
+            ));
+        }
+        episodes.extend(more);
+        names.push(extra.display().to_string());
+    }
     let (train_eps, val_eps) = split_episodes(input, &episodes)?;
     let cfg = model_config(input, opts, &episodes, &train_eps)?;
 
@@ -292,7 +310,7 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
         ..
     } = trainer;
     cfg.training = Some(training_info(
-        &source,
+        &names.join(" + "),
         opts,
         &train_eps,
         val_eps.len(),
@@ -357,7 +375,7 @@ fn model_config(
 
 /// Provenance for `config.json`: the data, the schedule and the final losses.
 fn training_info(
-    source: &Source,
+    dataset: &str,
     opts: &TrainOptions,
     train_eps: &[&TrainEpisode],
     val_episodes: usize,
@@ -366,7 +384,7 @@ fn training_info(
 ) -> TrainingInfo {
     let last = metrics.epochs.last();
     TrainingInfo {
-        dataset: source.path().display().to_string(),
+        dataset: dataset.to_string(),
         dataset_sha256: dataset_hash(train_eps),
         train_episodes: train_eps.len(),
         val_episodes,
