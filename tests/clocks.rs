@@ -231,3 +231,148 @@ fn an_lsl_recording_ingests_into_the_episode_of_the_device_files() {
     assert!(state < 1e-4, "state differs by {state}");
     assert!(gaze_px < 0.01, "gaze differs by {gaze_px} px");
 }
+
+/// Receive times: a ROS 2 bag whose robot, camera and gaze stamp their messages on three
+/// clocks of their own (offsets of seconds, drifts of tens of ppm), received by one recorder
+/// with jittery latencies. `clocks --receive --write` must give the camera and gaze the
+/// clocks that put their stamps on the robot's session time, to 0.3 ms and 1 ppm over the
+/// minute, and leave the robot's clock (the reference) as it is.
+#[test]
+fn receive_times_in_a_bag_give_each_senders_clock() {
+    use gazeline_formats::ros2::msgs::{
+        CompressedImage, Header, JointState, Point, PointStamped, Time,
+    };
+    use gazeline_formats::ros2::RosMessage;
+
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("s");
+    std::fs::create_dir_all(dir.join("bag")).unwrap();
+    // True time tau = the recorder's clock (s since T0). A sender stamps
+    // T0 + delta + tau * (1 + eps).
+    const T0: f64 = 1_700_000_000.0;
+    let clocks = [
+        ("robot", 0.75, 25e-6),
+        ("camera", -1.30, -15e-6),
+        ("gaze", 3.20, 60e-6),
+    ];
+    let stamp = |k: usize, tau: f64| T0 + clocks[k].1 + tau * (1.0 + clocks[k].2);
+    let mut rng = gazeline_base::rng::Rng::stream(3, "latency");
+    let mut items: Vec<(u64, &str, Vec<u8>)> = Vec::new();
+    let ns = |s: f64| (s * 1e9).round() as u64;
+    let header = |s: f64| Header::new(Time::from_ns(ns(s)), "x");
+    let mut push = |items: &mut Vec<(u64, &str, Vec<u8>)>, tau: f64, topic, data: Vec<u8>| {
+        // 0.3 ms at least, mostly up to 3 ms, one in 20 up to 40 ms more.
+        let mut lat = rng.uniform(0.0003, 0.003);
+        if rng.uniform(0.0, 1.0) < 0.05 {
+            lat += rng.uniform(0.0, 0.04);
+        }
+        items.push((ns(T0 + tau + lat), topic, data));
+    };
+    for i in 0..7500 {
+        let tau = i as f64 / 125.0;
+        let js = JointState {
+            header: header(stamp(0, tau)),
+            name: vec!["shoulder_pan_joint".into()],
+            position: vec![0.0],
+            velocity: vec![],
+            effort: vec![],
+        };
+        push(&mut items, tau, "/joint_states", js.encode());
+    }
+    for i in 0..900 {
+        let tau = i as f64 / 15.0;
+        let img = CompressedImage {
+            header: header(stamp(1, tau)),
+            format: "jpeg".into(),
+            data: vec![],
+        };
+        push(&mut items, tau, "/zed/left/compressed", img.encode());
+    }
+    for i in 0..6000 {
+        let tau = i as f64 / 100.0;
+        let p = PointStamped {
+            header: header(stamp(2, tau)),
+            point: Point {
+                x: 4.0,
+                y: 2.0,
+                z: 0.0,
+            },
+        };
+        push(&mut items, tau, "/gaze", p.encode());
+    }
+    items.sort_by_key(|(t, topic, _)| (*t, *topic));
+    let file = dir.join("bag/run_0.mcap");
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .create(std::io::BufWriter::new(
+            std::fs::File::create(&file).unwrap(),
+        ))
+        .unwrap();
+    let meta = std::collections::BTreeMap::new();
+    let mut ch = std::collections::BTreeMap::new();
+    for (topic, ty) in [
+        ("/joint_states", "sensor_msgs/msg/JointState"),
+        ("/zed/left/compressed", "sensor_msgs/msg/CompressedImage"),
+        ("/gaze", "geometry_msgs/msg/PointStamped"),
+    ] {
+        let s = w.add_schema(ty, "ros2msg", b"").unwrap();
+        ch.insert(topic, w.add_channel(s, topic, "cdr", &meta).unwrap());
+    }
+    for (seq, (t, topic, data)) in items.iter().enumerate() {
+        let h = mcap::records::MessageHeader {
+            channel_id: ch[topic],
+            sequence: seq as u32,
+            log_time: *t,
+            publish_time: *t,
+        };
+        w.write_to_known_channel(&h, data).unwrap();
+    }
+    w.finish().unwrap();
+    drop(w);
+    let toml_text = crate::formats::bag::session_toml("bag/run_0.mcap", "header_stamp", false)
+        .replace("[robot]", "# the arm's controller\n[robot]");
+    std::fs::write(dir.join("session.toml"), &toml_text).unwrap();
+
+    let out = Command::new(BIN)
+        .args(["clocks", "--receive", "--write"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    println!("{stdout}");
+    for topic in ["/joint_states", "/zed/left/compressed", "/gaze"] {
+        assert!(stdout.contains(topic), "{stdout}");
+    }
+    let cfg = gazeline_session::SessionConfig::load(&dir).unwrap();
+    assert_eq!(
+        cfg.robot.clock.offset_s, -1_700_000_000.0,
+        "the reference stays"
+    );
+    // Session time as the robot's stamps define it, at true time tau.
+    let session_at = |tau: f64| cfg.robot.clock.session_from_device(stamp(0, tau));
+    for (k, c) in [(1, cfg.camera.clock), (2, cfg.gaze.clock)] {
+        for tau in [0.0, 30.0, 59.9] {
+            let err = c.session_from_device(stamp(k, tau)) - session_at(tau);
+            assert!(
+                err.abs() < 3e-4,
+                "{}: {err} s at {tau}\n{stdout}",
+                clocks[k].0
+            );
+        }
+        let want_ppm = ((1.0 + clocks[0].2) / (1.0 + clocks[k].2) - 1.0) * 1e6;
+        assert!(
+            (c.drift_ppm - want_ppm).abs() < 1.0,
+            "{}: {} ppm, want {want_ppm}",
+            clocks[k].0,
+            c.drift_ppm
+        );
+    }
+    // Only the clocks changed: the comment is kept.
+    let text = std::fs::read_to_string(dir.join("session.toml")).unwrap();
+    assert!(text.contains("# the arm's controller"));
+}

@@ -1038,7 +1038,7 @@ fn session_of_new_formats_inspects_and_syncs_to_the_fixture_values() {
 
 // ---------------------------------------------------------------- ROS 2 bags (MCAP)
 
-mod bag {
+pub(crate) mod bag {
     use super::*;
     use gazeline_formats::cdr::CdrWriter;
     use gazeline_formats::ros2::msgs::{

@@ -5,9 +5,11 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 
+use gazeline_base::clock::ClockMap;
 use gazeline_pipeline::clocks::{fit_ttl, TtlFit};
-use gazeline_readers::sync_lines;
-use gazeline_session::config::{GazeFormat, RobotFormat};
+use gazeline_pipeline::receive_times::{fit_receive_times, session_clock_via_recorder, ReceiveFit};
+use gazeline_readers::{ros2_bag, sync_lines};
+use gazeline_session::config::{BagStamp, CameraFormat, GazeFormat, RobotFormat};
 use gazeline_session::{SessionConfig, SESSION_FILE};
 
 /// Find the gaze clock's mapping (`gaze.clock` in session.toml) from a TTL sync line that the
@@ -47,6 +49,11 @@ pub struct Args {
     /// milliseconds, and never writes.
     #[arg(long, conflicts_with = "write")]
     hand: bool,
+    /// For streams read from a ROS 2 bag: each sender's clock against the recorder's, from
+    /// every message's `header.stamp` and `log_time` (the line under all of them), and each
+    /// stream's clock through the robot's (or the first bag stream's); --write puts them in.
+    #[arg(long, conflicts_with = "hand")]
+    receive: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -60,6 +67,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     };
     if args.hand {
         return hand_check(&dir);
+    }
+    if args.receive {
+        return receive_check(&dir, args.write);
     }
     let config = SessionConfig::load(&dir)?;
     if !matches!(
@@ -271,27 +281,234 @@ fn hand_check(dir: &Path) -> anyhow::Result<ExitCode> {
 
 /// Set `gaze.clock` in `session.toml`, keeping every other line, then rename over it.
 fn write_gaze_clock(path: &Path, fit: &TtlFit) -> anyhow::Result<()> {
+    write_clocks(path, &[("gaze", fit.clock)])
+}
+
+/// Set `<table>.clock` for each `(table, clock)` in `session.toml` (tables are
+/// dot-separated paths like `gaze`), keeping every other line, then rename over it.
+fn write_clocks(path: &Path, clocks: &[(&str, ClockMap)]) -> anyhow::Result<()> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut doc: toml_edit::DocumentMut = text
         .parse()
         .with_context(|| format!("parsing {}", path.display()))?;
-    let gaze = doc["gaze"]
-        .as_table_like_mut()
-        .with_context(|| format!("{}: no [gaze] table", path.display()))?;
-    let mut clock = toml_edit::InlineTable::new();
-    clock.insert("offset_s", fit.clock.offset_s.into());
-    clock.insert("drift_ppm", fit.clock.drift_ppm.into());
-    match gaze.get_mut("clock") {
-        Some(item) if item.is_table() => {
-            let t = item.as_table_mut().expect("a table");
-            t["offset_s"] = toml_edit::value(fit.clock.offset_s);
-            t["drift_ppm"] = toml_edit::value(fit.clock.drift_ppm);
+    for (table, c) in clocks {
+        let mut item = doc.as_item_mut();
+        for key in table.split('.') {
+            item = &mut item[key];
         }
-        _ => {
-            gaze.insert("clock", toml_edit::Item::Value(clock.into()));
+        let t = item
+            .as_table_like_mut()
+            .with_context(|| format!("{}: no [{table}] table", path.display()))?;
+        match t.get_mut("clock") {
+            Some(item) if item.is_table() => {
+                let t = item.as_table_mut().expect("a table");
+                t["offset_s"] = toml_edit::value(c.offset_s);
+                t["drift_ppm"] = toml_edit::value(c.drift_ppm);
+            }
+            _ => {
+                let mut clock = toml_edit::InlineTable::new();
+                clock.insert("offset_s", c.offset_s.into());
+                clock.insert("drift_ppm", c.drift_ppm.into());
+                t.insert("clock", toml_edit::Item::Value(clock.into()));
+            }
         }
     }
     gazeline_base::fsutil::write_bytes_atomic(path, doc.to_string().as_bytes())?;
     Ok(())
+}
+
+/// One stream of the session read from a ROS 2 bag.
+struct BagRole {
+    /// The `session.toml` table whose `clock` maps its stamps.
+    table: &'static str,
+    bag: PathBuf,
+    topic: String,
+    stamp: BagStamp,
+    clock: ClockMap,
+    /// Recorder time from the stream's stamps (identity for `log_time`).
+    recorder_from_stamp: ClockMap,
+    fit: Option<ReceiveFit>,
+}
+
+/// `--receive`: each bag stream's sender clock against the recorder's `log_time`.
+fn receive_check(dir: &Path, write: bool) -> anyhow::Result<ExitCode> {
+    let config = SessionConfig::load(dir)?;
+    let toml = dir.join(SESSION_FILE);
+    let mut roles: Vec<BagRole> = Vec::new();
+    let mut add = |table: &'static str,
+                   bag: &Path,
+                   topic: &str,
+                   key: &str,
+                   stamp: Option<BagStamp>,
+                   clock: ClockMap|
+     -> anyhow::Result<()> {
+        let bag = dir.join(bag);
+        let stamp = stamp.unwrap_or_default();
+        let (pairs, report) = ros2_bag::receive_times(&bag, topic, key)
+            .with_context(|| format!("reading {topic} in {}", bag.display()))?;
+        if report.dropped_total() > 0 {
+            eprintln!(
+                "warning: {table} ({topic}): {} message(s) without a readable header; first: {}",
+                report.dropped_total(),
+                report.warnings.first().map_or("", |w| w.as_str())
+            );
+        }
+        let fit = fit_receive_times(&pairs);
+        let recorder_from_stamp = match (stamp, &fit) {
+            (BagStamp::LogTime, _) => ClockMap::IDENTITY,
+            (BagStamp::HeaderStamp, Some(f)) => f.recorder_from_sender,
+            (BagStamp::HeaderStamp, None) => bail!(
+                "{table} ({topic} in {}): {} message(s), too few to fit a clock (two send times at least)",
+                bag.display(),
+                pairs.len()
+            ),
+        };
+        roles.push(BagRole {
+            table,
+            bag,
+            topic: topic.to_string(),
+            stamp,
+            clock,
+            recorder_from_stamp,
+            fit,
+        });
+        Ok(())
+    };
+    let robot = &config.robot;
+    if robot.format == RobotFormat::Ros2Bag {
+        let topic = robot
+            .tcp_topic
+            .as_deref()
+            .or(robot.topic.as_deref())
+            .unwrap_or(ros2_bag::DEFAULT_JOINT_TOPIC);
+        let key = if robot.tcp_topic.is_some() {
+            "robot.tcp_topic"
+        } else {
+            "robot.topic"
+        };
+        add("robot", &robot.file, topic, key, robot.stamp, robot.clock)?;
+    }
+    let cam = &config.camera;
+    if let (CameraFormat::Ros2Bag, Some(bag), Some(topic)) = (cam.format, &cam.bag, &cam.left_topic)
+    {
+        add(
+            "camera",
+            bag,
+            topic,
+            "camera.left_topic",
+            cam.stamp,
+            cam.clock,
+        )?;
+    }
+    let gaze = &config.gaze;
+    if let (GazeFormat::Ros2Bag, Some(topic)) = (gaze.format, &gaze.topic) {
+        add(
+            "gaze",
+            &gaze.file,
+            topic,
+            "gaze.topic",
+            gaze.stamp,
+            gaze.clock,
+        )?;
+    }
+    let Some(reference) = roles.first() else {
+        bail!(
+            "{}: no stream of this session is read from a ROS 2 bag; --receive needs a recorder's receive times (log_time) beside the senders' header stamps",
+            toml.display()
+        );
+    };
+    outln!(
+        "receive times in {} (recorder: log_time; senders: header.stamp)",
+        reference.bag.display()
+    );
+    outln!("  stream  topic                           messages  span s   recorder - sender at start ms  drift ppm  latency ms (median / p99 / max)");
+    for r in &roles {
+        match &r.fit {
+            Some(f) => {
+                outln!(
+                    "  {:<7} {:<31} {:>8}  {:>7.1}  {:>29.3}  {:>9.3}  {:.3} / {:.3} / {:.3}",
+                    r.table,
+                    r.topic,
+                    f.messages,
+                    f.span_s,
+                    sender_lead_ms(f),
+                    f.recorder_from_sender.drift_ppm,
+                    f.latency_median_s * 1e3,
+                    f.latency_p99_s * 1e3,
+                    f.latency_max_s * 1e3
+                );
+                if f.messages < 100 || f.span_s < 10.0 {
+                    eprintln!(
+                        "warning: {} ({}): {} messages over {:.1} s are few for a clock fit; the drift especially is uncertain",
+                        r.table, r.topic, f.messages, f.span_s
+                    );
+                }
+            }
+            None => outln!("  {:<7} {:<31} (too few messages to fit)", r.table, r.topic),
+        }
+    }
+    let mut found: Vec<(&str, ClockMap)> = Vec::new();
+    for r in &roles[1..] {
+        if r.bag != reference.bag {
+            eprintln!(
+                "warning: {} is read from {}, not {}: another recorder, so its clock is not found through {}'s",
+                r.table,
+                r.bag.display(),
+                reference.bag.display(),
+                reference.table
+            );
+            continue;
+        }
+        let c = session_clock_via_recorder(
+            &reference.clock,
+            &reference.recorder_from_stamp,
+            &r.recorder_from_stamp,
+        );
+        found.push((r.table, c));
+    }
+    outln!(
+        "\nreference: {} (stamp = \"{}\"; its clock in session.toml stays: offset_s = {}, drift_ppm = {})",
+        reference.table,
+        match reference.stamp {
+            BagStamp::LogTime => "log_time",
+            BagStamp::HeaderStamp => "header_stamp",
+        },
+        reference.clock.offset_s,
+        reference.clock.drift_ppm
+    );
+    for (table, c) in &found {
+        let now = roles.iter().find(|r| r.table == *table).map(|r| r.clock);
+        let moved = now.map_or(0.0, |n| {
+            let t = n.device_from_session(0.0);
+            (c.session_from_device(t) - n.session_from_device(t)) * 1e3
+        });
+        outln!(
+            "\n[{table}.clock]   # {moved:+.3} ms against session.toml at session time 0\noffset_s = {}\ndrift_ppm = {}",
+            c.offset_s,
+            c.drift_ppm
+        );
+    }
+    if write {
+        if found.is_empty() {
+            bail!("nothing to write: no stream besides the reference is read from the same bag");
+        }
+        write_clocks(&toml, &found)?;
+        let names: Vec<&str> = found.iter().map(|(t, _)| *t).collect();
+        outln!(
+            "wrote [{}] clock(s) to {}",
+            names.join("], ["),
+            toml.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// How far (ms) the recorder's clock is ahead of the sender's at the sender's first message:
+/// the receive time minus the send time, latency excluded.
+fn sender_lead_ms(f: &ReceiveFit) -> f64 {
+    let c = f.recorder_from_sender;
+    // At sender time t, recorder - sender = offset + t * drift.
+    let t = f.first_sent_s;
+    (c.session_from_device(t) - t) * 1e3
 }

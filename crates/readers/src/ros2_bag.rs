@@ -673,6 +673,44 @@ pub fn read_bag_gripper(
     Ok(GripperStream { samples, report })
 }
 
+// ------------------------------------------------------------------------- receive times
+
+/// The two clocks of every message of `topic`: the sender's `header.stamp` and the
+/// recorder's `log_time` (ns), for `gazeline clocks --receive`. The messages must begin with
+/// a `std_msgs/Header`, as every stamped type does; one that does not decode is counted as
+/// malformed in the report. `key` names the setting the topic came from, for the error that
+/// lists the bag's topics when it has no such topic.
+pub fn receive_times(
+    bag: &Path,
+    topic: &str,
+    key: &str,
+) -> Result<(Vec<(u64, u64)>, StreamReport)> {
+    let files = bag_files(bag)?;
+    let mut report = StreamReport::new(bag);
+    let mut pairs = Vec::new();
+    for_each_message(bag, &files, &[(topic, key)], |m| {
+        report.records += 1;
+        match gazeline_formats::ros2::msgs::Header::decode(m.data) {
+            Ok(h) if h.stamp.sec >= 0 => {
+                let sent = h.stamp.sec as u64 * 1_000_000_000 + u64::from(h.stamp.nanosec);
+                pairs.push((sent, m.log_time_ns));
+            }
+            Ok(_) => report.drop_record(
+                DropReason::Malformed,
+                m.number,
+                "header.stamp before 1970: not a sender's clock time",
+            ),
+            Err(e) => report.drop_record(
+                DropReason::Malformed,
+                m.number,
+                format!("no std_msgs/Header at the start of the message: {e}"),
+            ),
+        }
+    })?;
+    report.kept = pairs.len() as u64;
+    Ok((pairs, report))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
