@@ -320,6 +320,16 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
                 false,
             )))
         }
+        DetectedFormat::NeonRecording => {
+            // Neon's scene camera is 1600 x 1200 px.
+            let size = gazeline_readers::pupil_cloud::NEON_SCENE_PX;
+            let stream = gazeline_readers::neon_recording::read_gaze(path, &id, size)?;
+            Ok(InspectReport::Stream(gaze_inspect(
+                &stream,
+                format.clone(),
+                false,
+            )))
+        }
         DetectedFormat::TobiiProCsv { .. }
         | DetectedFormat::TobiiProHmdCsv
         | DetectedFormat::PupilCloudGaze

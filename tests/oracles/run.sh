@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The real-library oracles (tests/oracles/README.md): ingest with the gazeline binary that
 # `cargo test` built, then check every MCAP with the Python mcap / mcap-ros2-support reader,
-# and the XDF reader against pyxdf.
+# the XDF reader against pyxdf, and the Neon recording reader against pl-neon-recording.
 # Usage: tests/oracles/run.sh [path/to/gazeline]   (default target/debug/gazeline)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -23,4 +23,6 @@ failed=0
     "$tmp"/lsl/*/lsl/recording.xdf || failed=1
 "$GAZELINE" ingest "$tmp/lsl" --out "$tmp/lsl_ds" -q
 "$PYTHON" tests/oracles/check_mcap.py "$tmp/lsl_ds" --sessions "$tmp/lsl" || failed=1
+# Neon's native recording folder against pl-neon-recording, Pupil Labs' reader.
+"$PYTHON" tests/oracles/check_neon.py "$GAZELINE" tests/fixtures/neon/recording || failed=1
 exit $failed

@@ -10,6 +10,7 @@ pub mod gaze_csv;
 pub mod gripper_csv;
 pub mod hdf5_episode;
 pub mod lines;
+pub mod neon_recording;
 pub mod pupil_cloud;
 pub mod ros2_bag;
 pub mod rtde;
@@ -272,6 +273,7 @@ pub fn read_gaze(
             image_size,
             cfg.blinks.as_ref().map(|b| dir.join(b)).as_deref(),
         ),
+        GazeFormat::NeonRecording => neon_recording::read_gaze(&file, &cfg.clock, image_size),
         GazeFormat::SranipalCsv => gaze_csv::read_sranipal_csv(
             &file,
             &cfg.clock,
@@ -459,6 +461,8 @@ pub enum DetectedFormat {
     PupilCloudGaze,
     /// Pupil Labs Cloud `blinks.csv`.
     PupilCloudBlinks,
+    /// A Pupil Labs Neon native recording folder (`gaze ps1.raw` + `.time`).
+    NeonRecording,
     /// Pupil Core `gaze_positions.csv`.
     PupilCore,
     /// SRanipal (HTC Vive Pro Eye) CSV logger.
@@ -510,6 +514,7 @@ impl DetectedFormat {
             DetectedFormat::TobiiProHmdCsv => "Tobii Pro SDK HMD gaze CSV".into(),
             DetectedFormat::PupilCloudGaze => "Pupil Cloud gaze.csv (Neon, Invisible)".into(),
             DetectedFormat::PupilCloudBlinks => "Pupil Cloud blinks.csv".into(),
+            DetectedFormat::NeonRecording => "Neon recording folder (native)".into(),
             DetectedFormat::PupilCore => "Pupil Core gaze_positions.csv".into(),
             DetectedFormat::SranipalCsv => "SRanipal eye CSV".into(),
             DetectedFormat::PlainGazeCsv => "plain gaze CSV (time,x,y,valid)".into(),
@@ -542,10 +547,13 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
             let files = ros2_bag::bag_files(path)?;
             return Ok(DetectedFormat::Ros2Bag { files: files.len() });
         }
+        if neon_recording::is_neon_recording(path) {
+            return Ok(DetectedFormat::NeonRecording);
+        }
         return Err(Error::invalid(
             path,
             format!(
-                "unknown folder: expected a session folder (with {SESSION_FILE}), a dataset folder (with {MANIFEST_FILE}) or a ROS 2 bag folder (with metadata.yaml)"
+                "unknown folder: expected a session folder (with {SESSION_FILE}), a dataset folder (with {MANIFEST_FILE}), a ROS 2 bag folder (with metadata.yaml) or a Neon recording (with `gaze ps1.raw`)"
             ),
         ));
     }

@@ -100,7 +100,7 @@ fn int_ns(f: &[&str], col: usize, name: &str) -> std::result::Result<i64, String
 }
 
 /// UTC nanoseconds to seconds, split in integers first (ns since 1970 do not fit an f64).
-fn ns_to_s(ns: i64) -> f64 {
+pub(crate) fn ns_to_s(ns: i64) -> f64 {
     ns.div_euclid(1_000_000_000) as f64 + ns.rem_euclid(1_000_000_000) as f64 * 1e-9
 }
 

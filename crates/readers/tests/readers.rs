@@ -15,6 +15,7 @@ use gazeline_readers::{
 };
 use gazeline_session::{DropReason, ImageEncoding, StreamReport};
 
+mod neon;
 mod real_recordings;
 mod rosbags_bag;
 mod xdf;

@@ -258,6 +258,10 @@ pub enum GazeFormat {
     /// Pupil Labs Cloud export (Neon, Invisible): `gaze.csv` in scene-camera pixels, with
     /// `blinks.csv` beside it.
     PupilCloud,
+    /// Pupil Labs Neon's native recording folder (Neon Companion): `gaze ps<N>.raw/.time`
+    /// parts (or `gaze_200hz`) in scene-camera pixels, `worn` beside them; `file` names the
+    /// folder.
+    NeonRecording,
     /// Pupil Core `gaze_positions.csv` (Pupil Player raw data exporter).
     PupilCore,
     /// HTC Vive Pro Eye SRanipal CSV logger (`;` separated).

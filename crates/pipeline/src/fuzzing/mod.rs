@@ -57,10 +57,12 @@ pub enum Target {
     Ros2Bag,
     /// An XDF recording: chunks, clock sync, and every stream as gaze, robot and frame times.
     Xdf,
+    /// A Neon native recording folder, its files cut from the bytes (see [`run_neon`]).
+    NeonRecording,
 }
 
 impl Target {
-    pub const ALL: [Target; 20] = [
+    pub const ALL: [Target; 21] = [
         Target::Rtde,
         Target::GripperCsv,
         Target::TobiiG3,
@@ -81,6 +83,7 @@ impl Target {
         Target::PlainGazeCsv,
         Target::Ros2Bag,
         Target::Xdf,
+        Target::NeonRecording,
     ];
 
     /// The fuzz target's name (`fuzz/fuzz_targets/<name>.rs`, `fuzz/corpus/<name>/`).
@@ -106,6 +109,7 @@ impl Target {
             Target::PlainGazeCsv => "plain_gaze_csv",
             Target::Ros2Bag => "ros2_bag",
             Target::Xdf => "xdf",
+            Target::NeonRecording => "neon_recording",
         }
     }
 
@@ -234,6 +238,7 @@ pub fn run(target: Target, bytes: &[u8]) -> Result<()> {
             read_plain_csv(p, &clock, cols, GazeUnits::Px, [256, 256]).map(drop)
         }),
         Target::Xdf => run_xdf(bytes, &clock),
+        Target::NeonRecording => run_neon(bytes, &clock),
         Target::Ros2Bag => with_file(bytes, "bag.mcap", |p| {
             use gazeline_session::config::BagStamp;
             let files = gazeline_readers::ros2_bag::bag_files(p)?;
@@ -248,6 +253,41 @@ pub fn run(target: Target, bytes: &[u8]) -> Result<()> {
             Ok(())
         }),
     }
+}
+
+/// The bytes as a Neon recording folder: a first line starting with `[` is `gaze.dtype`; the
+/// rest is cut in three, `gaze ps1.raw`, `gaze ps1.time` and `worn ps1.raw`, and read; then the
+/// same files as the 200 Hz ones.
+fn run_neon(bytes: &[u8], clock: &ClockMap) -> Result<()> {
+    use gazeline_readers::neon_recording;
+    let (dtype, rest) = match bytes.iter().position(|&b| b == b'\n') {
+        Some(i) if bytes.first() == Some(&b'[') => (Some(&bytes[..i]), &bytes[i + 1..]),
+        _ => (None, bytes),
+    };
+    let third = rest.len() / 3;
+    let parts = [&rest[..third], &rest[third..2 * third], &rest[2 * third..]];
+    let dir = tempfile::tempdir().at(std::env::temp_dir())?;
+    let d = dir.path();
+    let put = |name: &str, b: &[u8]| std::fs::write(d.join(name), b).at(d.join(name));
+    for (names, dtype_name) in [
+        (
+            ["gaze ps1.raw", "gaze ps1.time", "worn ps1.raw"],
+            "gaze.dtype",
+        ),
+        (
+            ["gaze_200hz.raw", "gaze_200hz.time", "worn_200hz.raw"],
+            "gaze_200hz.dtype",
+        ),
+    ] {
+        for (name, b) in names.iter().zip(parts) {
+            put(name, b)?;
+        }
+        if let Some(t) = dtype {
+            put(dtype_name, t)?;
+        }
+        let _ = neon_recording::read_gaze(d, clock, [1600, 1200]);
+    }
+    neon_recording::read_gaze(d, clock, [1600, 1200]).map(drop)
 }
 
 /// The XDF bytes parsed, every stream synchronized and read in each role it could have.

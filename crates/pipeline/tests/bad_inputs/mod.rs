@@ -212,6 +212,31 @@ fn to_pupil_cloud(dir: &Path) {
     });
 }
 
+/// Make the session's gaze a Neon native recording (`gaze/neon/`: `gaze ps1.raw` float32 px of
+/// a 1600 x 1200 scene camera, `gaze ps1.time` int64 ns of the same clock, `worn ps1.raw` 0
+/// for lost records).
+fn to_neon_recording(dir: &Path) {
+    let (mut raw, mut time, mut worn) = (Vec::new(), Vec::new(), Vec::new());
+    std::fs::create_dir_all(dir.join("gaze/neon")).unwrap();
+    for (t, p) in g3_records(dir) {
+        let [x, y] = p.unwrap_or([0.5, 0.5]);
+        raw.extend_from_slice(&((x * 1600.0) as f32).to_le_bytes());
+        raw.extend_from_slice(&((y * 1200.0) as f32).to_le_bytes());
+        time.extend_from_slice(&((t * 1e9).round() as i64).to_le_bytes());
+        worn.push(u8::from(p.is_some()));
+    }
+    write(dir, "gaze/neon/gaze ps1.raw", &raw);
+    write(dir, "gaze/neon/gaze ps1.time", &time);
+    write(dir, "gaze/neon/worn ps1.raw", &worn);
+    session_toml(dir, |s| {
+        s.replace(
+            "format = \"tobii_g3\"",
+            "format = \"neon_recording\"\nimage_size_px = [1600, 1200]",
+        )
+        .replace("file = \"gaze/gazedata.gz\"", "file = \"gaze/neon\"")
+    });
+}
+
 /// Make the session's gaze an LSL stream of an XDF recording (`gaze/recording.xdf`, stream
 /// `g3_gaze`: x, y normalized, NaN when lost), on the glasses' clock with zero offsets.
 fn to_xdf(dir: &Path) {
@@ -361,6 +386,20 @@ fn cases() -> Vec<Case> {
         }, expect:
             "ok frames=18; gaze frames valid=0 invalid=18; sync warning \"<S>/gaze/gaze.csv: no valid gaze in any frame (483 records, 0 with a gaze point): every frame's gaze is invalid; check the eye tracker's file and gaze.clock in session.toml\"",
             why: "glasses that were never worn give a well-formed file without gaze: convert, every frame's gaze invalid, and say so" },
+        Case { id: "neon_recording_time_cut_short", mutate: |d| {
+            to_neon_recording(d);
+            let t = read(d, "gaze/neon/gaze ps1.time");
+            write(d, "gaze/neon/gaze ps1.time", &t[..t.len() - 8 * 3 - 5]);
+        }, expect:
+            "ok frames=18; gaze: dropped [truncated=4], first warning \"<S>/gaze/neon: `gaze ps1.time` ends with 3 byte(s) of a partial record\"; gaze frames valid=18 invalid=0",
+            why: "a recording that stopped between writing gaze and its times: the gaze records without a time (the partial time record among them) are counted as truncated, the partial record named; the rest converts" },
+        Case { id: "neon_recording_worn_part_missing", mutate: |d| {
+            to_neon_recording(d);
+            write(d, "gaze/neon/gaze ps2.raw", &read(d, "gaze/neon/gaze ps1.raw")[..16]);
+            write(d, "gaze/neon/gaze ps2.time", &[0u8; 16]);
+        }, expect:
+            "FAILED <S>/gaze/neon/worn ps2.raw: missing: the other gaze parts have a worn file, this part has none; restore it or remove every worn file",
+            why: "worn files for some gaze parts but not all: which samples were worn is unknown for that part, so fail, naming the missing file" },
         Case { id: "xdf_gaze_stream_not_in_file", mutate: |d| {
             to_xdf(d);
             session_toml(d, |s| s.replace("stream = \"g3_gaze\"", "stream = \"Tobii\""));
