@@ -11,11 +11,13 @@
 //! 1. What to do next: while the green apple is not resting on the target plate, it is the
 //!    object (the red one, if held, is put back where it started); then the red apple, until it
 //!    rests on the plate that held the green one; then go home.
-//! 2. Holding nothing: open a gripper that is closed or closing away from the object; else go
-//!    above the object at hover height (lifting straight up first when low and more than
-//!    [`Expert::NEAR_M`] away), correct in place when low and near, descend when within
-//!    [`Expert::ON_TARGET_M`] horizontally, and close when on it.
-//! 3. Holding: the same moves to the goal, and open when on it.
+//! 2. Holding nothing: open a gripper closed past the apple's width (a close on air), or one
+//!    closing away from the object; close when within [`Expert::ACT_WITHIN_M`] of its centre;
+//!    else go above the object at hover height (lifting straight up first when low and more
+//!    than [`Expert::NEAR_M`] away), correct in place when low and near, and descend when
+//!    within [`Expert::ON_TARGET_M`] horizontally. A gripper part-closed near the apple keeps
+//!    its closure while the arm corrects (a grasp can still succeed from there).
+//! 3. Holding: the same moves to the goal, and open when within [`Expert::ACT_WITHIN_M`].
 //!
 //! Moves are proportional ([`Expert::GAIN`] of the remaining distance a step) up to
 //! [`Expert::MAX_STEP_M`] a step, about the demonstrations' top speed; the gripper moves at the
@@ -41,6 +43,14 @@ impl Default for Expert {
     }
 }
 
+/// Horizontal and vertical distance from `a` to `b`.
+fn dh_dz(a: Vec3, b: Vec3) -> (f64, f64) {
+    (
+        ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt(),
+        (b[2] - a[2]).abs(),
+    )
+}
+
 /// What the operator is doing at a state (also written into the labels' docs and tests).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Phase {
@@ -61,6 +71,13 @@ impl Expert {
     pub const ON_TARGET_M: f64 = 0.004;
     /// Vertical distance within which the TCP is at its target's height.
     pub const AT_HEIGHT_M: f64 = 0.004;
+    /// Distance (horizontal, and vertical) within which the gripper may close on an apple or
+    /// open over a goal: well inside the 2 cm grasp rule, so a closing started here succeeds.
+    pub const ACT_WITHIN_M: f64 = 0.008;
+    /// A gripper already closing near the apple keeps its closure while the arm corrects,
+    /// within this horizontal distance and [`Expert::KEEP_CLOSING_DZ_M`] of height.
+    pub const KEEP_CLOSING_DH_M: f64 = 0.02;
+    pub const KEEP_CLOSING_DZ_M: f64 = 0.04;
     /// Horizontal distance within which a low TCP corrects in place instead of lifting first.
     pub const NEAR_M: f64 = 0.03;
     /// Gripper closure change per step (the demonstrations close 0.6 in about 0.4 s).
@@ -127,8 +144,13 @@ impl Expert {
             };
             return (Phase::Move, to, 0.0);
         };
+        let within = |p: Vec3| {
+            let (h, z) = dh_dz(tcp, p);
+            h <= Self::ACT_WITHIN_M && z <= Self::ACT_WITHIN_M
+        };
         match world.held() {
             Some(held) if held == apple => match self.waypoint(tcp, goal) {
+                _ if within(goal) => (Phase::Open, tcp, 0.0),
                 Some(p) => (Phase::Move, p, c),
                 None => (Phase::Open, tcp, 0.0),
             },
@@ -137,21 +159,29 @@ impl Expert {
             Some(_) => (Phase::Open, tcp, 0.0),
             None => {
                 let object = world.apple_in_base(apple);
-                let at = self.waypoint(tcp, object);
                 let touch = 1.0 - 2.0 * trial.scene.apple_radius_m / GRIPPER_STROKE_M;
-                match at {
-                    // On the apple with the fingers still open enough to close around it.
-                    None if c < touch => (Phase::Close, tcp, Self::grip_closure(trial)),
+                let (h, z) = dh_dz(tcp, object);
+                if c >= touch {
                     // Closed past the apple's width with nothing in hand: open, then retry.
-                    None => (Phase::Open, tcp, 0.0),
-                    Some(_) if c > 0.01 => (Phase::Open, tcp, 0.0),
-                    Some(p) => (Phase::Move, p, 0.0),
+                    return (Phase::Open, tcp, 0.0);
                 }
+                if within(object) {
+                    // On the apple with the fingers still open enough to close around it.
+                    return (Phase::Close, tcp, Self::grip_closure(trial));
+                }
+                let to = self.waypoint(tcp, object).unwrap_or(object);
+                if c > 0.01 && !(h <= Self::KEEP_CLOSING_DH_M && z <= Self::KEEP_CLOSING_DZ_M) {
+                    // Closing far from the apple: open first.
+                    return (Phase::Open, tcp, 0.0);
+                }
+                // Near with the fingers part-closed: keep them so while the arm corrects.
+                (Phase::Move, to, c)
             }
         }
     }
 
-    /// The action `a_t = s_{t+1} - s_t` (state units) the operator takes at `world`.
+    /// The action `a_t = s_{t+1} - s_t` (state units) the operator takes at `world`. Move
+    /// phases carry the closure they want (kept, or 0 to open on the way).
     pub fn action(&self, world: &World, trial: &Trial) -> [f32; 10] {
         let (phase, to, closure) = self.plan(world, trial);
         let tcp = world.tcp_in_base;
