@@ -707,6 +707,42 @@ fn looks_like_g3(line: &[u8]) -> bool {
         .is_ok_and(|v| v.get("type").is_some_and(|t| t.is_string()) && v.get("timestamp").is_some())
 }
 
+/// Append a one-point gaze sample at device time `t` (session time through `clock`), unless
+/// its time does not increase: then it is dropped and counted, as everywhere.
+pub(crate) fn push_gaze_sample(
+    samples: &mut Vec<gazeline_session::GazeSample>,
+    report: &mut gazeline_session::StreamReport,
+    line: u64,
+    t: f64,
+    clock: &gazeline_base::clock::ClockMap,
+    point: Option<gazeline_session::GazePoint>,
+) {
+    let prev = samples.last().map(|p| (p.t_device_s, p.line));
+    if drop_unless_increasing(report, line, t, prev) {
+        return;
+    }
+    samples.push(gazeline_session::GazeSample {
+        line,
+        t_device_s: t,
+        t_session_s: clock.session_from_device(t),
+        point,
+        point_right: None,
+    });
+}
+
+/// A one-point gaze stream of `samples`, its report's `kept` set.
+pub(crate) fn gaze_stream(
+    samples: Vec<gazeline_session::GazeSample>,
+    mut report: gazeline_session::StreamReport,
+) -> gazeline_session::GazeStream {
+    report.kept = samples.len() as u64;
+    gazeline_session::GazeStream {
+        samples,
+        report,
+        ..Default::default()
+    }
+}
+
 /// Drop and count a sample whose device time does not increase over the previous kept one
 /// (`prev` = its time and line); true when it was dropped. RTDE, gripper and G3 files share
 /// this rule and its messages.

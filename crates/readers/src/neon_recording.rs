@@ -314,10 +314,6 @@ pub fn read_gaze(dir: &Path, clock: &ClockMap, size_px: [u32; 2]) -> Result<Gaze
         let mut b = [0u8; 8];
         b.copy_from_slice(&times[k]);
         let t = crate::pupil_cloud::ns_to_s(i64::from_le_bytes(b));
-        let prev = samples.last().map(|s| (s.t_device_s, s.line));
-        if crate::drop_unless_increasing(&mut report, line, t, prev) {
-            continue;
-        }
         let (x, y) = (f(&data[k], layout.x), f(&data[k], layout.y));
         let worn_here = worn
             .as_ref()
@@ -329,18 +325,7 @@ pub fn read_gaze(dir: &Path, clock: &ClockMap, size_px: [u32; 2]) -> Result<Gaze
             left_eye_seen: true,
             right_eye_seen: true,
         });
-        samples.push(GazeSample {
-            line,
-            t_device_s: t,
-            t_session_s: clock.session_from_device(t),
-            point,
-            point_right: None,
-        });
+        crate::push_gaze_sample(&mut samples, &mut report, line, t, clock, point);
     }
-    report.kept = samples.len() as u64;
-    Ok(GazeStream {
-        samples,
-        report,
-        ..Default::default()
-    })
+    Ok(crate::gaze_stream(samples, report))
 }

@@ -491,30 +491,15 @@ pub fn read_bag_gaze(
             Err(e) => return report.drop_record(DropReason::Malformed, m.number, e),
         };
         let t = stamp_s(m, stamp, &msg.header);
-        let prev = samples.last().map(|p| (p.t_device_s, p.line));
-        if !increasing(&mut report, m.number, t, prev) {
-            return;
-        }
         let (x, y) = (msg.point.x, msg.point.y);
         let point = (x.is_finite() && y.is_finite()).then_some(GazePoint {
             in_norm: [x * scale[0], y * scale[1]],
             left_eye_seen: true,
             right_eye_seen: true,
         });
-        samples.push(GazeSample {
-            line: m.number,
-            t_device_s: t,
-            t_session_s: clock.session_from_device(t),
-            point,
-            point_right: None,
-        });
+        crate::push_gaze_sample(&mut samples, &mut report, m.number, t, clock, point);
     })?;
-    report.kept = samples.len() as u64;
-    Ok(GazeStream {
-        samples,
-        report,
-        ..Default::default()
-    })
+    Ok(crate::gaze_stream(samples, report))
 }
 
 // ------------------------------------------------------------------------- robot

@@ -1047,24 +1047,9 @@ pub fn read_gaze(
             );
             continue;
         }
-        let prev = samples.last().map(|p| (p.t_device_s, p.line));
-        if crate::drop_unless_increasing(&mut report, line, t, prev) {
-            continue;
-        }
-        samples.push(GazeSample {
-            line,
-            t_device_s: t,
-            t_session_s: clock.session_from_device(t),
-            point,
-            point_right: None,
-        });
+        crate::push_gaze_sample(&mut samples, &mut report, line, t, clock, point);
     }
-    report.kept = samples.len() as u64;
-    Ok(GazeStream {
-        samples,
-        report,
-        ..Default::default()
-    })
+    Ok(crate::gaze_stream(samples, report))
 }
 
 /// The robot stream that `selector` names: channels labelled as RTDE fields
