@@ -1,5 +1,6 @@
 //! `gazeline clocks`.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -318,7 +319,19 @@ fn write_clocks(path: &Path, clocks: &[(&str, ClockMap)]) -> anyhow::Result<()> 
     Ok(())
 }
 
-/// One stream of the session read from a ROS 2 bag.
+/// A stream of the session that `session.toml` reads from a ROS 2 bag.
+struct BagStream<'a> {
+    /// The `session.toml` table whose `clock` maps its stamps.
+    table: &'static str,
+    bag: PathBuf,
+    topic: &'a str,
+    /// The setting that named the topic (for the error when the bag lacks it).
+    key: &'static str,
+    stamp: Option<BagStamp>,
+    clock: ClockMap,
+}
+
+/// One stream of the session read from a ROS 2 bag, with its receive-time fit.
 struct BagRole {
     /// The `session.toml` table whose `clock` maps its stamps.
     table: &'static str,
@@ -335,18 +348,70 @@ struct BagRole {
 fn receive_check(dir: &Path, write: bool) -> anyhow::Result<ExitCode> {
     let config = SessionConfig::load(dir)?;
     let toml = dir.join(SESSION_FILE);
-    let mut roles: Vec<BagRole> = Vec::new();
-    let mut add = |table: &'static str,
-                   bag: &Path,
-                   topic: &str,
-                   key: &str,
-                   stamp: Option<BagStamp>,
-                   clock: ClockMap|
-     -> anyhow::Result<()> {
+    let mut streams: Vec<BagStream<'_>> = Vec::new();
+    let robot = &config.robot;
+    if robot.format == RobotFormat::Ros2Bag {
+        let (topic, key) = match (&robot.tcp_topic, &robot.topic) {
+            (Some(t), _) => (t.as_str(), "robot.tcp_topic"),
+            (None, t) => (
+                t.as_deref().unwrap_or(ros2_bag::DEFAULT_JOINT_TOPIC),
+                "robot.topic",
+            ),
+        };
+        let bag = dir.join(&robot.file);
+        streams.push(BagStream {
+            table: "robot",
+            bag,
+            topic,
+            key,
+            stamp: robot.stamp,
+            clock: robot.clock,
+        });
+    }
+    let cam = &config.camera;
+    if let (CameraFormat::Ros2Bag, Some(bag), Some(topic)) = (cam.format, &cam.bag, &cam.left_topic)
+    {
         let bag = dir.join(bag);
-        let stamp = stamp.unwrap_or_default();
-        let (pairs, report) = ros2_bag::receive_times(&bag, topic, key)
-            .with_context(|| format!("reading {topic} in {}", bag.display()))?;
+        streams.push(BagStream {
+            table: "camera",
+            bag,
+            topic,
+            key: "camera.left_topic",
+            stamp: cam.stamp,
+            clock: cam.clock,
+        });
+    }
+    let gaze = &config.gaze;
+    if let (GazeFormat::Ros2Bag, Some(topic)) = (gaze.format, &gaze.topic) {
+        let bag = dir.join(&gaze.file);
+        streams.push(BagStream {
+            table: "gaze",
+            bag,
+            topic,
+            key: "gaze.topic",
+            stamp: gaze.stamp,
+            clock: gaze.clock,
+        });
+    }
+    // Each bag read once, for all of its streams' topics.
+    let mut by_bag: BTreeMap<&Path, BTreeMap<String, ros2_bag::ReceiveTimes>> = BTreeMap::new();
+    for s in &streams {
+        if by_bag.contains_key(s.bag.as_path()) {
+            continue;
+        }
+        let wanted: Vec<(&str, &str)> = streams
+            .iter()
+            .filter(|o| o.bag == s.bag)
+            .map(|o| (o.topic, o.key))
+            .collect();
+        let times = ros2_bag::receive_times(&s.bag, &wanted)
+            .with_context(|| format!("reading the receive times in {}", s.bag.display()))?;
+        by_bag.insert(&s.bag, times);
+    }
+    let mut roles: Vec<BagRole> = Vec::new();
+    for s in &streams {
+        let (table, topic, bag) = (s.table, s.topic, &s.bag);
+        let ros2_bag::ReceiveTimes { pairs, report } = &by_bag[bag.as_path()][topic];
         if report.dropped_total() > 0 {
             eprintln!(
                 "warning: {table} ({topic}): {} message(s) without a readable header; first: {}",
@@ -354,7 +419,8 @@ fn receive_check(dir: &Path, write: bool) -> anyhow::Result<ExitCode> {
                 report.warnings.first().map_or("", |w| w.as_str())
             );
         }
-        let fit = fit_receive_times(&pairs);
+        let stamp = s.stamp.unwrap_or_default();
+        let fit = fit_receive_times(pairs);
         let recorder_from_stamp = match (stamp, &fit) {
             (BagStamp::LogTime, _) => ClockMap::IDENTITY,
             (BagStamp::HeaderStamp, Some(f)) => f.recorder_from_sender,
@@ -366,51 +432,13 @@ fn receive_check(dir: &Path, write: bool) -> anyhow::Result<ExitCode> {
         };
         roles.push(BagRole {
             table,
-            bag,
+            bag: bag.clone(),
             topic: topic.to_string(),
             stamp,
-            clock,
+            clock: s.clock,
             recorder_from_stamp,
             fit,
         });
-        Ok(())
-    };
-    let robot = &config.robot;
-    if robot.format == RobotFormat::Ros2Bag {
-        let topic = robot
-            .tcp_topic
-            .as_deref()
-            .or(robot.topic.as_deref())
-            .unwrap_or(ros2_bag::DEFAULT_JOINT_TOPIC);
-        let key = if robot.tcp_topic.is_some() {
-            "robot.tcp_topic"
-        } else {
-            "robot.topic"
-        };
-        add("robot", &robot.file, topic, key, robot.stamp, robot.clock)?;
-    }
-    let cam = &config.camera;
-    if let (CameraFormat::Ros2Bag, Some(bag), Some(topic)) = (cam.format, &cam.bag, &cam.left_topic)
-    {
-        add(
-            "camera",
-            bag,
-            topic,
-            "camera.left_topic",
-            cam.stamp,
-            cam.clock,
-        )?;
-    }
-    let gaze = &config.gaze;
-    if let (GazeFormat::Ros2Bag, Some(topic)) = (gaze.format, &gaze.topic) {
-        add(
-            "gaze",
-            &gaze.file,
-            topic,
-            "gaze.topic",
-            gaze.stamp,
-            gaze.clock,
-        )?;
     }
     let Some(reference) = roles.first() else {
         bail!(
@@ -448,7 +476,8 @@ fn receive_check(dir: &Path, write: bool) -> anyhow::Result<ExitCode> {
             None => outln!("  {:<7} {:<31} (too few messages to fit)", r.table, r.topic),
         }
     }
-    let mut found: Vec<(&str, ClockMap)> = Vec::new();
+    // (role, its clock found through the reference's).
+    let mut found: Vec<(&BagRole, ClockMap)> = Vec::new();
     for r in &roles[1..] {
         if r.bag != reference.bag {
             eprintln!(
@@ -465,7 +494,7 @@ fn receive_check(dir: &Path, write: bool) -> anyhow::Result<ExitCode> {
             &reference.recorder_from_stamp,
             &r.recorder_from_stamp,
         );
-        found.push((r.table, c));
+        found.push((r, c));
     }
     outln!(
         "\nreference: {} (stamp = \"{}\"; its clock in session.toml stays: offset_s = {}, drift_ppm = {})",
@@ -477,14 +506,12 @@ fn receive_check(dir: &Path, write: bool) -> anyhow::Result<ExitCode> {
         reference.clock.offset_s,
         reference.clock.drift_ppm
     );
-    for (table, c) in &found {
-        let now = roles.iter().find(|r| r.table == *table).map(|r| r.clock);
-        let moved = now.map_or(0.0, |n| {
-            let t = n.device_from_session(0.0);
-            (c.session_from_device(t) - n.session_from_device(t)) * 1e3
-        });
+    for (r, c) in &found {
+        let t = r.clock.device_from_session(0.0);
+        let moved = (c.session_from_device(t) - r.clock.session_from_device(t)) * 1e3;
         outln!(
-            "\n[{table}.clock]   # {moved:+.3} ms against session.toml at session time 0\noffset_s = {}\ndrift_ppm = {}",
+            "\n[{}.clock]   # {moved:+.3} ms against session.toml at session time 0\noffset_s = {}\ndrift_ppm = {}",
+            r.table,
             c.offset_s,
             c.drift_ppm
         );
@@ -493,8 +520,9 @@ fn receive_check(dir: &Path, write: bool) -> anyhow::Result<ExitCode> {
         if found.is_empty() {
             bail!("nothing to write: no stream besides the reference is read from the same bag");
         }
-        write_clocks(&toml, &found)?;
-        let names: Vec<&str> = found.iter().map(|(t, _)| *t).collect();
+        let clocks: Vec<(&str, ClockMap)> = found.iter().map(|(r, c)| (r.table, *c)).collect();
+        write_clocks(&toml, &clocks)?;
+        let names: Vec<&str> = clocks.iter().map(|(t, _)| *t).collect();
         outln!(
             "wrote [{}] clock(s) to {}",
             names.join("], ["),

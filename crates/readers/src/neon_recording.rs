@@ -213,23 +213,27 @@ fn f(bytes: &[u8], (at, wide): (usize, bool)) -> f64 {
     }
 }
 
-/// The records of `files` joined, each `size` bytes; a partial record at the end of a file is
-/// counted in `partial` (with its file) and not returned.
-fn records(
-    files: &[PathBuf],
-    size: usize,
-    partial: &mut Vec<(PathBuf, usize)>,
-) -> Result<Vec<Vec<u8>>> {
-    let mut out = Vec::new();
+/// The whole records of `files`, each `size` bytes, joined into one buffer, and how many
+/// files end in a partial record (each one named in a warning of `report`).
+fn records(files: &[PathBuf], size: usize, report: &mut StreamReport) -> Result<(Vec<u8>, usize)> {
+    let (mut out, mut partial) = (Vec::new(), 0);
     for file in files {
         let bytes = std::fs::read(file).at(file)?;
         let whole = bytes.len() / size * size;
-        out.extend(bytes[..whole].chunks_exact(size).map(<[u8]>::to_vec));
+        out.extend_from_slice(&bytes[..whole]);
         if whole < bytes.len() {
-            partial.push((file.clone(), bytes.len() - whole));
+            partial += 1;
+            let name = file
+                .file_name()
+                .map(|n| n.to_string_lossy())
+                .unwrap_or_default();
+            report.warn_file(format!(
+                "`{name}` ends with {} byte(s) of a partial record",
+                bytes.len() - whole
+            ));
         }
     }
-    Ok(out)
+    Ok((out, partial))
 }
 
 /// Read a Neon recording folder's gaze (see the module doc). `size_px`: the scene camera's
@@ -253,13 +257,14 @@ pub fn read_gaze(dir: &Path, clock: &ClockMap, size_px: [u32; 2]) -> Result<Gaze
     };
     let layout = read_layout(dir, basename)?.unwrap_or(DEFAULT_LAYOUT);
     let mut report = StreamReport::new(dir);
-    let mut partial = Vec::new();
     let data_files: Vec<PathBuf> = parts.pairs.iter().map(|p| p.0.clone()).collect();
     let time_files: Vec<PathBuf> = parts.pairs.iter().map(|p| p.1.clone()).collect();
-    let data = records(&data_files, layout.size, &mut partial)?;
-    let times = records(&time_files, 8, &mut partial)?;
+    let (data, data_cut) = records(&data_files, layout.size, &mut report)?;
+    let (times, time_cut) = records(&time_files, 8, &mut report)?;
+    let data: Vec<&[u8]> = data.chunks_exact(layout.size).collect();
+    let times: Vec<&[u8]> = times.chunks_exact(8).collect();
     let worn = match worn_files(dir, &parts)? {
-        Some(files) => Some(records(&files, 1, &mut partial)?),
+        Some(files) => Some(records(&files, 1, &mut report)?.0),
         None => {
             report.warn_file(
                 "no worn files: every sample is taken as worn (Neon writes `worn ps<N>.raw` beside the gaze)",
@@ -269,18 +274,8 @@ pub fn read_gaze(dir: &Path, clock: &ClockMap, size_px: [u32; 2]) -> Result<Gaze
     };
     // A partial record is a record cut off: it counts on its file's side, then the longer
     // side's records are the stream's records, and those without a partner are truncated.
-    let cut = |files: &[PathBuf]| partial.iter().filter(|(f, _)| files.contains(f)).count();
-    let data_records = data.len() + cut(&data_files);
-    let time_records = times.len() + cut(&time_files);
-    for (file, bytes) in &partial {
-        let name = file
-            .file_name()
-            .map(|n| n.to_string_lossy())
-            .unwrap_or_default();
-        report.warn_file(format!(
-            "`{name}` ends with {bytes} byte(s) of a partial record"
-        ));
-    }
+    let data_records = data.len() + data_cut;
+    let time_records = times.len() + time_cut;
     let n = data.len().min(times.len());
     report.records = data_records.max(time_records) as u64;
     let unpaired = report.records - n as u64;
@@ -312,13 +307,10 @@ pub fn read_gaze(dir: &Path, clock: &ClockMap, size_px: [u32; 2]) -> Result<Gaze
     for k in 0..n {
         let line = k as u64 + 1;
         let mut b = [0u8; 8];
-        b.copy_from_slice(&times[k]);
+        b.copy_from_slice(times[k]);
         let t = crate::pupil_cloud::ns_to_s(i64::from_le_bytes(b));
-        let (x, y) = (f(&data[k], layout.x), f(&data[k], layout.y));
-        let worn_here = worn
-            .as_ref()
-            .and_then(|w| w.get(k))
-            .is_none_or(|v| v[0] != 0);
+        let (x, y) = (f(data[k], layout.x), f(data[k], layout.y));
+        let worn_here = worn.as_ref().and_then(|w| w.get(k)).is_none_or(|&v| v != 0);
         let point = (worn_here && x.is_finite() && y.is_finite()).then_some(GazePoint {
             in_norm: [x * scale[0], y * scale[1]],
             // Neon's gaze is binocular: both eye cameras feed every sample.

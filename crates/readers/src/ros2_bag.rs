@@ -660,27 +660,42 @@ pub fn read_bag_gripper(
 
 // ------------------------------------------------------------------------- receive times
 
-/// The two clocks of every message of `topic`: the sender's `header.stamp` and the
-/// recorder's `log_time` (ns), for `gazeline clocks --receive`. The messages must begin with
-/// a `std_msgs/Header`, as every stamped type does; one that does not decode is counted as
-/// malformed in the report. `key` names the setting the topic came from, for the error that
-/// lists the bag's topics when it has no such topic.
+/// One topic's messages as `(header.stamp, log_time)` in ns, and their accounting.
+#[derive(Debug, Clone)]
+pub struct ReceiveTimes {
+    pub pairs: Vec<(u64, u64)>,
+    pub report: StreamReport,
+}
+
+/// The two clocks of every message of each `wanted` topic, in one pass over the bag: the
+/// sender's `header.stamp` and the recorder's `log_time` (ns), for `gazeline clocks
+/// --receive`; by topic, with a report each (whose file is the bag). The messages must begin
+/// with a `std_msgs/Header`, as every stamped type does; one that does not decode is counted
+/// as malformed. Each topic comes with the setting it came from (`(topic, key)`), for the
+/// error that lists the bag's topics when it has no such topic.
 pub fn receive_times(
     bag: &Path,
-    topic: &str,
-    key: &str,
-) -> Result<(Vec<(u64, u64)>, StreamReport)> {
+    wanted: &[(&str, &str)],
+) -> Result<BTreeMap<String, ReceiveTimes>> {
     let files = bag_files(bag)?;
-    let mut report = StreamReport::new(bag);
-    let mut pairs = Vec::new();
-    for_each_message(bag, &files, &[(topic, key)], |m| {
+    let mut out: BTreeMap<String, ReceiveTimes> = wanted
+        .iter()
+        .map(|(t, _)| {
+            let times = ReceiveTimes {
+                pairs: Vec::new(),
+                report: StreamReport::new(bag),
+            };
+            (t.to_string(), times)
+        })
+        .collect();
+    for_each_message(bag, &files, wanted, |m| {
+        let Some(ReceiveTimes { pairs, report }) = out.get_mut(m.topic) else {
+            return;
+        };
         report.records += 1;
-        match gazeline_formats::ros2::msgs::Header::decode(m.data) {
-            Ok(h) if h.stamp.sec >= 0 => {
-                let sent = h.stamp.sec as u64 * 1_000_000_000 + u64::from(h.stamp.nanosec);
-                pairs.push((sent, m.log_time_ns));
-            }
-            Ok(_) => report.drop_record(
+        match gazeline_formats::ros2::msgs::Header::decode(m.data).map(|h| h.stamp.to_ns()) {
+            Ok(Some(sent)) => pairs.push((sent, m.log_time_ns)),
+            Ok(None) => report.drop_record(
                 DropReason::Malformed,
                 m.number,
                 "header.stamp before 1970: not a sender's clock time",
@@ -692,8 +707,10 @@ pub fn receive_times(
             ),
         }
     })?;
-    report.kept = pairs.len() as u64;
-    Ok((pairs, report))
+    for t in out.values_mut() {
+        t.report.kept = t.pairs.len() as u64;
+    }
+    Ok(out)
 }
 
 #[cfg(test)]

@@ -251,8 +251,7 @@ impl World {
         events: &mut Vec<Event>,
     ) {
         let r = scene.apple_radius_m;
-        // Closure at which the finger gap equals the apple's diameter.
-        let touch = 1.0 - 2.0 * r / GRIPPER_STROKE_M;
+        let touch = touch_closure(r);
         let squeezed = 1.0 - (2.0 * r - cfg.max_squeeze_m) / GRIPPER_STROKE_M;
         match self.held() {
             Some(apple) => {
@@ -289,6 +288,12 @@ impl World {
             }
         }
     }
+}
+
+/// The closure at which the finger gap equals an apple's diameter: closing past it grasps
+/// the apple (if within reach) or nothing.
+pub fn touch_closure(apple_radius_m: f64) -> f64 {
+    1.0 - 2.0 * apple_radius_m / GRIPPER_STROKE_M
 }
 
 /// The plate whose disc is under `p` (horizontal distance to its centre within its radius).

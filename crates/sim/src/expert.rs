@@ -28,7 +28,7 @@ use gazeline_base::geometry::{norm, sub, Vec3};
 use gazeline_synth::scene::TARGET_PLATE;
 use gazeline_synth::trajectory::GRIPPER_STROKE_M;
 
-use crate::env::{encode_state, AppleId, AppleState, Trial, World};
+use crate::env::{encode_state, touch_closure, AppleId, AppleState, Trial, World};
 
 /// The operator's constants; see the module doc.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -107,11 +107,11 @@ impl Expert {
     /// Where the TCP should head for `target` (an apple's or a goal's centre): the move rule of
     /// the module doc; `None` when it is on the target.
     fn waypoint(&self, tcp: Vec3, target: Vec3) -> Option<Vec3> {
-        let dh = ((target[0] - tcp[0]).powi(2) + (target[1] - tcp[1]).powi(2)).sqrt();
+        let (dh, dz) = dh_dz(tcp, target);
         let hover_z = target[2] + self.hover_m;
         let low = tcp[2] < hover_z - 0.02;
         if dh <= Self::ON_TARGET_M {
-            if (tcp[2] - target[2]).abs() <= Self::AT_HEIGHT_M {
+            if dz <= Self::AT_HEIGHT_M {
                 return None;
             }
             return Some(target);
@@ -159,9 +159,8 @@ impl Expert {
             Some(_) => (Phase::Open, tcp, 0.0),
             None => {
                 let object = world.apple_in_base(apple);
-                let touch = 1.0 - 2.0 * trial.scene.apple_radius_m / GRIPPER_STROKE_M;
                 let (h, z) = dh_dz(tcp, object);
-                if c >= touch {
+                if c >= touch_closure(trial.scene.apple_radius_m) {
                     // Closed past the apple's width with nothing in hand: open, then retry.
                     return (Phase::Open, tcp, 0.0);
                 }
