@@ -339,6 +339,49 @@ fn camera_csv_alone_and_an_image() {
     }
 }
 
+/// Pupil Cloud's `world_timestamps.csv`: its rows against the scene video beside it (frames
+/// counted, not decoded), then alone; and a Neon session whose camera is the scene camera.
+#[test]
+fn scene_camera_timestamps_and_a_neon_session() {
+    if !gazeline_base::video::available() {
+        eprintln!("SKIPPED: ffmpeg is not installed");
+        return;
+    }
+    let s = stream_report(&fixture("pupil_cloud_neon/world_timestamps.csv"));
+    assert_eq!(s.stream, StreamKind::Camera);
+    assert_eq!(s.format, DetectedFormat::PupilCloudWorldTimestamps);
+    assert_eq!((s.records, s.samples), (5, 5));
+    assert!(s.camera.unwrap().images_checked);
+    // 30 Hz: 33.33 ms steps.
+    assert!(
+        close(s.rate.as_ref().unwrap().rate_hz, 30.0, 0.01),
+        "{:?}",
+        s.rate
+    );
+
+    let tmp = tempfile::tempdir().unwrap();
+    let lone = tmp.path().join("world_timestamps.csv");
+    std::fs::copy(fixture("pupil_cloud_neon/world_timestamps.csv"), &lone).unwrap();
+    let s = stream_report(&lone);
+    assert_eq!(s.samples, 5);
+    assert!(!s.camera.unwrap().images_checked);
+    assert!(
+        s.problems
+            .iter()
+            .any(|p| p.contains("scene video not checked: ") && p.contains("no scene video")),
+        "{:?}",
+        s.problems
+    );
+
+    let neon = session_report(&fixture("neon/session"));
+    let cam = stream(&neon, StreamKind::Camera);
+    assert_eq!(cam.format, DetectedFormat::NeonRecording);
+    assert_eq!((cam.records, cam.samples), (25, 24));
+    assert_eq!(cam.dropped.get(&DropReason::MissingImage), Some(&1));
+    let gaze = stream(&neon, StreamKind::Gaze);
+    assert_eq!(gaze.samples, 150);
+}
+
 #[test]
 fn a_truncated_mcap_is_an_error_naming_the_file() {
     let tmp = tempfile::tempdir().unwrap();

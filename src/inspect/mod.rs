@@ -303,6 +303,9 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
                 false,
             )))
         }
+        DetectedFormat::PupilCloudWorldTimestamps => Ok(InspectReport::Stream(
+            inspect_world_timestamps(path, &format)?,
+        )),
         DetectedFormat::PupilCloudBlinks => {
             // Blinks mean something only against the samples: inspect the gaze beside them.
             let gaze = path.with_file_name("gaze.csv");
@@ -415,6 +418,24 @@ fn inspect_camera_file(path: &Path, format: &DetectedFormat) -> Result<StreamIns
     Ok(s)
 }
 
+/// Pupil Cloud's `world_timestamps.csv`, with the scene video beside it when there is one
+/// (its frames counted by ffprobe against the rows, not decoded).
+fn inspect_world_timestamps(path: &Path, format: &DetectedFormat) -> Result<StreamInspect> {
+    let id = ClockMap::IDENTITY;
+    let with_video = gazeline_readers::scene_video::read_pupil_cloud(path, None, &id, None);
+    let (stream, checked, problem) = match with_video {
+        Ok(stream) => (stream, true, None),
+        Err(e) => (
+            gazeline_readers::scene_video::read_world_timestamps_only(path, &id)?,
+            false,
+            Some(format!("scene video not checked: {e}")),
+        ),
+    };
+    let mut s = camera_inspect(&stream, format.clone(), checked, false);
+    s.problems.extend(problem);
+    Ok(s)
+}
+
 /// A lone gaze CSV of the Tobii Pro, Pupil Core, SRanipal or plain layout, with each
 /// reader's defaults.
 fn read_gaze_csv(path: &Path, format: &DetectedFormat) -> Result<GazeStream> {
@@ -496,6 +517,10 @@ pub fn inspect_session(session: &Session) -> SessionInspect {
             gazeline_readers::detect(&session.camera.report.file).unwrap_or(DetectedFormat::Mcap)
         }
         gazeline_session::config::CameraFormat::Hdf5Episode => DetectedFormat::Hdf5,
+        gazeline_session::config::CameraFormat::PupilCloud => {
+            DetectedFormat::PupilCloudWorldTimestamps
+        }
+        gazeline_session::config::CameraFormat::NeonRecording => DetectedFormat::NeonRecording,
     };
     let cam = camera_inspect(&session.camera, camera_format, true, true);
     // The formats as found in the files (session.toml chose the readers).

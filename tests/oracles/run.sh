@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The real-library oracles (tests/oracles/README.md): ingest with the gazeline binary that
 # `cargo test` built, then check every MCAP with the Python mcap / mcap-ros2-support reader,
-# the XDF reader against pyxdf, and the Neon recording reader against pl-neon-recording.
+# the XDF reader against pyxdf, and the Neon recording reader (gaze and scene camera) against
+# pl-neon-recording.
 # Usage: tests/oracles/run.sh [path/to/gazeline]   (default target/debug/gazeline)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -25,4 +26,10 @@ failed=0
 "$PYTHON" tests/oracles/check_mcap.py "$tmp/lsl_ds" --sessions "$tmp/lsl" || failed=1
 # Neon's native recording folder against pl-neon-recording, Pupil Labs' reader.
 "$PYTHON" tests/oracles/check_neon.py "$GAZELINE" tests/fixtures/neon/recording || failed=1
+# The same recording's scene camera as a session's camera, frame by frame against it, and the
+# episode it ingests into against the mcap reader.
+"$PYTHON" tests/oracles/check_neon_scene.py "$GAZELINE" tests/fixtures/neon/session \
+    tests/fixtures/neon/recording || failed=1
+"$GAZELINE" ingest tests/fixtures/neon/session --out "$tmp/neon_ds" -q
+"$PYTHON" tests/oracles/check_mcap.py "$tmp/neon_ds" --sessions tests/fixtures/neon || failed=1
 exit $failed

@@ -111,6 +111,19 @@ pub fn probe(path: &Path) -> Result<VideoInfo> {
     })
 }
 
+/// ffmpeg reading the first video stream of `path` frame for frame: no frame dropped or
+/// repeated to fit a frame rate (`-fps_mode passthrough`). The caller adds the output.
+fn decoder(path: &Path) -> Command {
+    let mut c = Command::new("ffmpeg");
+    c.args(["-v", "error", "-nostdin", "-i"]).arg(path).args([
+        "-map",
+        "0:v:0",
+        "-fps_mode",
+        "passthrough",
+    ]);
+    c
+}
+
 /// Decodes every frame of the first video stream, in stream order, as packed RGB
 /// (`width * height * 3` bytes), calling `each(index, rgb)`; returns the number of frames.
 /// No frame is dropped or repeated to fit a frame rate (`-fps_mode passthrough`).
@@ -119,20 +132,8 @@ pub fn decode_rgb(
     info: &VideoInfo,
     mut each: impl FnMut(u64, &[u8]) -> Result<()>,
 ) -> Result<u64> {
-    let mut child = Command::new("ffmpeg")
-        .args(["-v", "error", "-nostdin", "-i"])
-        .arg(path)
-        .args([
-            "-map",
-            "0:v:0",
-            "-fps_mode",
-            "passthrough",
-            "-f",
-            "rawvideo",
-            "-pix_fmt",
-            "rgb24",
-            "-",
-        ])
+    let mut child = decoder(path)
+        .args(["-f", "rawvideo", "-pix_fmt", "rgb24", "-"])
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -191,6 +192,50 @@ pub fn decode_rgb(
         )),
         Err(e) => Err(Error::invalid(path, format!("waiting for ffmpeg: {e}"))),
     }
+}
+
+/// Decodes every frame of the first video stream into `dir` (empty: the files there are
+/// counted) as JPEG files `<first_index + k>.jpg` (ffmpeg's MJPEG encoder at `-q:v 2`,
+/// bit-exact flags so the same input gives the same bytes), in stream order, none dropped or
+/// repeated; returns how many it wrote. For long, large videos (a scene camera's 1600 x 1200 at 30 Hz): ffmpeg encodes
+/// several times faster than an RGB round trip through Rust's JPEG encoder.
+pub fn decode_to_jpeg_files(path: &Path, dir: &Path, first_index: u64) -> Result<u64> {
+    let pattern = dir.join("%d.jpg");
+    let out = decoder(path)
+        .args([
+            "-c:v",
+            "mjpeg",
+            "-q:v",
+            "2",
+            "-pix_fmt",
+            "yuvj420p",
+            "-fflags",
+            "+bitexact",
+            "-flags",
+            "+bitexact",
+            "-start_number",
+        ])
+        .arg(first_index.to_string())
+        .arg(&pattern)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .output()
+        .map_err(|e| missing_tool("ffmpeg", path, e))?;
+    let mut n = 0u64;
+    while dir.join(format!("{}.jpg", first_index + n)).is_file() {
+        n += 1;
+    }
+    if !out.status.success() {
+        return Err(Error::invalid(
+            path,
+            format!(
+                "decoding stopped after {n} frames: {}",
+                last_line(&out.stderr)
+            ),
+        ));
+    }
+    Ok(n)
 }
 
 /// Whether `ffmpeg` and `ffprobe` can be run (for tests and `inspect` hints).

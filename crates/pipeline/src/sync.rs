@@ -795,8 +795,14 @@ impl Grid<'_, '_> {
         let opts = self.opts;
         let (ci, left, right) = self.camera_frame(k, t, report)?;
         let cf = &self.session.camera.frames[ci];
+        let mono = cf.right_path == cf.left_path;
         let (image_left, enc_l, resized_l) = store_image(left, &cf.left_path, opts)?;
-        let (image_right, _, resized_r) = store_image(right, &cf.right_path, opts)?;
+        let (image_right, resized_r) = if mono {
+            (image_left.clone(), resized_l)
+        } else {
+            let (image, _, resized) = store_image(right, &cf.right_path, opts)?;
+            (image, resized)
+        };
         if resized_l || resized_r {
             report.frames_resized += 1;
         }
@@ -828,6 +834,9 @@ impl Grid<'_, '_> {
         let (gaze_left_px, gaze_right_px) = if self.session.gaze.per_eye {
             // Each eye into its own image (the reader refuses displayed_image = right).
             (gaze_px, to_px(self.gaze(self.valid_gaze_right, t).norm))
+        } else if mono {
+            // One scene camera: both images are the one the gaze is in.
+            (gaze_px, gaze_px)
         } else {
             match self.session.config.gaze.displayed_image {
                 DisplayedImage::Left => (gaze_px, None),
@@ -907,7 +916,16 @@ impl Grid<'_, '_> {
                 continue;
             }
             let cf = &cam[pick];
-            match load_image(&cf.left_path).and_then(|l| Ok((l, load_image(&cf.right_path)?))) {
+            // One scene camera: its frame is both images, read once.
+            let loaded = load_image(&cf.left_path).and_then(|l| {
+                let r = if cf.right_path == cf.left_path {
+                    l.clone()
+                } else {
+                    load_image(&cf.right_path)?
+                };
+                Ok((l, r))
+            });
+            match loaded {
                 Ok((left, right)) => return Ok((pick, left, right)),
                 Err(e) => {
                     self.undecodable.insert(pick);

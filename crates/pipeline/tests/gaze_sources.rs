@@ -266,3 +266,76 @@ fn a_pupil_cloud_export_is_the_sessions_gaze_with_blinks_and_unworn_samples_lost
     }
     assert!(unworn_frames >= 3, "{unworn_frames}");
 }
+
+/// A whole Neon session: gaze and scene camera from the native recording fixture
+/// (`tests/fixtures/neon/session`), the arm from a sample session's RTDE log. The scene
+/// camera is one camera, so each episode frame's two images are its frame and the gaze is in
+/// both; which frame each tick took is checked by its pixels (the fixture's frame k is the
+/// colour (16 + 8k, 240 - 8k, 128)), the time by the fixture's 30 Hz times.
+#[test]
+fn a_neon_recording_is_a_sessions_gaze_and_scene_camera() {
+    use gazeline_formats::mcap as m;
+    if !gazeline_base::video::available() {
+        eprintln!("SKIPPED: ffmpeg is not installed (videos are decoded with it)");
+        return;
+    }
+    let session = crate::common::repo_root().join("tests/fixtures/neon/session");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ds");
+    let summary = ingest::run(&[session], &out, &IngestOptions::default()).unwrap();
+    assert!(summary.failures.is_empty(), "{:?}", summary.failures);
+    let id = &summary.episodes[0].id;
+    let table = frame_table::read_episode_with(
+        &out.join("episodes").join(format!("{id}.parquet")),
+        Images::Load,
+    )
+    .unwrap();
+    // 0.767 s of scene video at the 5 Hz grid.
+    assert_eq!(table.frames.len(), 4);
+    let scene_t0 = 1_700_000_000.010;
+    for f in &table.frames {
+        assert_eq!(f.image_left, f.image_right);
+        let k = f.camera_frame_index;
+        let want_t = scene_t0 + k as f64 * 0.033_333_333;
+        assert!((f.t_camera_device_s - want_t).abs() < 1e-6, "frame {k}");
+        // The tick takes the frame nearest it: within half a frame period.
+        assert!((f.t_camera_session_s - f.t_session_s).abs() <= 0.0167 + 1e-6);
+        let img = image::load_from_memory(&f.image_left).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (256, 256));
+        let mut sum = [0.0f64; 3];
+        for p in img.pixels() {
+            for c in 0..3 {
+                sum[c] += f64::from(p.0[c]);
+            }
+        }
+        let got = sum.map(|s| s / (256.0 * 256.0));
+        let want = [16.0 + 8.0 * k as f64, 240.0 - 8.0 * k as f64, 128.0];
+        for c in 0..3 {
+            assert!(
+                (got[c] - want[c]).abs() < 5.0,
+                "frame {k}: {got:?} vs {want:?}"
+            );
+        }
+        let g = f.gaze_left_px.expect("the fixture's gaze is worn here");
+        assert_eq!(f.gaze_right_px, Some(g));
+        // Neon's 1600 x 1200 px gaze on the 256 x 256 stored frame.
+        assert!((0.0..256.0).contains(&g[0]) && (0.0..256.0).contains(&g[1]));
+    }
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("reports").join(format!("{id}.json"))).unwrap(),
+    )
+    .unwrap();
+    let cam = &report["streams"]["camera"];
+    assert_eq!(
+        (cam["records"].as_u64(), cam["kept"].as_u64()),
+        (Some(25), Some(24))
+    );
+    assert_eq!(cam["dropped"]["missing_image"].as_u64(), Some(1));
+    let warnings = cam["warnings"].to_string();
+    assert!(warnings.contains("one scene camera"), "{warnings}");
+    // Every kept scene frame is in the MCAP on both image topics.
+    let mcap = m::records::summarize(&out.join("episodes").join(format!("{id}.mcap"))).unwrap();
+    let count = |topic: &str| mcap.channel(topic).map(|c| c.message_count).unwrap();
+    assert_eq!(count(m::TOPIC_IMAGE_LEFT), 24);
+    assert_eq!(count(m::TOPIC_IMAGE_RIGHT), 24);
+}

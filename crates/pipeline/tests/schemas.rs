@@ -115,3 +115,16 @@ fn builtin_task_matches_the_task_schema() {
     check(&root, &root, &value, "task", &mut errors);
     assert!(errors.is_empty(), "{errors:#?}");
 }
+
+#[test]
+fn a_neon_session_toml_with_its_scene_camera_matches_the_session_schema() {
+    let root = schema("session.schema.json");
+    let path = crate::common::repo_root().join("tests/fixtures/neon/session/session.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(text.contains("format = \"neon_recording\""));
+    gazeline_session::SessionConfig::parse(&text, &path).unwrap();
+    let value: Value = serde_json::to_value(toml::from_str::<toml::Value>(&text).unwrap()).unwrap();
+    let mut errors = Vec::new();
+    check(&root, &root, &value, "session", &mut errors);
+    assert!(errors.is_empty(), "{errors:#?}");
+}

@@ -14,6 +14,7 @@ pub mod neon_recording;
 pub mod pupil_cloud;
 pub mod ros2_bag;
 pub mod rtde;
+pub mod scene_video;
 pub mod sync_lines;
 pub mod tobii_g3;
 pub mod xdf;
@@ -79,7 +80,10 @@ pub fn load_session(dir: &Path) -> Result<Session> {
     // Bag images are written out as files; the folder lives as long as the session.
     let scratch = match cam.format {
         CameraFormat::ImageFolder => None,
-        CameraFormat::Ros2Bag | CameraFormat::Hdf5Episode => Some(std::sync::Arc::new(
+        CameraFormat::Ros2Bag
+        | CameraFormat::Hdf5Episode
+        | CameraFormat::PupilCloud
+        | CameraFormat::NeonRecording => Some(std::sync::Arc::new(
             tempfile::Builder::new()
                 .prefix("gazeline-bag-frames-")
                 .tempdir()
@@ -206,6 +210,35 @@ fn read_camera(
                 cam.stamp.unwrap_or_default(),
                 &cam.clock,
                 scratch,
+            )
+        }
+        CameraFormat::PupilCloud => {
+            let timestamps = cam.timestamps.as_ref().ok_or_else(|| {
+                Error::invalid(
+                    &file,
+                    "camera.timestamps (the export's world_timestamps.csv) is required for \
+                     camera.format = \"pupil_cloud\"",
+                )
+            })?;
+            scene_video::read_pupil_cloud(
+                &dir.join(timestamps),
+                cam.video.as_ref().map(|v| dir.join(v)).as_deref(),
+                &cam.clock,
+                Some(scratch.unwrap_or(Path::new("."))),
+            )
+        }
+        CameraFormat::NeonRecording => {
+            let folder = cam.file.as_ref().ok_or_else(|| {
+                Error::invalid(
+                    &file,
+                    "camera.file (the recording folder) is required for camera.format = \
+                     \"neon_recording\"",
+                )
+            })?;
+            scene_video::read_neon_recording(
+                &dir.join(folder),
+                &cam.clock,
+                Some(scratch.unwrap_or(Path::new("."))),
             )
         }
     }
@@ -461,6 +494,8 @@ pub enum DetectedFormat {
     PupilCloudGaze,
     /// Pupil Labs Cloud `blinks.csv`.
     PupilCloudBlinks,
+    /// Pupil Labs Cloud `world_timestamps.csv`: the scene camera's frame times.
+    PupilCloudWorldTimestamps,
     /// A Pupil Labs Neon native recording folder (`gaze ps1.raw` + `.time`).
     NeonRecording,
     /// Pupil Core `gaze_positions.csv`.
@@ -514,6 +549,9 @@ impl DetectedFormat {
             DetectedFormat::TobiiProHmdCsv => "Tobii Pro SDK HMD gaze CSV".into(),
             DetectedFormat::PupilCloudGaze => "Pupil Cloud gaze.csv (Neon, Invisible)".into(),
             DetectedFormat::PupilCloudBlinks => "Pupil Cloud blinks.csv".into(),
+            DetectedFormat::PupilCloudWorldTimestamps => {
+                "Pupil Cloud world_timestamps.csv (scene camera)".into()
+            }
             DetectedFormat::NeonRecording => "Neon recording folder (native)".into(),
             DetectedFormat::PupilCore => "Pupil Core gaze_positions.csv".into(),
             DetectedFormat::SranipalCsv => "SRanipal eye CSV".into(),
@@ -607,6 +645,19 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
     }
     if has("timestamp [ns]") && has("gaze x [px]") {
         return Ok(DetectedFormat::PupilCloudGaze);
+    }
+    // Other Cloud files have `timestamp [ns]` too (imu.csv, events.csv): only these three,
+    // or Neon Player's two.
+    let world_cloud = [
+        "section id",
+        "recording id",
+        scene_video::WORLD_TIMESTAMP_COLUMN,
+    ];
+    let world_player = ["recording id", scene_video::NEON_PLAYER_TIMESTAMP_COLUMN];
+    if (fields.len() == 3 && world_cloud.iter().all(|c| has(c)))
+        || (fields.len() == 2 && world_player.iter().all(|c| has(c)))
+    {
+        return Ok(DetectedFormat::PupilCloudWorldTimestamps);
     }
     if pupil_cloud::BLINK_COLUMNS.iter().all(|c| has(c)) {
         return Ok(DetectedFormat::PupilCloudBlinks);

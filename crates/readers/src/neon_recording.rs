@@ -50,7 +50,7 @@ pub fn is_neon_recording(dir: &Path) -> bool {
 }
 
 /// The `<basename> ps<N>.<ext>` files of `dir`, by N.
-fn numbered(dir: &Path, basename: &str, ext: &str) -> Result<Vec<(u64, PathBuf)>> {
+pub(crate) fn numbered(dir: &Path, basename: &str, ext: &str) -> Result<Vec<(u64, PathBuf)>> {
     let prefix = format!("{basename} ps");
     let mut out = Vec::new();
     for entry in std::fs::read_dir(dir).at(dir)? {

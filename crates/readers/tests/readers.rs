@@ -18,6 +18,7 @@ use gazeline_session::{DropReason, ImageEncoding, StreamReport};
 mod neon;
 mod real_recordings;
 mod rosbags_bag;
+mod scene_camera;
 mod xdf;
 
 const ID: ClockMap = ClockMap::IDENTITY;

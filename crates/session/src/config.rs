@@ -41,7 +41,8 @@ fn default_task() -> String {
     "replace".to_string()
 }
 
-/// Stereo frames as two image folders plus one timestamp CSV.
+/// The camera: a stereo pair (two image folders plus one timestamp CSV, a bag's two topics,
+/// an HDF5 episode) or a head-worn tracker's one scene camera.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
@@ -53,7 +54,8 @@ pub struct CameraConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub right: Option<PathBuf>,
     /// `image_folder`: CSV `frame_index,t_left_s,t_right_s` in the host clock, or an XDF
-    /// recording holding the frame times (with `timestamps_stream`).
+    /// recording holding the frame times (with `timestamps_stream`); `pupil_cloud`: the
+    /// export's `world_timestamps.csv`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub timestamps: Option<PathBuf>,
     /// `image_folder` with an XDF `timestamps`: the name or type of the LSL stream with one
@@ -71,7 +73,7 @@ pub struct CameraConfig {
     /// `ros2_bag`: which time of a message is its device time (default `log_time`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stamp: Option<BagStamp>,
-    /// `hdf5_episode`: the episode file (`Pick_0.h5`).
+    /// `hdf5_episode`: the episode file (`Pick_0.h5`); `neon_recording`: the recording folder.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub file: Option<PathBuf>,
     /// `hdf5_episode`: which images (default `global`).
@@ -82,7 +84,8 @@ pub struct CameraConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub channel_order: Option<ChannelOrder>,
     /// `hdf5_episode`: the video holding the frames, both eyes side by side (default
-    /// `<stem>_<images>.mp4` beside the file, used when the file has no image datasets).
+    /// `<stem>_<images>.mp4` beside the file, used when the file has no image datasets);
+    /// `pupil_cloud`: the scene video (default: the one `.mp4` beside `timestamps`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub video: Option<PathBuf>,
     pub clock: ClockMap,
@@ -108,6 +111,12 @@ pub enum CameraFormat {
     Ros2Bag,
     /// `left/right_global_img` or `_foveated_img` of an HDF5 episode (feature `hdf5`).
     Hdf5Episode,
+    /// Pupil Cloud's scene video with `world_timestamps.csv` (Neon, Invisible): one camera,
+    /// each frame both eyes' image.
+    PupilCloud,
+    /// The scene camera of a Neon native recording folder (`Neon Scene Camera v1 ps<N>.mp4`
+    /// + `.time`): one camera, each frame both eyes' image.
+    NeonRecording,
 }
 
 /// Which images of an HDF5 episode are the frames.

@@ -43,7 +43,8 @@ pub enum Target {
     TobiiProCsv,
     /// Tobii Pro SDK HMD gaze CSV (a direction per eye).
     TobiiProHmdCsv,
-    /// Pupil Cloud `gaze.csv`, alone and with the same bytes as its `blinks.csv`.
+    /// Pupil Cloud `gaze.csv`, alone and with the same bytes as its `blinks.csv`, and the
+    /// same bytes as `world_timestamps.csv` (the scene camera's times, without the video).
     PupilCloud,
     /// TTL sync-line edges: the bytes as Glasses 3 events and as an RTDE CSV, then matched.
     SyncLines,
@@ -208,8 +209,11 @@ pub fn run(target: Target, bytes: &[u8]) -> Result<()> {
             use gazeline_readers::pupil_cloud;
             let size = pupil_cloud::NEON_SCENE_PX;
             pupil_cloud::read_gaze(p, &clock, size, None).map(drop)?;
+            // Its own result, so an error here does not cut the blink reads short.
+            let world = gazeline_readers::scene_video::read_world_timestamps_only(p, &clock);
             let blinks = pupil_cloud::read_blinks(p)?;
-            pupil_cloud::read_gaze(p, &clock, size, Some(&blinks)).map(drop)
+            pupil_cloud::read_gaze(p, &clock, size, Some(&blinks)).map(drop)?;
+            world.map(drop)
         }),
         Target::SyncLines => with_file(bytes, "sync.txt", |p| {
             use gazeline_readers::sync_lines;

@@ -237,6 +237,67 @@ fn to_neon_recording(dir: &Path) {
     });
 }
 
+/// Make the session's camera one scene camera, as Pupil Cloud exports it: the left frames
+/// encoded into `camera/scene.mp4` (H.264, ffmpeg) and `camera/world_timestamps.csv` with
+/// each frame's left time in ns.
+fn to_pupil_cloud_camera(dir: &Path) {
+    use std::process::{Command, Stdio};
+    let stamps = text(dir, STAMPS);
+    let mut rgb = Vec::new();
+    let mut csv = String::from("section id,recording id,timestamp [ns]\n");
+    let (mut w, mut h) = (0, 0);
+    for line in stamps.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let index: u64 = f[0].trim().parse().unwrap();
+        let t: f64 = f[1].trim().parse().unwrap();
+        let img = std::fs::read_dir(dir.join("camera/left"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| {
+                p.file_stem()
+                    .and_then(|s| s.to_str())
+                    .and_then(|s| s.parse::<u64>().ok())
+                    == Some(index)
+            })
+            .unwrap();
+        let img = image::open(img).unwrap().to_rgb8();
+        (w, h) = img.dimensions();
+        rgb.extend_from_slice(img.as_raw());
+        csv.push_str(&format!("s1,r1,{}\n", (t * 1e9).round() as i64));
+    }
+    let mut child = Command::new("ffmpeg")
+        .args([
+            "-y",
+            "-loglevel",
+            "error",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "-s",
+        ])
+        .arg(format!("{w}x{h}"))
+        .args([
+            "-r", "15", "-i", "-", "-c:v", "libx264", "-pix_fmt", "yuv420p", "-crf", "18",
+        ])
+        .arg(dir.join("camera/scene.mp4"))
+        .stdin(Stdio::piped())
+        .spawn()
+        .expect("ffmpeg (the scene video cases encode their video with it)");
+    child.stdin.take().unwrap().write_all(&rgb).unwrap();
+    assert!(child.wait().unwrap().success());
+    write(dir, "camera/world_timestamps.csv", csv.as_bytes());
+    session_toml(dir, |s| {
+        s.replace("format = \"image_folder\"", "format = \"pupil_cloud\"")
+            .replace("left = \"camera/left\"\n", "")
+            .replace("right = \"camera/right\"\n", "")
+            .replace(
+                "timestamps = \"camera/timestamps.csv\"",
+                "timestamps = \"camera/world_timestamps.csv\"",
+            )
+    });
+}
+
 /// Make the session's gaze an LSL stream of an XDF recording (`gaze/recording.xdf`, stream
 /// `g3_gaze`: x, y normalized, NaN when lost), on the glasses' clock with zero offsets.
 fn to_xdf(dir: &Path) {
@@ -400,6 +461,29 @@ fn cases() -> Vec<Case> {
         }, expect:
             "FAILED <S>/gaze/neon/worn ps2.raw: missing: the other gaze parts have a worn file, this part has none; restore it or remove every worn file",
             why: "worn files for some gaze parts but not all: which samples were worn is unknown for that part, so fail, naming the missing file" },
+        Case { id: "pupil_cloud_scene_row_unreadable", mutate: |d| {
+            to_pupil_cloud_camera(d);
+            edit_line(d, "camera/world_timestamps.csv", 30, |_| "s1,r1,17e8\n".into());
+        }, expect:
+            "ok frames=18; camera: dropped [malformed=1], first warning \"<S>/camera/world_timestamps.csv:31: column timestamp [ns]: expected integer nanoseconds, got \\\"17e8\\\"\"; gaze frames valid=18 invalid=0",
+            why: "a row of world_timestamps.csv that is not integer nanoseconds: its frame has no time and is dropped as malformed, naming the line; every row still times its own frame, so the frames after it keep their times" },
+        Case { id: "pupil_cloud_scene_video_shorter_than_rows", mutate: |d| {
+            to_pupil_cloud_camera(d);
+            let mut t = text(d, "camera/world_timestamps.csv");
+            let last: i64 = t.lines().last().unwrap().rsplit(',').next().unwrap().parse().unwrap();
+            for k in 1..=2 {
+                t.push_str(&format!("s1,r1,{}\n", last + k * 66_666_667));
+            }
+            write(d, "camera/world_timestamps.csv", t.as_bytes());
+        }, expect:
+            "ok frames=18; camera: dropped [missing_image=2], first warning \"<S>/camera/world_timestamps.csv:55: a time for frame 54 of scene.mp4, which has 53 frames\"; gaze frames valid=18 invalid=0",
+            why: "more timestamp rows than the video has frames (the download cut short, or the video of another recording): the rows without a frame are counted as missing images, the first named, and the rest converts" },
+        Case { id: "pupil_cloud_scene_video_missing", mutate: |d| {
+            to_pupil_cloud_camera(d);
+            std::fs::remove_file(d.join("camera/scene.mp4")).unwrap();
+        }, expect:
+            "FAILED <S>/camera: no scene video: expected the recording's .mp4 beside world_timestamps.csv (Pupil Cloud: download \"Timeseries Data + Scene Video\"), or name it with camera.video",
+            why: "the export without its scene video (Pupil Cloud's Timeseries download without the video): fail, saying which download holds it and how to name it" },
         Case { id: "xdf_gaze_stream_not_in_file", mutate: |d| {
             to_xdf(d);
             session_toml(d, |s| s.replace("stream = \"g3_gaze\"", "stream = \"Tobii\""));

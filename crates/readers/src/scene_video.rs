@@ -1,0 +1,421 @@
+//! A head-worn eye tracker's scene camera as the session's camera: Pupil Labs Neon and
+//! Invisible record the wearer's view with one camera, the view their gaze points are in.
+//!
+//! Two layouts, one frame per timestamp:
+//! - Pupil Cloud's "Timeseries + Scene Video" download: `world_timestamps.csv`
+//!   (`section id,recording id,timestamp [ns]`, one row per frame, UTC ns of the Companion
+//!   phone's clock, the clock of `gaze.csv`) and the scene video beside it (the folder's one
+//!   `.mp4`, or `camera.video`). Row k times frame k of the video.
+//! - Neon's native recording folder: `Neon Scene Camera v1 ps<N>.mp4`, each part with its
+//!   `Neon Scene Camera v1 ps<N>.time` (one little-endian int64 UTC ns per frame), parts in
+//!   the order of N, as `pl-neon-recording` joins them.
+//!
+//! gazeline's episodes are stereo (two images per frame, the paper's rig): a scene camera's
+//! frame is both the left and the right image (the same file), and the ingest report says so.
+//! Frames are decoded by ffmpeg into JPEG files (`gazeline_base::video::decode_to_jpeg_files`,
+//! `-q:v 2`) in the session's scratch folder, which lives as long as the session.
+//!
+//! Quirks, and what gazeline does (nothing goes uncounted):
+//! - A timestamp without a frame (the video ends first: Neon's `.time` can hold frames the
+//!   encoder never wrote; `pl-neon-recording` cuts the times to the video without a word):
+//!   dropped as `missing_image`, naming the row or record.
+//! - A frame without a timestamp: dropped as `no_timestamp`, naming the frame.
+//! - A row that cannot be read still stands for its frame (one row per frame), so the frames
+//!   after it keep their times; that frame is dropped as `malformed`.
+//! - Time repeating or going back: the frame is dropped, as everywhere in gazeline.
+
+use std::path::{Path, PathBuf};
+
+use crate::lines::CsvFile;
+use crate::pupil_cloud::ns_to_s;
+use gazeline_base::clock::ClockMap;
+use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_base::video::{self, VideoInfo};
+use gazeline_session::{CameraFrame, CameraStream, DropReason, StreamReport};
+
+/// The columns of `world_timestamps.csv` that gazeline reads.
+pub const WORLD_TIMESTAMP_COLUMN: &str = "timestamp [ns]";
+/// Neon Player's name for it (its video export; floating-point ns).
+pub const NEON_PLAYER_TIMESTAMP_COLUMN: &str = "timestamp";
+/// Said of every Neon Player export: its video is a rendering, not the scene camera.
+const NEON_PLAYER_NOTE: &str = "Neon Player's video export (`recording id,timestamp`): its \
+    world.mp4 is the app's rendering, with its overlays (the gaze circle) and gray frames where \
+    the scene camera had none drawn into the pixels; for the camera's own frames ingest the \
+    native recording folder (camera.format = \"neon_recording\")";
+/// The name Pupil Cloud gives the scene camera's frame times.
+pub const WORLD_TIMESTAMPS_FILE: &str = "world_timestamps.csv";
+/// The scene camera's stream in a Neon recording folder.
+pub const NEON_SCENE_BASENAME: &str = "Neon Scene Camera v1";
+
+/// The warning every scene-camera stream carries, so a reader of the report knows the two
+/// images of each episode frame are one.
+const MONO_NOTE: &str = "note: one scene camera, each frame is both the left and the right image \
+                         (gazeline's episodes are stereo)";
+
+/// One timestamp slot of a video: the frame it times, by position.
+#[derive(Debug, Clone, Copy)]
+struct Slot {
+    /// 1-based row (CSV line) or time record, for messages and `CameraFrame::line`.
+    line: u64,
+    /// `None`: the row could not be read (already counted as malformed).
+    ns: Option<i64>,
+}
+
+/// One video and the slots that time its frames, in order.
+struct Part {
+    /// `None`: the times alone (`inspect` of a lone `world_timestamps.csv`), one frame a slot.
+    video: Option<PathBuf>,
+    slots: Vec<Slot>,
+    /// Where the slots came from, for messages (`world_timestamps.csv`, `... ps1.time`).
+    times: PathBuf,
+}
+
+/// Read Pupil Cloud's `world_timestamps.csv` and the scene video (`video`, default the one
+/// `.mp4` in the same folder). With `scratch`, every frame is decoded into it; without
+/// (`inspect`), the frames are counted by ffprobe and their paths are the video's.
+pub fn read_pupil_cloud(
+    timestamps: &Path,
+    video: Option<&Path>,
+    clock: &ClockMap,
+    scratch: Option<&Path>,
+) -> Result<CameraStream> {
+    let mut report = StreamReport::new(timestamps);
+    let slots = read_world_timestamps(timestamps, &mut report)?;
+    let video = match video {
+        Some(v) => v.to_path_buf(),
+        None => video_beside(timestamps)?,
+    };
+    let parts = vec![Part {
+        video: Some(video),
+        slots,
+        times: timestamps.to_path_buf(),
+    }];
+    frames_of(parts, report, clock, scratch)
+}
+
+/// `world_timestamps.csv` alone, for `inspect` without the video: one frame per row, each
+/// frame's path the CSV's.
+pub fn read_world_timestamps_only(timestamps: &Path, clock: &ClockMap) -> Result<CameraStream> {
+    let mut report = StreamReport::new(timestamps);
+    let slots = read_world_timestamps(timestamps, &mut report)?;
+    let parts = vec![Part {
+        video: None,
+        slots,
+        times: timestamps.to_path_buf(),
+    }];
+    frames_of(parts, report, clock, None)
+}
+
+/// The rows of `world_timestamps.csv` as slots (a row that cannot be read is dropped as
+/// malformed here and keeps its slot). Pupil Cloud writes `timestamp [ns]` as integers; Neon
+/// Player's video export writes `timestamp` as floating-point ns (numpy float64 through
+/// `csv.DictWriter`: `1.70000000001e+18`, 256 ns steps at today's epoch), rounded here.
+fn read_world_timestamps(path: &Path, report: &mut StreamReport) -> Result<Vec<Slot>> {
+    let what = "Pupil Cloud world_timestamps.csv (section id,recording id,timestamp [ns]) or Neon Player's (recording id,timestamp)";
+    let mut csv = CsvFile::open(path, what, None)?;
+    let (col, float_ns) = match csv.header.find(WORLD_TIMESTAMP_COLUMN) {
+        Some(c) => (c, false),
+        None => match csv.header.find(NEON_PLAYER_TIMESTAMP_COLUMN) {
+            Some(c) => (c, true),
+            None => (
+                csv.header.require(&[WORLD_TIMESTAMP_COLUMN], what)?[0],
+                false,
+            ),
+        },
+    };
+    if float_ns {
+        report.warn_file(NEON_PLAYER_NOTE);
+    }
+    let name = if float_ns {
+        NEON_PLAYER_TIMESTAMP_COLUMN
+    } else {
+        WORLD_TIMESTAMP_COLUMN
+    };
+    let width = csv.header.columns.len();
+    let mut slots = Vec::new();
+    csv.lines(report, |line, report| {
+        // A line the CSV layer dropped (not UTF-8) is a row all the same.
+        let mut ns = None;
+        let dropped = line.drop_unless_whole(width, report, |got| {
+            format!("expected {width} fields like the header, got {got}")
+        });
+        if !dropped {
+            let raw = line.fields.get(col).copied().unwrap_or("").trim();
+            let parsed = if float_ns {
+                raw.parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite() && v.abs() < 9.2e18)
+                    .map(|v| v.round() as i64)
+            } else {
+                raw.parse::<i64>().ok()
+            };
+            match parsed {
+                Some(v) => ns = Some(v),
+                None => report.drop_record(
+                    DropReason::Malformed,
+                    line.no,
+                    format!(
+                        "column {name}: expected {} nanoseconds, got {raw:?}",
+                        if float_ns { "a number of" } else { "integer" }
+                    ),
+                ),
+            }
+        }
+        slots.push(Slot { line: line.no, ns });
+    })?;
+    // A row the CSV layer dropped (not UTF-8 text) has no slot, so the rows after it would
+    // time the wrong frames: refuse the file, naming the line.
+    if report.records as usize != slots.len() {
+        let at = report
+            .warnings
+            .iter()
+            .rev()
+            .find(|w| w.ends_with("not UTF-8 text"))
+            .cloned()
+            .unwrap_or_default();
+        return Err(Error::invalid(
+            path,
+            format!(
+                "a row that is not text ({at}): one row per frame, so the frames after it \
+                 cannot be timed; fix or remove the row"
+            ),
+        ));
+    }
+    Ok(slots)
+}
+
+/// The one `.mp4` in the folder of `timestamps` (Pupil Cloud names it after the recording).
+fn video_beside(timestamps: &Path) -> Result<PathBuf> {
+    let dir = timestamps.parent().unwrap_or(Path::new("."));
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let mut videos: Vec<PathBuf> = std::fs::read_dir(dir)
+        .at(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|e| e.eq_ignore_ascii_case("mp4")))
+        .collect();
+    videos.sort();
+    match videos.len() {
+        1 => Ok(videos.remove(0)),
+        0 => Err(Error::invalid(
+            dir,
+            format!(
+                "no scene video: expected the recording's .mp4 beside {WORLD_TIMESTAMPS_FILE} \
+                 (Pupil Cloud: download \"Timeseries Data + Scene Video\"), or name it with \
+                 camera.video"
+            ),
+        )),
+        _ => Err(Error::invalid(
+            dir,
+            format!(
+                "{} .mp4 files ({}): name the scene video with camera.video",
+                videos.len(),
+                videos
+                    .iter()
+                    .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        )),
+    }
+}
+
+/// Read a Neon recording folder's scene camera: `Neon Scene Camera v1 ps<N>.mp4` with its
+/// `.time`, parts in the order of N. `scratch` as in [`read_pupil_cloud`].
+pub fn read_neon_recording(
+    dir: &Path,
+    clock: &ClockMap,
+    scratch: Option<&Path>,
+) -> Result<CameraStream> {
+    let videos = crate::neon_recording::numbered(dir, NEON_SCENE_BASENAME, ".mp4")?;
+    if videos.is_empty() {
+        return Err(Error::invalid(
+            dir,
+            format!(
+                "no Neon scene video: expected `{NEON_SCENE_BASENAME} ps1.mp4` with \
+                 `{NEON_SCENE_BASENAME} ps1.time` in this folder"
+            ),
+        ));
+    }
+    let mut report = StreamReport::new(dir);
+    let mut parts = Vec::with_capacity(videos.len());
+    let mut line = 0u64;
+    for (_, video) in videos {
+        let times = video.with_extension("time");
+        if !times.is_file() {
+            return Err(Error::invalid(
+                &times,
+                format!(
+                    "missing: the scene video part {} has no time file (one little-endian \
+                     int64 ns per frame)",
+                    file_name(&video)
+                ),
+            ));
+        }
+        let bytes = std::fs::read(&times).at(&times)?;
+        let whole = bytes.len() / 8 * 8;
+        let mut slots = Vec::with_capacity(whole / 8);
+        for rec in bytes[..whole].chunks_exact(8) {
+            line += 1;
+            let mut b = [0u8; 8];
+            b.copy_from_slice(rec);
+            slots.push(Slot {
+                line,
+                ns: Some(i64::from_le_bytes(b)),
+            });
+        }
+        if whole < bytes.len() {
+            line += 1;
+            report.records += 1;
+            report.truncated = true;
+            report.drop_record(
+                DropReason::Truncated,
+                line,
+                format!(
+                    "`{}` ends with {} byte(s) of a partial time record",
+                    file_name(&times),
+                    bytes.len() - whole
+                ),
+            );
+        }
+        report.records += slots.len() as u64;
+        parts.push(Part {
+            video: Some(video),
+            slots,
+            times,
+        });
+    }
+    frames_of(parts, report, clock, scratch)
+}
+
+fn file_name(p: &Path) -> String {
+    p.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+/// Pair each part's slots with its video's frames (slot k times frame k) and write the kept
+/// frames into `scratch`. `report.records` already counts every slot.
+fn frames_of(
+    parts: Vec<Part>,
+    mut report: StreamReport,
+    clock: &ClockMap,
+    scratch: Option<&Path>,
+) -> Result<CameraStream> {
+    let mut frames: Vec<CameraFrame> = Vec::new();
+    let mut last: Option<(i64, u64, u64)> = None; // (ns, frame_index, line) of the last kept
+    let mut first_index = 0u64;
+    if let Some(dir) = scratch {
+        std::fs::create_dir_all(dir).at(dir)?;
+    }
+    for part in parts {
+        let info = part.video.as_deref().map(video::probe).transpose()?;
+        let n = info.as_ref().map_or(part.slots.len() as u64, |i| i.frames);
+        let video_name = part.video.as_deref().map(file_name).unwrap_or_default();
+        // Which frames are kept, decided from the times alone (before any decoding).
+        let mut keep: Vec<Option<(u64, i64)>> = vec![None; n as usize];
+        for (k, slot) in part.slots.iter().enumerate() {
+            let index = first_index + k as u64;
+            if k as u64 >= n {
+                report.drop_record(
+                    DropReason::MissingImage,
+                    slot.line,
+                    format!(
+                        "a time for frame {} of {video_name}, which has {n} frames",
+                        k + 1
+                    ),
+                );
+                continue;
+            }
+            let Some(ns) = slot.ns else { continue };
+            if let Some((prev, prev_index, prev_line)) = last {
+                if ns <= prev {
+                    let (reason, how) = if ns == prev {
+                        (DropReason::DuplicateTimestamp, "repeats")
+                    } else {
+                        (DropReason::TimestampBackwards, "is before")
+                    };
+                    report.drop_record(
+                        reason,
+                        slot.line,
+                        format!(
+                            "frame {index}: {ns} ns {how} {prev} ns of frame {prev_index} \
+                             (record {prev_line})"
+                        ),
+                    );
+                    continue;
+                }
+            }
+            last = Some((ns, index, slot.line));
+            keep[k] = Some((slot.line, ns));
+        }
+        let timed = part.slots.len() as u64;
+        for k in timed..n {
+            report.records += 1;
+            report.drop_file(
+                DropReason::NoTimestamp,
+                part.video.as_deref().unwrap_or(&part.times),
+                format!(
+                    "frame {} of {video_name} has no time in {}",
+                    k + 1,
+                    file_name(&part.times)
+                ),
+            );
+        }
+        let paths = match (scratch, &part.video, &info) {
+            (Some(dir), Some(video), Some(info)) => decode_frames(video, info, first_index, dir)?,
+            (_, video, _) => vec![video.clone().unwrap_or(part.times.clone()); n as usize],
+        };
+        for (k, kept) in keep.iter().enumerate() {
+            let Some((line, ns)) = *kept else { continue };
+            let t = ns_to_s(ns);
+            frames.push(CameraFrame {
+                frame_index: first_index + k as u64,
+                line,
+                t_left_device_s: t,
+                t_right_device_s: t,
+                t_session_s: clock.session_from_device(t),
+                left_path: paths[k].clone(),
+                right_path: paths[k].clone(),
+            });
+        }
+        first_index += n;
+    }
+    // Last, so the first warning is the first problem.
+    report.warn_file(MONO_NOTE);
+    report.kept = frames.len() as u64;
+    Ok(CameraStream { frames, report })
+}
+
+/// Decode `video` into `dir` as `<index>.jpg`, one file per frame; the path of every frame
+/// in order. (Every frame is written, the dropped ones too: ffmpeg writes a video's frames in
+/// one run, and a dropped frame costs only its file in the session's scratch folder.)
+fn decode_frames(
+    video: &Path,
+    info: &VideoInfo,
+    first_index: u64,
+    dir: &Path,
+) -> Result<Vec<PathBuf>> {
+    // A folder of its own, so only this run's files are counted.
+    let dir = dir.join(format!("from{first_index}"));
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).at(&dir)?;
+    }
+    std::fs::create_dir_all(&dir).at(&dir)?;
+    let decoded = video::decode_to_jpeg_files(video, &dir, first_index)?;
+    if decoded != info.frames {
+        return Err(Error::invalid(
+            video,
+            format!(
+                "the container says {} frames, the decoder gave {decoded}: the video is damaged",
+                info.frames
+            ),
+        ));
+    }
+    Ok((0..info.frames)
+        .map(|k| dir.join(format!("{}.jpg", first_index + k)))
+        .collect())
+}
