@@ -380,6 +380,27 @@ fn scene_camera_timestamps_and_a_neon_session() {
     assert_eq!(cam.dropped.get(&DropReason::MissingImage), Some(&1));
     let gaze = stream(&neon, StreamKind::Gaze);
     assert_eq!(gaze.samples, 150);
+
+    // Pupil Core: the recording's npy, Player's CSV export, and a session of both on Pupil time.
+    let s = stream_report(&fixture("pupil_core_recording/world_timestamps.npy"));
+    assert_eq!(s.format, DetectedFormat::PupilCoreWorldTimestamps);
+    assert_eq!((s.records, s.samples), (20, 20));
+    assert!(s.camera.unwrap().images_checked);
+    let s = stream_report(&fixture(
+        "pupil_core_recording/exports/000/world_timestamps.csv",
+    ));
+    assert_eq!((s.records, s.samples), (10, 10));
+    assert!(s
+        .warnings
+        .iter()
+        .any(|p| p.contains("Pupil Player's world video export")));
+    let core = session_report(&fixture("pupil_core_recording/session"));
+    let cam = stream(&core, StreamKind::Camera);
+    assert_eq!(cam.format, DetectedFormat::PupilCoreWorldTimestamps);
+    assert_eq!((cam.records, cam.samples), (20, 20));
+    // 77 samples at 120 Hz, 5 under Pupil's confidence 0.6.
+    let gaze = stream(&core, StreamKind::Gaze);
+    assert_eq!((gaze.records, gaze.samples), (77, 77));
 }
 
 #[test]

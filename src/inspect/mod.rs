@@ -303,9 +303,9 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
                 false,
             )))
         }
-        DetectedFormat::PupilCloudWorldTimestamps => Ok(InspectReport::Stream(
-            inspect_world_timestamps(path, &format)?,
-        )),
+        DetectedFormat::PupilCloudWorldTimestamps | DetectedFormat::PupilCoreWorldTimestamps => Ok(
+            InspectReport::Stream(inspect_world_timestamps(path, &format)?),
+        ),
         DetectedFormat::PupilCloudBlinks => {
             // Blinks mean something only against the samples: inspect the gaze beside them.
             let gaze = path.with_file_name("gaze.csv");
@@ -418,15 +418,21 @@ fn inspect_camera_file(path: &Path, format: &DetectedFormat) -> Result<StreamIns
     Ok(s)
 }
 
-/// Pupil Cloud's `world_timestamps.csv`, with the scene video beside it when there is one
-/// (its frames counted by ffprobe against the rows, not decoded).
+/// A scene camera's frame times (Pupil Cloud's or Pupil Core's), with the video beside it when
+/// there is one (its frames counted by ffprobe against the times, not decoded).
 fn inspect_world_timestamps(path: &Path, format: &DetectedFormat) -> Result<StreamInspect> {
     let id = ClockMap::IDENTITY;
-    let with_video = gazeline_readers::scene_video::read_pupil_cloud(path, None, &id, None);
+    use gazeline_readers::scene_video::{self, SceneTimes};
+    let device = if *format == DetectedFormat::PupilCoreWorldTimestamps {
+        SceneTimes::PupilCore
+    } else {
+        SceneTimes::PupilCloud
+    };
+    let with_video = scene_video::read_scene_video(device, path, None, &id, None);
     let (stream, checked, problem) = match with_video {
         Ok(stream) => (stream, true, None),
         Err(e) => (
-            gazeline_readers::scene_video::read_world_timestamps_only(path, &id)?,
+            scene_video::read_world_timestamps_only(path, &id)?,
             false,
             Some(format!("scene video not checked: {e}")),
         ),
@@ -521,6 +527,9 @@ pub fn inspect_session(session: &Session) -> SessionInspect {
             DetectedFormat::PupilCloudWorldTimestamps
         }
         gazeline_session::config::CameraFormat::NeonRecording => DetectedFormat::NeonRecording,
+        gazeline_session::config::CameraFormat::PupilCore => {
+            DetectedFormat::PupilCoreWorldTimestamps
+        }
     };
     let cam = camera_inspect(&session.camera, camera_format, true, true);
     // The formats as found in the files (session.toml chose the readers).

@@ -28,8 +28,14 @@ failed=0
 "$PYTHON" tests/oracles/check_neon.py "$GAZELINE" tests/fixtures/neon/recording || failed=1
 # The same recording's scene camera as a session's camera, frame by frame against it, and the
 # episode it ingests into against the mcap reader.
-"$PYTHON" tests/oracles/check_neon_scene.py "$GAZELINE" tests/fixtures/neon/session \
-    tests/fixtures/neon/recording || failed=1
+"$PYTHON" tests/oracles/check_scene_camera.py "$GAZELINE" tests/fixtures/neon/session \
+    --neon tests/fixtures/neon/recording || failed=1
 "$GAZELINE" ingest tests/fixtures/neon/session --out "$tmp/neon_ds" -q
 "$PYTHON" tests/oracles/check_mcap.py "$tmp/neon_ds" --sessions tests/fixtures/neon || failed=1
+# A Pupil Core recording's world camera against numpy (its .npy) and PyAV (its video).
+core=tests/fixtures/pupil_core_recording
+"$PYTHON" tests/oracles/check_scene_camera.py "$GAZELINE" "$core/session" \
+    --pupil-core "$core/world_timestamps.npy" "$core/world.mp4" || failed=1
+"$GAZELINE" ingest "$core/session" --out "$tmp/core_ds" -q
+"$PYTHON" tests/oracles/check_mcap.py "$tmp/core_ds" --sessions "$core" || failed=1
 exit $failed

@@ -274,12 +274,68 @@ fn a_pupil_cloud_export_is_the_sessions_gaze_with_blinks_and_unworn_samples_lost
 /// colour (16 + 8k, 240 - 8k, 128)), the time by the fixture's 30 Hz times.
 #[test]
 fn a_neon_recording_is_a_sessions_gaze_and_scene_camera() {
-    use gazeline_formats::mcap as m;
     if !gazeline_base::video::available() {
         eprintln!("SKIPPED: ffmpeg is not installed (videos are decoded with it)");
         return;
     }
-    let session = crate::common::repo_root().join("tests/fixtures/neon/session");
+    let (frames, cam) = ingest_scene_session("tests/fixtures/neon/session", 24);
+    // 0.767 s of scene video at the 5 Hz grid.
+    assert_eq!(frames.len(), 4);
+    let scene_t0 = 1_700_000_000.010;
+    for f in &frames {
+        let k = f.camera_frame_index;
+        let want_t = scene_t0 + k as f64 * 0.033_333_333;
+        assert!((f.t_camera_device_s - want_t).abs() < 1e-6, "frame {k}");
+    }
+    assert_eq!(
+        (cam["records"].as_u64(), cam["kept"].as_u64()),
+        (Some(25), Some(24))
+    );
+    assert_eq!(cam["dropped"]["missing_image"].as_u64(), Some(1));
+}
+
+#[test]
+fn a_pupil_core_recording_is_a_sessions_gaze_and_world_camera() {
+    if !gazeline_base::video::available() {
+        eprintln!("SKIPPED: ffmpeg is not installed (videos are decoded with it)");
+        return;
+    }
+    let root = crate::common::repo_root().join("tests/fixtures/pupil_core_recording");
+    let (frames, cam) = ingest_scene_session("tests/fixtures/pupil_core_recording/session", 20);
+    // 0.635 s of world video at the 5 Hz grid.
+    assert_eq!(frames.len(), 4);
+    // The frame times are the npy's, as numpy reads them (its CSV export holds frames 5-14).
+    let export = std::fs::read_to_string(root.join("exports/000/world_timestamps.csv")).unwrap();
+    let exported: Vec<f64> = export
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    let mut checked = 0;
+    for f in frames
+        .iter()
+        .filter(|f| (5..15).contains(&f.camera_frame_index))
+    {
+        let t = exported[f.camera_frame_index as usize - 5];
+        assert!((f.t_camera_device_s - t).abs() <= 0.5e-6);
+        checked += 1;
+    }
+    assert!(checked >= 1);
+    assert_eq!(
+        (cam["records"].as_u64(), cam["kept"].as_u64()),
+        (Some(20), Some(20))
+    );
+}
+
+/// Ingest a session whose camera is one scene camera, check what every such episode shows
+/// (each frame's two images one, its colour that of its video frame, the gaze in both, every
+/// kept frame on both MCAP image topics), and return its frames and camera report.
+fn ingest_scene_session(
+    session: &str,
+    kept: u64,
+) -> (Vec<gazeline_session::episode::Frame>, serde_json::Value) {
+    use gazeline_formats::mcap as m;
+    let session = crate::common::repo_root().join(session);
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("ds");
     let summary = ingest::run(&[session], &out, &IngestOptions::default()).unwrap();
@@ -290,14 +346,9 @@ fn a_neon_recording_is_a_sessions_gaze_and_scene_camera() {
         Images::Load,
     )
     .unwrap();
-    // 0.767 s of scene video at the 5 Hz grid.
-    assert_eq!(table.frames.len(), 4);
-    let scene_t0 = 1_700_000_000.010;
     for f in &table.frames {
         assert_eq!(f.image_left, f.image_right);
         let k = f.camera_frame_index;
-        let want_t = scene_t0 + k as f64 * 0.033_333_333;
-        assert!((f.t_camera_device_s - want_t).abs() < 1e-6, "frame {k}");
         // The tick takes the frame nearest it: within half a frame period.
         assert!((f.t_camera_session_s - f.t_session_s).abs() <= 0.0167 + 1e-6);
         let img = image::load_from_memory(&f.image_left).unwrap().to_rgb8();
@@ -316,26 +367,20 @@ fn a_neon_recording_is_a_sessions_gaze_and_scene_camera() {
                 "frame {k}: {got:?} vs {want:?}"
             );
         }
-        let g = f.gaze_left_px.expect("the fixture's gaze is worn here");
+        let g = f.gaze_left_px.expect("the fixture's gaze is valid here");
         assert_eq!(f.gaze_right_px, Some(g));
-        // Neon's 1600 x 1200 px gaze on the 256 x 256 stored frame.
         assert!((0.0..256.0).contains(&g[0]) && (0.0..256.0).contains(&g[1]));
     }
     let report: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(out.join("reports").join(format!("{id}.json"))).unwrap(),
     )
     .unwrap();
-    let cam = &report["streams"]["camera"];
-    assert_eq!(
-        (cam["records"].as_u64(), cam["kept"].as_u64()),
-        (Some(25), Some(24))
-    );
-    assert_eq!(cam["dropped"]["missing_image"].as_u64(), Some(1));
+    let cam = report["streams"]["camera"].clone();
     let warnings = cam["warnings"].to_string();
     assert!(warnings.contains("one scene camera"), "{warnings}");
-    // Every kept scene frame is in the MCAP on both image topics.
     let mcap = m::records::summarize(&out.join("episodes").join(format!("{id}.mcap"))).unwrap();
     let count = |topic: &str| mcap.channel(topic).map(|c| c.message_count).unwrap();
-    assert_eq!(count(m::TOPIC_IMAGE_LEFT), 24);
-    assert_eq!(count(m::TOPIC_IMAGE_RIGHT), 24);
+    assert_eq!(count(m::TOPIC_IMAGE_LEFT), kept);
+    assert_eq!(count(m::TOPIC_IMAGE_RIGHT), kept);
+    (table.frames, cam)
 }

@@ -117,14 +117,26 @@ fn builtin_task_matches_the_task_schema() {
 }
 
 #[test]
-fn a_neon_session_toml_with_its_scene_camera_matches_the_session_schema() {
+fn scene_camera_session_tomls_match_the_session_schema() {
     let root = schema("session.schema.json");
-    let path = crate::common::repo_root().join("tests/fixtures/neon/session/session.toml");
-    let text = std::fs::read_to_string(&path).unwrap();
-    assert!(text.contains("format = \"neon_recording\""));
-    gazeline_session::SessionConfig::parse(&text, &path).unwrap();
-    let value: Value = serde_json::to_value(toml::from_str::<toml::Value>(&text).unwrap()).unwrap();
-    let mut errors = Vec::new();
-    check(&root, &root, &value, "session", &mut errors);
-    assert!(errors.is_empty(), "{errors:#?}");
+    for (file, format) in [
+        ("tests/fixtures/neon/session/session.toml", "neon_recording"),
+        (
+            "tests/fixtures/pupil_core_recording/session/session.toml",
+            "pupil_core",
+        ),
+    ] {
+        let path = crate::common::repo_root().join(file);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            text.contains(&format!("[camera]\nformat = \"{format}\"")),
+            "{file}"
+        );
+        gazeline_session::SessionConfig::parse(&text, &path).unwrap();
+        let value: Value =
+            serde_json::to_value(toml::from_str::<toml::Value>(&text).unwrap()).unwrap();
+        let mut errors = Vec::new();
+        check(&root, &root, &value, "session", &mut errors);
+        assert!(errors.is_empty(), "{file}: {errors:#?}");
+    }
 }

@@ -11,6 +11,7 @@ pub mod gripper_csv;
 pub mod hdf5_episode;
 pub mod lines;
 pub mod neon_recording;
+pub mod npy;
 pub mod pupil_cloud;
 pub mod ros2_bag;
 pub mod rtde;
@@ -83,6 +84,7 @@ pub fn load_session(dir: &Path) -> Result<Session> {
         CameraFormat::Ros2Bag
         | CameraFormat::Hdf5Episode
         | CameraFormat::PupilCloud
+        | CameraFormat::PupilCore
         | CameraFormat::NeonRecording => Some(std::sync::Arc::new(
             tempfile::Builder::new()
                 .prefix("gazeline-bag-frames-")
@@ -212,15 +214,31 @@ fn read_camera(
                 scratch,
             )
         }
-        CameraFormat::PupilCloud => {
+        CameraFormat::PupilCloud | CameraFormat::PupilCore => {
+            let (device, name, times) = if cam.format == CameraFormat::PupilCloud {
+                (
+                    scene_video::SceneTimes::PupilCloud,
+                    "pupil_cloud",
+                    "world_timestamps.csv",
+                )
+            } else {
+                (
+                    scene_video::SceneTimes::PupilCore,
+                    "pupil_core",
+                    "world_timestamps.npy",
+                )
+            };
             let timestamps = cam.timestamps.as_ref().ok_or_else(|| {
                 Error::invalid(
                     &file,
-                    "camera.timestamps (the export's world_timestamps.csv) is required for \
-                     camera.format = \"pupil_cloud\"",
+                    format!(
+                        "camera.timestamps (the recording's {times}) is required for \
+                         camera.format = \"{name}\""
+                    ),
                 )
             })?;
-            scene_video::read_pupil_cloud(
+            scene_video::read_scene_video(
+                device,
                 &dir.join(timestamps),
                 cam.video.as_ref().map(|v| dir.join(v)).as_deref(),
                 &cam.clock,
@@ -496,6 +514,9 @@ pub enum DetectedFormat {
     PupilCloudBlinks,
     /// Pupil Labs Cloud `world_timestamps.csv`: the scene camera's frame times.
     PupilCloudWorldTimestamps,
+    /// Pupil Core's `world_timestamps.npy` or Pupil Player's `world_timestamps.csv`: the world
+    /// camera's frame times.
+    PupilCoreWorldTimestamps,
     /// A Pupil Labs Neon native recording folder (`gaze ps1.raw` + `.time`).
     NeonRecording,
     /// Pupil Core `gaze_positions.csv`.
@@ -552,6 +573,9 @@ impl DetectedFormat {
             DetectedFormat::PupilCloudWorldTimestamps => {
                 "Pupil Cloud world_timestamps.csv (scene camera)".into()
             }
+            DetectedFormat::PupilCoreWorldTimestamps => {
+                "Pupil Core video frame times (world_timestamps.npy or Player's CSV)".into()
+            }
             DetectedFormat::NeonRecording => "Neon recording folder (native)".into(),
             DetectedFormat::PupilCore => "Pupil Core gaze_positions.csv".into(),
             DetectedFormat::SranipalCsv => "SRanipal eye CSV".into(),
@@ -604,6 +628,11 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
     }
     if head.starts_with(xdf::XDF_MAGIC) {
         return Ok(DetectedFormat::Xdf);
+    }
+    if head.starts_with(npy::NPY_MAGIC) {
+        // Pupil Capture keeps each video's frame times in `<video>_timestamps.npy`.
+        npy::parse_vector(path, &head).map_err(|e| unknown(path, &format!("{e}")))?;
+        return Ok(DetectedFormat::PupilCoreWorldTimestamps);
     }
     if let Some(encoding) = ImageEncoding::sniff(&head) {
         return Ok(DetectedFormat::Image { encoding });
@@ -658,6 +687,9 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
         || (fields.len() == 2 && world_player.iter().all(|c| has(c)))
     {
         return Ok(DetectedFormat::PupilCloudWorldTimestamps);
+    }
+    if fields.first() == Some(&scene_video::PUPIL_PLAYER_TIMESTAMP_COLUMN) {
+        return Ok(DetectedFormat::PupilCoreWorldTimestamps);
     }
     if pupil_cloud::BLINK_COLUMNS.iter().all(|c| has(c)) {
         return Ok(DetectedFormat::PupilCloudBlinks);

@@ -9,6 +9,10 @@
 //! - Neon's native recording folder: `Neon Scene Camera v1 ps<N>.mp4`, each part with its
 //!   `Neon Scene Camera v1 ps<N>.time` (one little-endian int64 UTC ns per frame), parts in
 //!   the order of N, as `pl-neon-recording` joins them.
+//! - Pupil Core (Pupil Capture's recording folder): `world.mp4` with `world_timestamps.npy`
+//!   (numpy float64, Pupil time in seconds, the clock of `gaze_positions.csv`); Pupil Player's
+//!   world video export writes the same pair plus `world_timestamps.csv` (`numpy.savetxt`:
+//!   `# timestamps [seconds],pts`, `%f`).
 //!
 //! gazeline's episodes are stereo (two images per frame, the paper's rig): a scene camera's
 //! frame is both the left and the right image (the same file), and the ingest report says so.
@@ -27,6 +31,7 @@
 use std::path::{Path, PathBuf};
 
 use crate::lines::CsvFile;
+use crate::npy;
 use crate::pupil_cloud::ns_to_s;
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{Error, IoContext, Result};
@@ -42,6 +47,15 @@ const NEON_PLAYER_NOTE: &str = "Neon Player's video export (`recording id,timest
     world.mp4 is the app's rendering, with its overlays (the gaze circle) and gray frames where \
     the scene camera had none drawn into the pixels; for the camera's own frames ingest the \
     native recording folder (camera.format = \"neon_recording\")";
+/// Pupil Player's CSV column (`numpy.savetxt` puts its `# ` before the header).
+pub const PUPIL_PLAYER_TIMESTAMP_COLUMN: &str = "# timestamps [seconds]";
+/// Said of every Pupil Player export: its video is a rendering, as Neon Player's is.
+const PUPIL_PLAYER_NOTE: &str = "Pupil Player's world video export (`# timestamps \
+    [seconds],pts`): its world.mp4 is Player's rendering, with the visualizations that were on \
+    (the gaze circle by default) drawn into the pixels; for the camera's own frames ingest the \
+    recording folder's world.mp4 with world_timestamps.npy";
+/// Pupil's name for a video's frame times: `<video>_timestamps.npy` (or `.csv`).
+const PUPIL_TIMESTAMPS_SUFFIX: &str = "_timestamps";
 /// The name Pupil Cloud gives the scene camera's frame times.
 pub const WORLD_TIMESTAMPS_FILE: &str = "world_timestamps.csv";
 /// The scene camera's stream in a Neon recording folder.
@@ -70,6 +84,25 @@ struct Part {
     times: PathBuf,
 }
 
+/// Which device wrote a frame-times file: the camera formats that read it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SceneTimes {
+    /// Pupil Cloud's `world_timestamps.csv` (integer ns) or Neon Player's (float ns).
+    PupilCloud,
+    /// Pupil Capture's `world_timestamps.npy` or Pupil Player's `world_timestamps.csv`
+    /// (seconds of Pupil time).
+    PupilCore,
+}
+
+impl SceneTimes {
+    fn format_name(self) -> &'static str {
+        match self {
+            SceneTimes::PupilCloud => "pupil_cloud",
+            SceneTimes::PupilCore => "pupil_core",
+        }
+    }
+}
+
 /// Read Pupil Cloud's `world_timestamps.csv` and the scene video (`video`, default the one
 /// `.mp4` in the same folder). With `scratch`, every frame is decoded into it; without
 /// (`inspect`), the frames are counted by ffprobe and their paths are the video's.
@@ -79,8 +112,46 @@ pub fn read_pupil_cloud(
     clock: &ClockMap,
     scratch: Option<&Path>,
 ) -> Result<CameraStream> {
+    read_scene_video(SceneTimes::PupilCloud, timestamps, video, clock, scratch)
+}
+
+/// Read Pupil Core's `world_timestamps.npy` (or Pupil Player's `world_timestamps.csv`) and its
+/// video (`video`, default `world.mp4` beside it, Pupil's naming). `scratch` as in
+/// [`read_pupil_cloud`].
+pub fn read_pupil_core(
+    timestamps: &Path,
+    video: Option<&Path>,
+    clock: &ClockMap,
+    scratch: Option<&Path>,
+) -> Result<CameraStream> {
+    read_scene_video(SceneTimes::PupilCore, timestamps, video, clock, scratch)
+}
+
+/// A frame-times file of `device` and its video; the file must be that device's.
+pub fn read_scene_video(
+    device: SceneTimes,
+    timestamps: &Path,
+    video: Option<&Path>,
+    clock: &ClockMap,
+    scratch: Option<&Path>,
+) -> Result<CameraStream> {
     let mut report = StreamReport::new(timestamps);
-    let slots = read_world_timestamps(timestamps, &mut report)?;
+    let (found, slots) = read_frame_times(timestamps, &mut report)?;
+    if found != device {
+        return Err(Error::invalid(
+            timestamps,
+            format!(
+                "these are {} frame times: use camera.format = \"{}\", not \"{}\"",
+                if found == SceneTimes::PupilCore {
+                    "Pupil Core's"
+                } else {
+                    "Pupil Cloud's"
+                },
+                found.format_name(),
+                device.format_name()
+            ),
+        ));
+    }
     let video = match video {
         Some(v) => v.to_path_buf(),
         None => video_beside(timestamps)?,
@@ -93,11 +164,11 @@ pub fn read_pupil_cloud(
     frames_of(parts, report, clock, scratch)
 }
 
-/// `world_timestamps.csv` alone, for `inspect` without the video: one frame per row, each
-/// frame's path the CSV's.
+/// A frame-times file alone (any of the layouts above), for `inspect` without the video: one
+/// frame per row, each frame's path the file's.
 pub fn read_world_timestamps_only(timestamps: &Path, clock: &ClockMap) -> Result<CameraStream> {
     let mut report = StreamReport::new(timestamps);
-    let slots = read_world_timestamps(timestamps, &mut report)?;
+    let (_, slots) = read_frame_times(timestamps, &mut report)?;
     let parts = vec![Part {
         video: None,
         slots,
@@ -106,31 +177,103 @@ pub fn read_world_timestamps_only(timestamps: &Path, clock: &ClockMap) -> Result
     frames_of(parts, report, clock, None)
 }
 
-/// The rows of `world_timestamps.csv` as slots (a row that cannot be read is dropped as
+/// The slots of a frame-times file, whichever device wrote it: numpy's magic bytes make it
+/// Pupil Capture's `.npy`, else a CSV by its header.
+fn read_frame_times(path: &Path, report: &mut StreamReport) -> Result<(SceneTimes, Vec<Slot>)> {
+    if crate::lines::head_bytes(path, npy::NPY_MAGIC.len())?.starts_with(npy::NPY_MAGIC) {
+        return Ok((SceneTimes::PupilCore, read_npy_times(path, report)?));
+    }
+    read_world_timestamps(path, report)
+}
+
+/// `world_timestamps.npy`: seconds of Pupil time, one per frame. A value that is not a finite
+/// time keeps its slot (dropped as malformed); an array cut short counts as truncated.
+fn read_npy_times(path: &Path, report: &mut StreamReport) -> Result<Vec<Slot>> {
+    let v = npy::read_vector(path)?;
+    let mut slots = Vec::with_capacity(v.values.len());
+    for (k, &t) in v.values.iter().enumerate() {
+        let line = k as u64 + 1;
+        report.records += 1;
+        let ns = seconds_to_ns(t);
+        if ns.is_none() {
+            report.drop_record(
+                DropReason::Malformed,
+                line,
+                format!("value {line}: expected a time in seconds, got {t}"),
+            );
+        }
+        slots.push(Slot { line, ns });
+    }
+    let lacking = v.declared - v.values.len() as u64;
+    if lacking > 0 {
+        report.truncated = true;
+        report.warn_file(format!(
+            "the array ends after {} of the {} values its header states ({} byte(s) of a \
+             partial value): the file was cut off; frames past the last value have no time",
+            v.values.len(),
+            v.declared,
+            v.partial_bytes
+        ));
+    }
+    Ok(slots)
+}
+
+/// Seconds to whole ns, `None` for what is not a time.
+fn seconds_to_ns(t: f64) -> Option<i64> {
+    let ns = (t * 1e9).round();
+    (ns.is_finite() && ns.abs() < 9.2e18).then_some(ns as i64)
+}
+
+/// The rows of a `world_timestamps.csv` as slots (a row that cannot be read is dropped as
 /// malformed here and keeps its slot). Pupil Cloud writes `timestamp [ns]` as integers; Neon
 /// Player's video export writes `timestamp` as floating-point ns (numpy float64 through
-/// `csv.DictWriter`: `1.70000000001e+18`, 256 ns steps at today's epoch), rounded here.
-fn read_world_timestamps(path: &Path, report: &mut StreamReport) -> Result<Vec<Slot>> {
-    let what = "Pupil Cloud world_timestamps.csv (section id,recording id,timestamp [ns]) or Neon Player's (recording id,timestamp)";
+/// `csv.DictWriter`: `1.70000000001e+18`, 256 ns steps at today's epoch), rounded here;
+/// Pupil Player writes `# timestamps [seconds]` with `%f` (µs).
+fn read_world_timestamps(
+    path: &Path,
+    report: &mut StreamReport,
+) -> Result<(SceneTimes, Vec<Slot>)> {
+    let what = "Pupil Cloud world_timestamps.csv (section id,recording id,timestamp [ns]), Neon Player's (recording id,timestamp) or Pupil Player's (# timestamps [seconds],pts)";
     let mut csv = CsvFile::open(path, what, None)?;
-    let (col, float_ns) = match csv.header.find(WORLD_TIMESTAMP_COLUMN) {
-        Some(c) => (c, false),
-        None => match csv.header.find(NEON_PLAYER_TIMESTAMP_COLUMN) {
-            Some(c) => (c, true),
-            None => (
-                csv.header.require(&[WORLD_TIMESTAMP_COLUMN], what)?[0],
-                false,
-            ),
-        },
-    };
-    if float_ns {
-        report.warn_file(NEON_PLAYER_NOTE);
+    #[derive(Clone, Copy, PartialEq)]
+    enum Unit {
+        IntNs,
+        FloatNs,
+        FloatS,
     }
-    let name = if float_ns {
-        NEON_PLAYER_TIMESTAMP_COLUMN
-    } else {
-        WORLD_TIMESTAMP_COLUMN
+    let layouts = [
+        (
+            WORLD_TIMESTAMP_COLUMN,
+            Unit::IntNs,
+            SceneTimes::PupilCloud,
+            None,
+        ),
+        (
+            NEON_PLAYER_TIMESTAMP_COLUMN,
+            Unit::FloatNs,
+            SceneTimes::PupilCloud,
+            Some(NEON_PLAYER_NOTE),
+        ),
+        (
+            PUPIL_PLAYER_TIMESTAMP_COLUMN,
+            Unit::FloatS,
+            SceneTimes::PupilCore,
+            Some(PUPIL_PLAYER_NOTE),
+        ),
+    ];
+    let Some((col, (name, unit, device, note))) = layouts
+        .iter()
+        .find_map(|l| csv.header.find(l.0).map(|c| (c, *l)))
+    else {
+        let names: Vec<&str> = layouts.iter().map(|l| l.0).collect();
+        return Err(csv.header.error(format!(
+            "expected one of the columns {names:?} ({what}); found {}",
+            csv.header.list(8)
+        )));
     };
+    if let Some(note) = note {
+        report.warn_file(note);
+    }
     let width = csv.header.columns.len();
     let mut slots = Vec::new();
     csv.lines(report, |line, report| {
@@ -141,13 +284,13 @@ fn read_world_timestamps(path: &Path, report: &mut StreamReport) -> Result<Vec<S
         });
         if !dropped {
             let raw = line.fields.get(col).copied().unwrap_or("").trim();
-            let parsed = if float_ns {
-                raw.parse::<f64>()
+            let parsed = match unit {
+                Unit::IntNs => raw.parse::<i64>().ok(),
+                Unit::FloatNs => raw
+                    .parse::<f64>()
                     .ok()
-                    .filter(|v| v.is_finite() && v.abs() < 9.2e18)
-                    .map(|v| v.round() as i64)
-            } else {
-                raw.parse::<i64>().ok()
+                    .and_then(|v| seconds_to_ns(v * 1e-9)),
+                Unit::FloatS => raw.parse::<f64>().ok().and_then(seconds_to_ns),
             };
             match parsed {
                 Some(v) => ns = Some(v),
@@ -155,8 +298,12 @@ fn read_world_timestamps(path: &Path, report: &mut StreamReport) -> Result<Vec<S
                     DropReason::Malformed,
                     line.no,
                     format!(
-                        "column {name}: expected {} nanoseconds, got {raw:?}",
-                        if float_ns { "a number of" } else { "integer" }
+                        "column {name}: expected {}, got {raw:?}",
+                        match unit {
+                            Unit::IntNs => "integer nanoseconds",
+                            Unit::FloatNs => "a number of nanoseconds",
+                            Unit::FloatS => "a number of seconds",
+                        }
                     ),
                 ),
             }
@@ -181,11 +328,21 @@ fn read_world_timestamps(path: &Path, report: &mut StreamReport) -> Result<Vec<S
             ),
         ));
     }
-    Ok(slots)
+    Ok((device, slots))
 }
 
-/// The one `.mp4` in the folder of `timestamps` (Pupil Cloud names it after the recording).
+/// The video of `timestamps`: Pupil's `<video>_timestamps.*` names `<video>.mp4` (Pupil Core,
+/// Neon Player); else the one `.mp4` in its folder (Pupil Cloud names it after the
+/// recording).
 fn video_beside(timestamps: &Path) -> Result<PathBuf> {
+    let named = timestamps
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .and_then(|s| s.strip_suffix(PUPIL_TIMESTAMPS_SUFFIX))
+        .map(|v| timestamps.with_file_name(format!("{v}.mp4")));
+    if let Some(v) = named.filter(|v| v.is_file()) {
+        return Ok(v);
+    }
     let dir = timestamps.parent().unwrap_or(Path::new("."));
     let dir = if dir.as_os_str().is_empty() {
         Path::new(".")

@@ -1,7 +1,8 @@
 //! A head-worn tracker's scene camera as the session camera: the Neon recording fixture's
 //! `Neon Scene Camera v1 ps<N>.mp4` + `.time` (also read by pl-neon-recording in
-//! `tests/oracles/check_neon.py`) and Pupil Cloud's scene video beside `world_timestamps.csv`,
-//! and folders broken here. The fixtures' frame k is one colour, (16 + 8k, 240 - 8k, 128)
+//! `tests/oracles/check_neon.py`), Pupil Cloud's scene video beside `world_timestamps.csv`,
+//! Neon Player's and Pupil Player's exports, a Pupil Core recording's `world.mp4` with its
+//! `world_timestamps.npy`, and folders broken here. The fixtures' frame k is one colour, (16 + 8k, 240 - 8k, 128)
 //! (`tests/fixtures/neon/make_recording.py`), so the frames' pairing with their times is
 //! checked by their pixels, not by what gazeline says about them.
 
@@ -289,4 +290,119 @@ fn a_neon_player_export_reads_as_gaze_and_scene_camera() {
             );
         }
     }
+}
+
+/// Pupil Core (`tests/fixtures/pupil_core_recording/`, its numpy files written by numpy):
+/// Pupil Capture's `world.mp4` + `world_timestamps.npy`, and Pupil Player's export of frames
+/// 5-14, whose `world_timestamps.csv` numpy's `savetxt` wrote from the same times and whose
+/// video carries the gaze dot Player draws.
+#[test]
+fn a_pupil_core_world_camera_reads_from_its_npy_and_pupil_players_export_from_its_csv() {
+    let dir = fixture("pupil_core_recording");
+    let npy = dir.join("world_timestamps.npy");
+    let csv = dir.join("exports/000/world_timestamps.csv");
+    for p in [&npy, &csv] {
+        assert_eq!(detect(p).unwrap(), DetectedFormat::PupilCoreWorldTimestamps);
+    }
+    // The times alone (no video needed): the CSV's `%f` values are the npy's to 1 µs.
+    let all = scene_video::read_world_timestamps_only(&npy, &ID).unwrap();
+    let export = scene_video::read_world_timestamps_only(&csv, &ID).unwrap();
+    assert_eq!((all.frames.len(), export.frames.len()), (20, 10));
+    for (k, f) in export.frames.iter().enumerate() {
+        let t = all.frames[k + 5].t_left_device_s;
+        assert!((f.t_left_device_s - t).abs() <= 0.5e-6, "frame {k}");
+    }
+    for w in all.frames.windows(2) {
+        let dt = w[1].t_left_device_s - w[0].t_left_device_s;
+        assert!((dt - 1.0 / 30.0).abs() < 0.005, "{dt}");
+    }
+    assert!((all.frames[0].t_left_device_s - 3791.2).abs() < 0.003);
+
+    if !ffmpeg() {
+        return;
+    }
+    let scratch = tempfile::tempdir().unwrap();
+    let s = scene_video::read_pupil_core(&npy, None, &ID, Some(scratch.path())).unwrap();
+    assert_accounted(&s.report);
+    assert_eq!((s.report.records, s.report.kept), (20, 20));
+    for (k, f) in s.frames.iter().enumerate() {
+        assert_eq!(f.t_left_device_s, all.frames[k].t_left_device_s);
+        assert_eq!(f.left_path, f.right_path);
+        assert_frame_colour(&f.left_path, k as u64);
+    }
+    // The export: Player's rendering, said first; frame k is the recording's frame k + 5
+    // with a red dot at its centre.
+    let s = scene_video::read_pupil_core(&csv, None, &ID, Some(scratch.path())).unwrap();
+    assert_accounted(&s.report);
+    assert_eq!(s.report.kept, 10);
+    assert!(s.report.warnings[0].contains("Pupil Player's world video export"));
+    for (k, f) in s.frames.iter().enumerate() {
+        let img = image::open(&f.left_path).unwrap().to_rgb8();
+        let centre = img.get_pixel(64, 36).0;
+        assert!(centre[0] > 200 && centre[1] < 60, "frame {k}: {centre:?}");
+        let corner = img.get_pixel(4, 4).0;
+        let want = [16 + 8 * (k as i32 + 5), 240 - 8 * (k as i32 + 5), 128];
+        for c in 0..3 {
+            assert!(
+                (i32::from(corner[c]) - want[c]).abs() < 8,
+                "frame {k}: {corner:?}"
+            );
+        }
+    }
+
+    // The wrong format named: the error says which one reads the file.
+    let e = scene_video::read_pupil_cloud(&npy, None, &ID, Some(scratch.path())).unwrap_err();
+    assert!(
+        e.to_string().contains("camera.format = \"pupil_core\""),
+        "{e}"
+    );
+    let cloud = fixture("pupil_cloud_neon/world_timestamps.csv");
+    let e = scene_video::read_pupil_core(&cloud, None, &ID, Some(scratch.path())).unwrap_err();
+    assert!(
+        e.to_string().contains("camera.format = \"pupil_cloud\""),
+        "{e}"
+    );
+}
+
+/// A `world_timestamps.npy` cut off inside its data: the frames past the last whole value are
+/// counted as without time, the file as truncated; an array of another shape is refused with
+/// what it holds.
+#[test]
+fn a_cut_or_misshapen_pupil_core_npy_is_counted_or_refused_by_name() {
+    if !ffmpeg() {
+        return;
+    }
+    let src = fixture("pupil_core_recording");
+    let d = tempfile::tempdir().unwrap();
+    std::fs::copy(src.join("world.mp4"), d.path().join("world.mp4")).unwrap();
+    let bytes = std::fs::read(src.join("world_timestamps.npy")).unwrap();
+    let npy = d.path().join("world_timestamps.npy");
+    // 17 whole values and 4 bytes of the 18th.
+    std::fs::write(&npy, &bytes[..bytes.len() - 20]).unwrap();
+    let scratch = tempfile::tempdir().unwrap();
+    let s = scene_video::read_pupil_core(&npy, None, &ID, Some(scratch.path())).unwrap();
+    assert_accounted(&s.report);
+    assert!(s.report.truncated);
+    assert_eq!(s.report.kept, 17);
+    assert_eq!(dropped(&s.report, DropReason::NoTimestamp), 3);
+    assert!(s
+        .report
+        .warnings
+        .iter()
+        .any(|w| w.contains("ends after 17 of the 20 values") && w.contains("4 byte(s)")));
+    for (k, f) in s.frames.iter().enumerate() {
+        assert_frame_colour(&f.left_path, k as u64);
+    }
+
+    // A (20, 1) array: numpy's header says so, and the error repeats it.
+    let mut b = bytes.clone();
+    let at = b.windows(10).position(|w| w == b"(20,), }  ").unwrap();
+    b[at..at + 10].copy_from_slice(b"(20, 1), }");
+    std::fs::write(&npy, &b).unwrap();
+    let e = scene_video::read_pupil_core(&npy, None, &ID, Some(scratch.path())).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("world_timestamps.npy") && msg.contains("shape (20, 1)"),
+        "{msg}"
+    );
 }

@@ -117,6 +117,10 @@ pub enum CameraFormat {
     /// The scene camera of a Neon native recording folder (`Neon Scene Camera v1 ps<N>.mp4`
     /// + `.time`): one camera, each frame both eyes' image.
     NeonRecording,
+    /// Pupil Core's world camera: `world.mp4` with `world_timestamps.npy` (Pupil Capture's
+    /// recording folder) or Pupil Player's `world_timestamps.csv` export: one camera, each
+    /// frame both eyes' image.
+    PupilCore,
 }
 
 /// Which images of an HDF5 episode are the frames.

@@ -227,7 +227,11 @@ pub fn run(target: Target, bytes: &[u8]) -> Result<()> {
             robot.map(drop)
         }),
         Target::PupilCore => with_file(bytes, "gaze_positions.csv", |p| {
-            gazeline_readers::gaze_csv::read_pupil_core(p, &clock, 0.6).map(drop)
+            // The world camera's times too (`.npy` by its magic bytes, else Player's CSV),
+            // each reader its own result.
+            let world = gazeline_readers::scene_video::read_world_timestamps_only(p, &clock);
+            gazeline_readers::gaze_csv::read_pupil_core(p, &clock, 0.6).map(drop)?;
+            world.map(drop)
         }),
         Target::Sranipal => with_file(bytes, "sranipal.csv", |p| {
             let cam = fuzz_intrinsics();

@@ -241,10 +241,59 @@ fn to_neon_recording(dir: &Path) {
 /// encoded into `camera/scene.mp4` (H.264, ffmpeg) and `camera/world_timestamps.csv` with
 /// each frame's left time in ns.
 fn to_pupil_cloud_camera(dir: &Path) {
+    let times = encode_scene_video(dir, "camera/scene.mp4");
+    let mut csv = String::from("section id,recording id,timestamp [ns]\n");
+    for t in times {
+        csv.push_str(&format!("s1,r1,{}\n", (t * 1e9).round() as i64));
+    }
+    write(dir, "camera/world_timestamps.csv", csv.as_bytes());
+    scene_camera_toml(dir, "pupil_cloud", "camera/world_timestamps.csv");
+}
+
+/// The same as Pupil Capture records it: `camera/world.mp4` and `camera/world_timestamps.npy`
+/// (numpy's version 1.0 layout, float64 seconds).
+fn to_pupil_core_camera(dir: &Path) {
+    let times = encode_scene_video(dir, "camera/world.mp4");
+    let mut header = format!(
+        "{{'descr': '<f8', 'fortran_order': False, 'shape': ({},), }}",
+        times.len()
+    );
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut npy = b"\x93NUMPY\x01\x00".to_vec();
+    npy.extend((header.len() as u16).to_le_bytes());
+    npy.extend(header.as_bytes());
+    for t in times {
+        npy.extend(t.to_le_bytes());
+    }
+    write(dir, "camera/world_timestamps.npy", &npy);
+    scene_camera_toml(dir, "pupil_core", "camera/world_timestamps.npy");
+}
+
+fn scene_camera_toml(dir: &Path, format: &str, timestamps: &str) {
+    session_toml(dir, |s| {
+        s.replace(
+            "format = \"image_folder\"",
+            &format!("format = \"{format}\""),
+        )
+        .replace("left = \"camera/left\"\n", "")
+        .replace("right = \"camera/right\"\n", "")
+        .replace(
+            "timestamps = \"camera/timestamps.csv\"",
+            &format!("timestamps = \"{timestamps}\""),
+        )
+    });
+}
+
+/// Encode the session's left frames, in `timestamps.csv` order, into `video` (H.264 by
+/// ffmpeg); returns each frame's left time.
+fn encode_scene_video(dir: &Path, video: &str) -> Vec<f64> {
     use std::process::{Command, Stdio};
     let stamps = text(dir, STAMPS);
     let mut rgb = Vec::new();
-    let mut csv = String::from("section id,recording id,timestamp [ns]\n");
+    let mut times = Vec::new();
     let (mut w, mut h) = (0, 0);
     for line in stamps.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
@@ -263,7 +312,7 @@ fn to_pupil_cloud_camera(dir: &Path) {
         let img = image::open(img).unwrap().to_rgb8();
         (w, h) = img.dimensions();
         rgb.extend_from_slice(img.as_raw());
-        csv.push_str(&format!("s1,r1,{}\n", (t * 1e9).round() as i64));
+        times.push(t);
     }
     let mut child = Command::new("ffmpeg")
         .args([
@@ -280,22 +329,13 @@ fn to_pupil_cloud_camera(dir: &Path) {
         .args([
             "-r", "15", "-i", "-", "-c:v", "libx264", "-pix_fmt", "yuv420p", "-crf", "18",
         ])
-        .arg(dir.join("camera/scene.mp4"))
+        .arg(dir.join(video))
         .stdin(Stdio::piped())
         .spawn()
         .expect("ffmpeg (the scene video cases encode their video with it)");
     child.stdin.take().unwrap().write_all(&rgb).unwrap();
     assert!(child.wait().unwrap().success());
-    write(dir, "camera/world_timestamps.csv", csv.as_bytes());
-    session_toml(dir, |s| {
-        s.replace("format = \"image_folder\"", "format = \"pupil_cloud\"")
-            .replace("left = \"camera/left\"\n", "")
-            .replace("right = \"camera/right\"\n", "")
-            .replace(
-                "timestamps = \"camera/timestamps.csv\"",
-                "timestamps = \"camera/world_timestamps.csv\"",
-            )
-    });
+    times
 }
 
 /// Make the session's gaze an LSL stream of an XDF recording (`gaze/recording.xdf`, stream
@@ -484,6 +524,22 @@ fn cases() -> Vec<Case> {
         }, expect:
             "FAILED <S>/camera: no scene video: expected the recording's .mp4 beside world_timestamps.csv (Pupil Cloud: download \"Timeseries Data + Scene Video\"), or name it with camera.video",
             why: "the export without its scene video (Pupil Cloud's Timeseries download without the video): fail, saying which download holds it and how to name it" },
+        Case { id: "pupil_core_world_timestamps_cut_short", mutate: |d| {
+            to_pupil_core_camera(d);
+            let b = std::fs::read(d.join("camera/world_timestamps.npy")).unwrap();
+            write(d, "camera/world_timestamps.npy", &b[..b.len() - 20]);
+        }, expect:
+            "ok frames=17; camera: dropped [no_timestamp=3], truncated, first warning \"<S>/camera/world_timestamps.npy: the array ends after 50 of the 53 values its header states (4 byte(s) of a partial value): the file was cut off; frames past the last value have no time\"; gaze frames valid=17 invalid=0",
+            why: "Pupil Capture's world_timestamps.npy cut off inside its data (a recording copied before it was closed): the frames past the last whole value have no time and are counted, the file is marked truncated with how much it lacks, and the rest converts" },
+        Case { id: "pupil_core_world_timestamps_not_numbers", mutate: |d| {
+            to_pupil_core_camera(d);
+            let mut b = std::fs::read(d.join("camera/world_timestamps.npy")).unwrap();
+            let at = b.windows(5).position(|w| w == b"'<f8'").unwrap();
+            b[at..at + 5].copy_from_slice(b"'|O' ");
+            write(d, "camera/world_timestamps.npy", &b);
+        }, expect:
+            "FAILED <S>/camera/world_timestamps.npy: expected a 1-D numpy .npy array of numbers: dtype \"|O\", expected a float or integer of 4 or 8 bytes ('<f8')",
+            why: "an .npy that holds Python objects (pickled), not frame times: fail, naming the file and the dtype numpy wrote against the one expected" },
         Case { id: "xdf_gaze_stream_not_in_file", mutate: |d| {
             to_xdf(d);
             session_toml(d, |s| s.replace("stream = \"g3_gaze\"", "stream = \"Tobii\""));
