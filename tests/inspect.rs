@@ -382,10 +382,15 @@ fn scene_camera_timestamps_and_a_neon_session() {
     assert_eq!(gaze.samples, 150);
 
     // Pupil Core: the recording's npy, Player's CSV export, and a session of both on Pupil time.
-    let s = stream_report(&fixture("pupil_core_recording/world_timestamps.npy"));
-    assert_eq!(s.format, DetectedFormat::PupilCoreWorldTimestamps);
-    assert_eq!((s.records, s.samples), (20, 20));
-    assert!(s.camera.unwrap().images_checked);
+    for p in [
+        "pupil_core_recording/world_timestamps.npy",
+        "pupil_core_recording",
+    ] {
+        let s = stream_report(&fixture(p));
+        assert_eq!(s.format, DetectedFormat::PupilCoreWorldTimestamps);
+        assert_eq!((s.records, s.samples), (20, 20));
+        assert!(s.camera.unwrap().images_checked);
+    }
     let s = stream_report(&fixture(
         "pupil_core_recording/exports/000/world_timestamps.csv",
     ));

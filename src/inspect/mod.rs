@@ -303,9 +303,17 @@ pub fn inspect(path: &Path) -> Result<InspectReport> {
                 false,
             )))
         }
-        DetectedFormat::PupilCloudWorldTimestamps | DetectedFormat::PupilCoreWorldTimestamps => Ok(
-            InspectReport::Stream(inspect_world_timestamps(path, &format)?),
-        ),
+        DetectedFormat::PupilCloudWorldTimestamps | DetectedFormat::PupilCoreWorldTimestamps => {
+            // A Pupil Core recording folder: its world camera.
+            let times = if path.is_dir() {
+                path.join(gazeline_readers::scene_video::PUPIL_CORE_WORLD_TIMES)
+            } else {
+                path.to_path_buf()
+            };
+            Ok(InspectReport::Stream(inspect_world_timestamps(
+                &times, &format,
+            )?))
+        }
         DetectedFormat::PupilCloudBlinks => {
             // Blinks mean something only against the samples: inspect the gaze beside them.
             let gaze = path.with_file_name("gaze.csv");

@@ -612,10 +612,14 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
         if neon_recording::is_neon_recording(path) {
             return Ok(DetectedFormat::NeonRecording);
         }
+        if path.join(scene_video::PUPIL_CORE_WORLD_TIMES).is_file() {
+            return Ok(DetectedFormat::PupilCoreWorldTimestamps);
+        }
         return Err(Error::invalid(
             path,
             format!(
-                "unknown folder: expected a session folder (with {SESSION_FILE}), a dataset folder (with {MANIFEST_FILE}), a ROS 2 bag folder (with metadata.yaml) or a Neon recording (with `gaze ps1.raw`)"
+                "unknown folder: expected a session folder (with {SESSION_FILE}), a dataset folder (with {MANIFEST_FILE}), a ROS 2 bag folder (with metadata.yaml), a Neon recording (with `gaze ps1.raw`) or a Pupil Core recording (with `{}`)",
+                scene_video::PUPIL_CORE_WORLD_TIMES
             ),
         ));
     }

@@ -54,6 +54,8 @@ const PUPIL_PLAYER_NOTE: &str = "Pupil Player's world video export (`# timestamp
     [seconds],pts`): its world.mp4 is Player's rendering, with the visualizations that were on \
     (the gaze circle by default) drawn into the pixels; for the camera's own frames ingest the \
     recording folder's world.mp4 with world_timestamps.npy";
+/// The world camera's frame times in a Pupil Capture recording folder.
+pub const PUPIL_CORE_WORLD_TIMES: &str = "world_timestamps.npy";
 /// Pupil's name for a video's frame times: `<video>_timestamps.npy` (or `.csv`).
 const PUPIL_TIMESTAMPS_SUFFIX: &str = "_timestamps";
 /// The name Pupil Cloud gives the scene camera's frame times.
