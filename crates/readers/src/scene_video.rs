@@ -1,11 +1,12 @@
-//! A head-worn eye tracker's scene camera as the session's camera: Pupil Labs Neon and
-//! Invisible record the wearer's view with one camera, the view their gaze points are in.
+//! A head-worn eye tracker's scene camera as the session's camera: Pupil Labs Neon, Invisible
+//! and Pupil Core record the wearer's view with one camera, the view their gaze points are in.
 //!
-//! Two layouts, one frame per timestamp:
+//! Three layouts, one frame per timestamp:
 //! - Pupil Cloud's "Timeseries + Scene Video" download: `world_timestamps.csv`
 //!   (`section id,recording id,timestamp [ns]`, one row per frame, UTC ns of the Companion
-//!   phone's clock, the clock of `gaze.csv`) and the scene video beside it (the folder's one
-//!   `.mp4`, or `camera.video`). Row k times frame k of the video.
+//!   phone's clock, the clock of `gaze.csv`) and the scene video beside it (`world.mp4` by
+//!   Pupil's naming, else the folder's one `.mp4`, or `camera.video`). Row k times frame k of
+//!   the video. Neon Player's video export is read here too (`recording id,timestamp`).
 //! - Neon's native recording folder: `Neon Scene Camera v1 ps<N>.mp4`, each part with its
 //!   `Neon Scene Camera v1 ps<N>.time` (one little-endian int64 UTC ns per frame), parts in
 //!   the order of N, as `pl-neon-recording` joins them.
@@ -23,7 +24,8 @@
 //! - A timestamp without a frame (the video ends first: Neon's `.time` can hold frames the
 //!   encoder never wrote; `pl-neon-recording` cuts the times to the video without a word):
 //!   dropped as `missing_image`, naming the row or record.
-//! - A frame without a timestamp: dropped as `no_timestamp`, naming the frame.
+//! - A frame without a timestamp: dropped as `no_timestamp`, naming the frame (an `.npy` or
+//!   `.time` cut off inside its data is marked truncated as well).
 //! - A row that cannot be read still stands for its frame (one row per frame), so the frames
 //!   after it keep their times; that frame is dropped as `malformed`.
 //! - Time repeating or going back: the frame is dropped, as everywhere in gazeline.
