@@ -170,12 +170,7 @@ fn read_camera(
             }
         }
         CameraFormat::Hdf5Episode => {
-            let path = cam.file.as_ref().ok_or_else(|| {
-                Error::invalid(
-                    &file,
-                    "camera.file is required for camera.format = \"hdf5_episode\"",
-                )
-            })?;
+            let path = cam.required(&cam.file, "file", &file)?;
             hdf5_episode::read_camera(
                 &dir.join(path),
                 cam.images.unwrap_or_default(),
@@ -187,23 +182,10 @@ fn read_camera(
             )
         }
         CameraFormat::Ros2Bag => {
-            let need = |v: &Option<String>, key: &str| {
-                v.clone().ok_or_else(|| {
-                    Error::invalid(
-                        &file,
-                        format!("camera.{key} is required for camera.format = \"ros2_bag\""),
-                    )
-                })
-            };
-            let bag = cam.bag.as_ref().ok_or_else(|| {
-                Error::invalid(
-                    &file,
-                    "camera.bag is required for camera.format = \"ros2_bag\"",
-                )
-            })?;
+            let bag = cam.required(&cam.bag, "bag", &file)?;
             let (left, right) = (
-                need(&cam.left_topic, "left_topic")?,
-                need(&cam.right_topic, "right_topic")?,
+                cam.required(&cam.left_topic, "left_topic", &file)?,
+                cam.required(&cam.right_topic, "right_topic", &file)?,
             );
             let scratch = scratch.unwrap_or(Path::new("."));
             ros2_bag::read_bag_camera(
@@ -215,28 +197,13 @@ fn read_camera(
             )
         }
         CameraFormat::PupilCloud | CameraFormat::PupilCore => {
-            let (device, name, times) = if cam.format == CameraFormat::PupilCloud {
-                (
-                    scene_video::SceneTimes::PupilCloud,
-                    "pupil_cloud",
-                    "world_timestamps.csv",
-                )
+            let device = if cam.format == CameraFormat::PupilCloud {
+                scene_video::SceneTimes::PupilCloud
             } else {
-                (
-                    scene_video::SceneTimes::PupilCore,
-                    "pupil_core",
-                    "world_timestamps.npy",
-                )
+                scene_video::SceneTimes::PupilCore
             };
-            let timestamps = cam.timestamps.as_ref().ok_or_else(|| {
-                Error::invalid(
-                    &file,
-                    format!(
-                        "camera.timestamps (the recording's {times}) is required for \
-                         camera.format = \"{name}\""
-                    ),
-                )
-            })?;
+            let what = format!(" (the recording's {})", device.usual_file());
+            let timestamps = cam.required_as(&cam.timestamps, "timestamps", &what, &file)?;
             scene_video::read_scene_video(
                 device,
                 &dir.join(timestamps),
@@ -246,13 +213,7 @@ fn read_camera(
             )
         }
         CameraFormat::NeonRecording => {
-            let folder = cam.file.as_ref().ok_or_else(|| {
-                Error::invalid(
-                    &file,
-                    "camera.file (the recording folder) is required for camera.format = \
-                     \"neon_recording\"",
-                )
-            })?;
+            let folder = cam.required_as(&cam.file, "file", " (the recording folder)", &file)?;
             scene_video::read_neon_recording(
                 &dir.join(folder),
                 &cam.clock,

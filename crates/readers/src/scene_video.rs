@@ -38,6 +38,7 @@ use crate::pupil_cloud::ns_to_s;
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{Error, IoContext, Result};
 use gazeline_base::video::{self, VideoInfo};
+use gazeline_session::config::CameraFormat;
 use gazeline_session::{CameraFrame, CameraStream, DropReason, StreamReport};
 
 /// The columns of `world_timestamps.csv` that gazeline reads.
@@ -99,10 +100,27 @@ pub enum SceneTimes {
 }
 
 impl SceneTimes {
-    fn format_name(self) -> &'static str {
+    /// The `camera.format` that reads these times.
+    pub fn format(self) -> CameraFormat {
         match self {
-            SceneTimes::PupilCloud => "pupil_cloud",
-            SceneTimes::PupilCore => "pupil_core",
+            SceneTimes::PupilCloud => CameraFormat::PupilCloud,
+            SceneTimes::PupilCore => CameraFormat::PupilCore,
+        }
+    }
+
+    /// Who writes them, for messages.
+    fn device(self) -> &'static str {
+        match self {
+            SceneTimes::PupilCloud => "Pupil Cloud's",
+            SceneTimes::PupilCore => "Pupil Core's",
+        }
+    }
+
+    /// The file a recording keeps them in, for messages.
+    pub fn usual_file(self) -> &'static str {
+        match self {
+            SceneTimes::PupilCloud => WORLD_TIMESTAMPS_FILE,
+            SceneTimes::PupilCore => PUPIL_CORE_WORLD_TIMES,
         }
     }
 }
@@ -146,13 +164,9 @@ pub fn read_scene_video(
             timestamps,
             format!(
                 "these are {} frame times: use camera.format = \"{}\", not \"{}\"",
-                if found == SceneTimes::PupilCore {
-                    "Pupil Core's"
-                } else {
-                    "Pupil Cloud's"
-                },
-                found.format_name(),
-                device.format_name()
+                found.device(),
+                found.format().name(),
+                device.format().name()
             ),
         ));
     }

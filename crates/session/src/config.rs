@@ -182,18 +182,41 @@ pub enum BagStamp {
     HeaderStamp,
 }
 
+impl CameraFormat {
+    /// The name `session.toml` gives it.
+    pub fn name(self) -> &'static str {
+        match self {
+            CameraFormat::ImageFolder => "image_folder",
+            CameraFormat::Ros2Bag => "ros2_bag",
+            CameraFormat::Hdf5Episode => "hdf5_episode",
+            CameraFormat::PupilCloud => "pupil_cloud",
+            CameraFormat::NeonRecording => "neon_recording",
+            CameraFormat::PupilCore => "pupil_core",
+        }
+    }
+}
+
 impl CameraConfig {
-    /// A path `image_folder` needs, or an error naming the key.
-    pub fn required<'a>(
+    /// A key this camera's format needs, or an error naming the key and the format.
+    pub fn required<'a, T>(&self, value: &'a Option<T>, key: &str, file: &Path) -> Result<&'a T> {
+        self.required_as(value, key, "", file)
+    }
+
+    /// [`Self::required`] with what the key names, said after it (`" (the recording folder)"`).
+    pub fn required_as<'a, T>(
         &self,
-        value: &'a Option<PathBuf>,
+        value: &'a Option<T>,
         key: &str,
+        what: &str,
         file: &Path,
-    ) -> Result<&'a PathBuf> {
+    ) -> Result<&'a T> {
         value.as_ref().ok_or_else(|| {
             Error::invalid(
                 file,
-                format!("camera.{key} is required for camera.format = \"image_folder\""),
+                format!(
+                    "camera.{key}{what} is required for camera.format = \"{}\"",
+                    self.format.name()
+                ),
             )
         })
     }
