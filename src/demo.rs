@@ -105,7 +105,13 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
     s.push_str(&analysis::render_table(&report));
 
     let sim = out.join("sim");
-    let config = gazeline_sim::Config::default();
+    // The configuration `docs/sim.md` measures the shipped system in: Algorithm 1's exclusion
+    // hurts these policies, and the gripper target is read as a close/open command.
+    let config = gazeline_sim::Config {
+        exclusion: false,
+        binary_gripper_at: Some(0.3),
+        ..gazeline_sim::Config::default()
+    };
     let agent = gazeline_sim::agent::ModelAgent::load(
         &models.join(MODEL),
         &models.join(POLICY),
@@ -115,7 +121,7 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
     )
     .map_err(|e| sim_error(e, &models))?;
     let run = gazeline_sim::system::SystemRun {
-        name: "transformer",
+        name: "transformer-no-exclusion",
         gaze_model: models.join(MODEL).display().to_string(),
         policy_model: models.join(POLICY).display().to_string(),
         seed: 1,
@@ -130,7 +136,7 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
     sim_report.write(&sim).map_err(|e| sim_error(e, &models))?;
     let _ = writeln!(
         s,
-        "\nClosed loop: {SIM_TRIALS} simulated Replace trials of the shipped Transformer system (gazeline sim; 50+ trials for a rate):"
+        "\nClosed loop: {SIM_TRIALS} simulated Replace trials of the shipped Transformer system, exclusion off (gazeline sim --no-exclusion --binary-gripper 0.3; 50+ trials for a rate):"
     );
     s.push_str(&sim_report.table());
     let outputs = [
@@ -161,7 +167,7 @@ pub fn run(sample_logs: &Path, out: &Path, progress: bool) -> Result<String> {
         ),
         (
             format!("{}/", sim.display()),
-            "closed-loop rollouts: report.json, success.png/.svg, transformer/dataset",
+            "closed-loop rollouts: report.json, success.png/.svg, transformer-no-exclusion/dataset",
         ),
     ];
     let width = outputs.iter().map(|(p, _)| p.len()).max().unwrap_or(0);

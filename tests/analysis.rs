@@ -218,14 +218,17 @@ fn shipped_models_load_and_record_how_they_were_made() {
             "{}",
             t.command
         );
-        // `synth --sessions 300 --seed 2026`, ingested 270 train / 30 val; the Transformer and
-        // non-sequential policies last on those plus 300 sessions with approach misses
-        // (`--seed 2027 --approach-miss-m 0.03`), 540 train / 60 val.
-        let want = match name {
-            "policy_transformer" | "policy_nonseq" => (540, 60),
-            _ => (270, 30),
-        };
+        // `synth --sessions 300 --seed 2026`, ingested 270 train / 30 val; the policies last on
+        // those plus 300 sessions with approach misses (`--seed 2027 --approach-miss-m 0.03`),
+        // 540 train / 60 val, on the gaze their own architecture's gaze model predicts.
+        let policy = net == "policy";
+        let want = if policy { (540, 60) } else { (270, 30) };
         assert_eq!((t.train_episodes, t.val_episodes), want, "{name}");
+        match (&t.policy_gaze, policy) {
+            (Some(g), true) => assert!(g.contains(&format!("gaze_{arch} ")), "{name}: {g}"),
+            (None, false) => {}
+            (g, _) => panic!("{name}: policy_gaze {g:?}"),
+        }
         assert!(
             m.weights_bytes < 3_000_000,
             "{name}: {} bytes",

@@ -276,3 +276,34 @@ fn out_of_range_val_and_fps_are_refused_before_anything_is_written() {
         "the output folder was made before the usage error"
     );
 }
+
+/// `sim --binary-gripper` takes a closure: a value outside (0, 1] is refused before any model
+/// is loaded or any output written, naming the option and the value.
+#[test]
+fn sim_refuses_a_binary_gripper_threshold_outside_the_closure_range() {
+    let tmp = tempfile::tempdir().unwrap();
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_logs/models");
+    let out = tmp.path().join("sim");
+    for c in ["1.5", "0", "nan"] {
+        let o = gazeline(&[
+            "sim",
+            "--models-dir",
+            p(&models),
+            "--archs",
+            "transformer",
+            "--trials",
+            "1",
+            "--binary-gripper",
+            c,
+            "--out",
+            p(&out),
+        ]);
+        let err = stderr(&o);
+        assert_eq!(o.status.code(), Some(1), "{c}: {err}");
+        assert!(
+            err.contains("--binary-gripper must be a closure in (0, 1]"),
+            "{c}: {err}"
+        );
+        assert!(!out.exists(), "{c}: the output folder was made");
+    }
+}

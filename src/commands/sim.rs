@@ -53,6 +53,10 @@ pub struct Args {
     /// beside the demonstrations (`gazeline train DEMOS OUT/<system>/dataset`).
     #[arg(long)]
     expert_labels: bool,
+    /// Take the policy's gripper target as a command: closures at or above this value close
+    /// the gripper fully (the fingers stop on an apple), below it open it.
+    #[arg(long)]
+    binary_gripper: Option<f64>,
     #[arg(long)]
     out: PathBuf,
     /// cpu, or cuda / cuda:N in a build with `--features cuda`.
@@ -136,6 +140,11 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
     if !(args.time_limit > 0.0) {
         bail!("--time-limit must be positive");
     }
+    if let Some(c) = args.binary_gripper {
+        if !(c > 0.0 && c <= 1.0) {
+            bail!("--binary-gripper must be a closure in (0, 1], got {c}");
+        }
+    }
     let plans = plans(&args)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
@@ -149,6 +158,7 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
             exclusion: plan.exclusion,
             threshold: args.threshold,
             expert_labels: args.expert_labels,
+            binary_gripper_at: args.binary_gripper,
             ..Config::default()
         };
         let agent = ModelAgent::load(

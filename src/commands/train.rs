@@ -67,6 +67,10 @@ pub struct Args {
     /// initialisation: fine-tuning. The optimizer starts fresh.
     #[arg(long)]
     init: Option<PathBuf>,
+    /// Policy only: train on this gaze model's predicted gaze (foveae cropped there) instead of
+    /// the recorded gaze, the gaze the policy gets in `gazeline sim`.
+    #[arg(long)]
+    policy_gaze: Option<PathBuf>,
 }
 
 // gazeline-nn knows no clap: the possible values are its names, listed here.
@@ -87,6 +91,9 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
     }
     if args.state_noise_m > 0.0 && args.net != Net::Policy {
         anyhow::bail!("--state-noise-m is for --net policy: the gaze predictor has no state input");
+    }
+    if args.policy_gaze.is_some() && args.net != Net::Policy {
+        anyhow::bail!("--policy-gaze is for --net policy: it sets the policy's gaze input");
     }
     let _lock = super::lock(&args.out, "train")?;
     let opts = options(&args, progress);
@@ -117,6 +124,7 @@ fn options(args: &Args, progress: bool) -> TrainOptions {
     opts.state_noise_m = args.state_noise_m;
     opts.init = args.init.clone();
     opts.extra_inputs = args.more_inputs.clone();
+    opts.policy_gaze = args.policy_gaze.clone();
     opts
 }
 

@@ -132,6 +132,9 @@ impl fmt::Display for ModelInspect {
                     t.final_train_loss.map_or("-".into(), |v| format!("{v:.4}")),
                     t.final_val_loss.map_or("-".into(), |v| format!("{v:.4}"))
                 )?;
+                if let Some(g) = &t.policy_gaze {
+                    writeln!(f, "    gaze input: predicted by {g}")?;
+                }
                 if !t.command.is_empty() {
                     writeln!(f, "    command: {}", t.command)?;
                 }

@@ -280,3 +280,91 @@ fn more_inputs_train_as_their_union() {
         "{err}"
     );
 }
+
+/// `policy_gaze`: a policy trains on a gaze model's gaze. Refoveating an episode at its own
+/// recorded gaze gives the loader's crops; training with the shipped gaze model records it
+/// (folder and weights hash) and learns other weights than the recorded gaze gives; a gaze
+/// run with it, or a policy folder as the gaze model, is refused by name.
+#[test]
+fn a_policy_trains_on_a_gaze_models_gaze() {
+    use gazeline_learn::train::data::refoveate;
+    let ds = dataset();
+    let ids = vec!["replace_s7_0001".to_string()];
+    let cropped = load_dataset(
+        ds,
+        LoadOptions {
+            fovea: true,
+            encoded: false,
+        },
+        Some(&ids),
+    )
+    .unwrap()
+    .remove(0);
+    let mut stored = load_dataset(
+        ds,
+        LoadOptions {
+            fovea: false,
+            encoded: true,
+        },
+        Some(&ids),
+    )
+    .unwrap()
+    .remove(0);
+    let recorded: Vec<[f32; 2]> = cropped
+        .gaze_px
+        .iter()
+        .map(|g| g.unwrap_or([128.0, 128.0]))
+        .collect();
+    refoveate(&mut stored, &recorded, ds).unwrap();
+    let mut compared = 0;
+    for (t, g) in cropped.gaze_px.iter().enumerate() {
+        if g.is_some() {
+            assert_eq!(stored.fovea[t][0], cropped.fovea[t][0], "frame {t}");
+            compared += 1;
+        }
+    }
+    assert!(
+        compared > stored.len() / 2,
+        "{compared} of {}",
+        stored.len()
+    );
+    assert!(refoveate(&mut stored, &recorded[1..], ds).is_err());
+
+    let models = sample_logs().join("models");
+    let tmp = tempfile::tempdir().unwrap();
+    let mut opts = small(Net::Policy, Arch::Transformer);
+    opts.max_steps = Some(2);
+    let plain = tmp.path().join("plain");
+    train(ds, &plain, &opts).unwrap();
+    let mut with_gaze = opts.clone();
+    with_gaze.policy_gaze = Some(models.join("gaze_transformer"));
+    let predicted = tmp.path().join("predicted");
+    let summary = train(ds, &predicted, &with_gaze).unwrap();
+    let recorded_as = summary.config.training.unwrap().policy_gaze.unwrap();
+    assert!(
+        recorded_as.contains("gaze_transformer") && recorded_as.contains("sha256"),
+        "{recorded_as}"
+    );
+    let written = gazeline_nn::ModelConfig::load(&predicted.join("config.json")).unwrap();
+    assert_eq!(written.training.unwrap().policy_gaze, Some(recorded_as));
+    assert!(
+        read(&plain.join("model.safetensors")) != read(&predicted.join("model.safetensors")),
+        "the predicted gaze changed nothing"
+    );
+
+    let mut gaze_run = small(Net::Gaze, Arch::Transformer);
+    gaze_run.policy_gaze = with_gaze.policy_gaze.clone();
+    let err = train(ds, &tmp.path().join("g"), &gaze_run)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("policy training only"), "{err}");
+    let mut wrong = opts.clone();
+    wrong.policy_gaze = Some(models.join("policy_transformer"));
+    let err = train(ds, &tmp.path().join("w"), &wrong)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("policy_transformer") && err.contains("holds a policy network"),
+        "{err}"
+    );
+}

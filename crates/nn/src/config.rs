@@ -129,6 +129,10 @@ pub struct TrainingInfo {
     pub final_train_loss: Option<f64>,
     pub final_val_loss: Option<f64>,
     pub command: String,
+    /// Policy only: the gaze model whose predictions were the gaze input (and the foveae's
+    /// centre) in training, in place of the recorded gaze; absent: the recorded gaze.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy_gaze: Option<String>,
 }
 
 /// `config.json`.

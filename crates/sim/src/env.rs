@@ -206,7 +206,10 @@ impl World {
         for k in 0..10 {
             target[k] = s[k] + action[k];
         }
-        let (tcp_cmd, rpy_cmd, closure_cmd) = decode_state(&target);
+        let (tcp_cmd, rpy_cmd, mut closure_cmd) = decode_state(&target);
+        if let Some(at) = cfg.binary_gripper_at {
+            closure_cmd = if closure_cmd >= at { 1.0 } else { 0.0 };
+        }
         let dt = 1.0 / f64::from(cfg.fps);
 
         // Speed limits: scale the translation, clip each angle and the gripper.

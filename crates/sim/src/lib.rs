@@ -84,6 +84,10 @@ pub struct Config {
     /// Label every step with the [`expert::Expert`]'s action, and write the rollout dataset
     /// with those actions in place of `s_{t+1} - s_t` (DAgger's relabelling).
     pub expert_labels: bool,
+    /// Take the policy's gripper target as a close/open command: at or above this closure
+    /// the gripper closes fully (the fingers stop on an apple), below it opens fully. `None`:
+    /// the target is the finger position to go to (the paper's action).
+    pub binary_gripper_at: Option<f64>,
 }
 
 impl Default for Config {
@@ -103,6 +107,7 @@ impl Default for Config {
             substeps: 8,
             jpeg_quality: gazeline_synth::JPEG_QUALITY,
             expert_labels: false,
+            binary_gripper_at: None,
         }
     }
 }

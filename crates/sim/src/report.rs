@@ -117,7 +117,19 @@ impl SimReport {
             }
             s.push('\n');
         }
+        if let Some(c) = self.config.binary_gripper_at {
+            s.push_str(&format!(
+                "gripper target read as a command: closed at {c} or more, open below\n"
+            ));
+        }
         s
+    }
+
+    /// The figure title's note on how the gripper target was read (nothing for the default).
+    fn gripper_note(&self) -> String {
+        self.config.binary_gripper_at.map_or(String::new(), |c| {
+            format!(", gripper as a command (C = {c})")
+        })
     }
 
     /// Write `report.json`, `success.png` and `success.svg` into `dir`.
@@ -147,8 +159,10 @@ pub fn figure(report: &SimReport) -> Result<Figure, String> {
         })
         .collect();
     let title = format!(
-        "Closed-loop success per subtask: {} trials per system, seed {}",
-        report.trials, report.seed
+        "Closed-loop success per subtask: {} trials per system, seed {}{}",
+        report.trials,
+        report.seed,
+        report.gripper_note()
     );
     figures::rate_bars(&RateBars {
         title: &title,
@@ -209,10 +223,18 @@ mod tests {
         );
         assert_eq!(a.success[3].successes, 1);
         assert_eq!(b.success[0].rate, 0.5);
+        let binary = Config {
+            binary_gripper_at: Some(0.3),
+            ..Config::default()
+        };
+        let noted = SimReport::new(1, 2, binary, vec![a.clone(), b.clone()]);
+        assert!(noted.table().contains("command: closed at 0.3"));
+        assert_eq!(noted.gripper_note(), ", gripper as a command (C = 0.3)");
         let report = SimReport::new(1, 2, Config::default(), vec![a, b]);
         let table = report.table();
         assert!(table.contains("transformer"), "{table}");
         assert!(table.contains("100.0%"), "{table}");
+        assert!(!table.contains("command") && report.gripper_note().is_empty());
         let fig = figure(&report).unwrap();
         // To look at it: GAZELINE_FIGURES_OUT=/tmp/figs cargo test -p gazeline-sim --lib report
         if let Some(out) = std::env::var_os("GAZELINE_FIGURES_OUT") {

@@ -137,6 +137,64 @@ mod rules {
         assert_eq!(world.apples[0], AppleState::Held);
     }
 
+    /// `binary_gripper_at`: a closure target short of the apple's width grasps nothing when it
+    /// is the finger position (the paper's action), and closes the gripper on the apple when
+    /// it is a command; the apple stays held while the command stays at or above the threshold
+    /// and is let go once it drops below.
+    #[test]
+    fn a_binary_gripper_closes_on_a_command_short_of_the_apple() {
+        let trial = Trial::new(5, 0);
+        let g = trial.scene.green_start_in_base;
+        let short = gazeline_sim::env::touch_closure(trial.scene.apple_radius_m) - 0.05;
+        // Step the closure towards `to` (the action is the difference to the current state).
+        let steer = |world: &mut World, to: f64, cfg: &Config| {
+            let mut events = Vec::new();
+            for _ in 0..3 {
+                let mut a = [0f32; 10];
+                a[9] = (to - world.closure) as f32;
+                events.extend(world.apply(&a, &trial.scene, cfg));
+            }
+            events
+        };
+        let paper = Config::default();
+        let mut world = trial.initial_world();
+        go_to(&mut world, [g[0], g[1], g[2]], &trial, &paper);
+        assert!(steer(&mut world, short, &paper).is_empty());
+        assert!((world.closure - short).abs() < 1e-6, "{}", world.closure);
+        assert_eq!(world.apples, trial.initial_world().apples);
+
+        let binary = Config {
+            binary_gripper_at: Some(0.3),
+            ..Config::default()
+        };
+        let mut world = trial.initial_world();
+        go_to(&mut world, [g[0], g[1], g[2]], &trial, &binary);
+        assert_eq!(
+            steer(&mut world, short, &binary),
+            vec![Event::Grasped(AppleId::Green)]
+        );
+        assert!(
+            world.closure > short && world.closure < 0.65,
+            "{}",
+            world.closure
+        );
+        // Held while the command stays above the threshold, even below the apple's width.
+        assert!(steer(&mut world, 0.35, &binary).is_empty());
+        assert_eq!(world.apples[0], AppleState::Held);
+        let released = steer(&mut world, 0.25, &binary);
+        assert!(
+            matches!(
+                released[..],
+                [Event::Released {
+                    apple: AppleId::Green,
+                    ..
+                }]
+            ),
+            "{released:?}"
+        );
+        assert_eq!(world.closure, 0.0);
+    }
+
     #[test]
     fn a_released_apple_falls_onto_what_is_under_it() {
         let cfg = Config::default();

@@ -217,6 +217,45 @@ pub fn load_dataset(
         .collect()
 }
 
+/// Gives an episode a gaze model's gaze in place of the recorded one and crops its foveae
+/// there (both eyes at that left-image point, as the closed loop crops at the model's gaze):
+/// a policy then trains on the inputs it gets when it acts. Needs the stored frames
+/// ([`LoadOptions::encoded`]); `source` is named in the errors.
+pub fn refoveate(ep: &mut TrainEpisode, gaze_px: &[[f32; 2]], source: &Path) -> Result<()> {
+    if gaze_px.len() != ep.len() || ep.encoded.len() != ep.len() {
+        return Err(Error::invalid(
+            source,
+            format!(
+                "episode {}: {} gaze points and {} stored frames for {} frames",
+                ep.id,
+                gaze_px.len(),
+                ep.encoded.len(),
+                ep.len()
+            ),
+        ));
+    }
+    let [w, h] = ep.frame_size;
+    let fovea = ep
+        .encoded
+        .par_iter()
+        .zip(gaze_px)
+        .enumerate()
+        .map(|(t, (frames, &g))| {
+            let mut crops: [Vec<u8>; 2] = Default::default();
+            for (eye, bytes) in frames.iter().enumerate() {
+                let img = decode_rgb8(bytes, w, h).map_err(|e| {
+                    Error::invalid(source, format!("episode {} frame {t}: {e}", ep.id))
+                })?;
+                crops[eye] = crop(&img, Some(g));
+            }
+            Ok(crops)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    ep.fovea = fovea;
+    ep.gaze_px = gaze_px.iter().map(|&g| Some(g)).collect();
+    Ok(())
+}
+
 /// A `FOVEA_SIDE_PX` square crop centred on `gaze` (rounded to whole pixels, shifted to stay
 /// inside the frame); the frame centre when the gaze is invalid.
 pub fn crop(img: &image::RgbImage, gaze: Option<[f32; 2]>) -> Vec<u8> {

@@ -75,6 +75,11 @@ pub struct TrainOptions {
     /// demonstrations plus the expert-labelled rollouts of a DAgger round. Episode ids must
     /// differ across them.
     pub extra_inputs: Vec<PathBuf>,
+    /// Policy only: a gaze model folder whose predicted gaze replaces the recorded gaze as the
+    /// policy's gaze input, with the foveae cropped there (the paper's policy "uses the
+    /// sequence of gaze position inferred from the gaze predictor"), so that training sees the
+    /// gaze the closed loop gives. Recorded in `config.json` (`training.policy_gaze`).
+    pub policy_gaze: Option<PathBuf>,
 }
 
 impl TrainOptions {
@@ -95,6 +100,7 @@ impl TrainOptions {
             state_noise_m: 0.0,
             init: None,
             extra_inputs: Vec::new(),
+            policy_gaze: None,
         }
     }
 }
@@ -267,9 +273,16 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
     let dev = opts.device.open()?;
     tracing::info!("training on {}", opts.device);
     let source = Source::detect(input)?;
+    if opts.policy_gaze.is_some() && opts.model.net != Net::Policy {
+        return Err(Error::invalid(
+            input,
+            "a gaze model's gaze is an input of policy training only",
+        ));
+    }
+    // With a gaze model the foveae are cropped after its predictions, from the stored frames.
     let load_opts = LoadOptions {
-        fovea: opts.model.net == Net::Policy,
-        encoded: false,
+        fovea: opts.model.net == Net::Policy && opts.policy_gaze.is_none(),
+        encoded: opts.policy_gaze.is_some(),
     };
     let mut episodes = data::load(&source, load_opts)?;
     let mut names = vec![source.path().display().to_string()];
@@ -287,6 +300,15 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
         episodes.extend(more);
         names.push(extra.display().to_string());
     }
+    let policy_gaze = match &opts.policy_gaze {
+        Some(dir) => Some(predicted_gaze(
+            &mut episodes,
+            dir,
+            &dev,
+            opts.show_progress,
+        )?),
+        None => None,
+    };
     let (train_eps, val_eps) = split_episodes(input, &episodes)?;
     let cfg = model_config(input, opts, &episodes, &train_eps)?;
 
@@ -309,14 +331,16 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
         steps,
         ..
     } = trainer;
-    cfg.training = Some(training_info(
+    let mut info = training_info(
         &names.join(" + "),
         opts,
         &train_eps,
         val_eps.len(),
         &metrics,
         steps,
-    ));
+    );
+    info.policy_gaze = policy_gaze;
+    cfg.training = Some(info);
     if stopped {
         tracing::info!("stopped after {steps} steps (--max-steps)");
     }
@@ -327,6 +351,56 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
         metrics,
         resumed_from_epoch,
     })
+}
+
+/// Replaces every episode's gaze by the gaze model in `dir`'s prediction (one causal pass per
+/// episode, the closed loop's readout) and crops the foveae there. Returns what
+/// `config.json` records: the model folder and the sha256 of its weights.
+fn predicted_gaze(
+    episodes: &mut [TrainEpisode],
+    dir: &Path,
+    dev: &Device,
+    show_progress: bool,
+) -> Result<String> {
+    let gaze = match gazeline_nn::io::load(dir, dev)? {
+        Model::Gaze(g) => g,
+        Model::Policy(_) => {
+            return Err(Error::invalid(
+                dir,
+                "holds a policy network; the policy's gaze comes from a gaze model",
+            ))
+        }
+    };
+    let weights = dir.join(gazeline_nn::config::WEIGHTS_FILE);
+    let (sha, _) = gazeline_base::fsutil::sha256_file(&weights)?;
+    let frame_size = gaze.config().frame_size;
+    let pb = gazeline_base::progress::bar(episodes.len() as u64, "gaze", show_progress);
+    for ep in episodes.iter_mut() {
+        if ep.frame_size != frame_size {
+            return Err(Error::invalid(
+                dir,
+                format!(
+                    "the gaze model takes {frame_size:?} frames, episode {} has {:?}",
+                    ep.id, ep.frame_size
+                ),
+            ));
+        }
+        let predicted = crate::eval::predict(&gaze, ep, dev)
+            .map_err(|e| Error::invalid(dir, format!("episode {}: {e}", ep.id)))?;
+        data::refoveate(ep, &predicted.gaze_px, dir)?;
+        ep.encoded = Vec::new();
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    tracing::info!(
+        "policy gaze: {} episodes' gaze predicted by {}",
+        episodes.len(),
+        dir.display()
+    );
+    Ok(format!(
+        "{} (model.safetensors sha256 {sha})",
+        dir.display()
+    ))
 }
 
 /// The non-empty episodes as (train, val) by their split; an episode without a side trains.
@@ -401,6 +475,7 @@ fn training_info(
         final_train_loss: last.map(|e| e.train_loss),
         final_val_loss: last.and_then(|e| e.val_loss),
         command: opts.command.clone(),
+        policy_gaze: None,
     }
 }
 
