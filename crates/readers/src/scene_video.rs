@@ -238,7 +238,13 @@ fn read_npy_times(path: &Path, report: &mut StreamReport) -> Result<Vec<Slot>> {
 
 /// Seconds to whole ns, `None` for what is not a time.
 fn seconds_to_ns(t: f64) -> Option<i64> {
-    let ns = (t * 1e9).round();
+    whole_ns(t * 1e9)
+}
+
+/// A nanosecond count to whole ns, `None` for what is not a time. Float ns are rounded as they
+/// are: going through seconds would move ns values near 1.7e18 by up to a few hundred ns.
+fn whole_ns(ns: f64) -> Option<i64> {
+    let ns = ns.round();
     (ns.is_finite() && ns.abs() < 9.2e18).then_some(ns as i64)
 }
 
@@ -304,10 +310,7 @@ fn read_world_timestamps(
             let raw = line.fields.get(col).copied().unwrap_or("").trim();
             let parsed = match unit {
                 Unit::IntNs => raw.parse::<i64>().ok(),
-                Unit::FloatNs => raw
-                    .parse::<f64>()
-                    .ok()
-                    .and_then(|v| seconds_to_ns(v * 1e-9)),
+                Unit::FloatNs => raw.parse::<f64>().ok().and_then(whole_ns),
                 Unit::FloatS => raw.parse::<f64>().ok().and_then(seconds_to_ns),
             };
             match parsed {
