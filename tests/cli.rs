@@ -280,6 +280,30 @@ fn out_of_range_val_and_fps_are_refused_before_anything_is_written() {
 /// `sim --binary-gripper` takes a closure: a value outside (0, 1] is refused before any model
 /// is loaded or any output written, naming the option and the value.
 #[test]
+fn train_refuses_an_lstm_initialisation_for_another_arch() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("m");
+    let data = tmp.path().join("no_dataset_needed");
+    let o = gazeline(&[
+        "train",
+        p(&data),
+        "--arch",
+        "transformer",
+        "--lstm-init",
+        "chrono",
+        "--out",
+        p(&out),
+    ]);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("the chrono LSTM initialisation is for --arch lstm"),
+        "{err}"
+    );
+    assert!(!out.join("model.safetensors").exists());
+}
+
+#[test]
 fn sim_refuses_a_binary_gripper_threshold_outside_the_closure_range() {
     let tmp = tempfile::tempdir().unwrap();
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("sample_logs/models");

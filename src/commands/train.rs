@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 
+use gazeline_learn::train::init::LstmInit;
 use gazeline_learn::train::TrainOptions;
 use gazeline_nn::{Arch, Net};
 
@@ -71,6 +72,12 @@ pub struct Args {
     /// the recorded gaze, the gaze the policy gets in `gazeline sim`.
     #[arg(long)]
     policy_gaze: Option<PathBuf>,
+    /// LSTM only: `pytorch` (every gate bias uniform, forget gates near 0.5) or `chrono`
+    /// (forget-gate biases spread so that cells start remembering up to an episode's length;
+    /// Tallec and Ollivier 2018). With --init, chrono rewrites those biases of the model's
+    /// weights.
+    #[arg(long, default_value = "pytorch", value_parser = lstm_init_parser())]
+    lstm_init: LstmInit,
 }
 
 // gazeline-nn knows no clap: the possible values are its names, listed here.
@@ -80,6 +87,11 @@ fn net_parser() -> impl TypedValueParser<Value = Net> {
 
 fn arch_parser() -> impl TypedValueParser<Value = Arch> {
     PossibleValuesParser::new(Arch::ALL.map(Arch::as_str)).try_map(|s| s.parse::<Arch>())
+}
+
+fn lstm_init_parser() -> impl TypedValueParser<Value = LstmInit> {
+    PossibleValuesParser::new(LstmInit::ALL.map(LstmInit::as_str))
+        .try_map(|s| s.parse::<LstmInit>())
 }
 
 pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
@@ -125,6 +137,7 @@ fn options(args: &Args, progress: bool) -> TrainOptions {
     opts.init = args.init.clone();
     opts.extra_inputs = args.more_inputs.clone();
     opts.policy_gaze = args.policy_gaze.clone();
+    opts.lstm_init = args.lstm_init;
     opts
 }
 

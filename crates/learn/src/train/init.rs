@@ -124,3 +124,79 @@ pub fn seeded_var_builder(params: &Params, seed: u64, dev: &Device) -> VarBuilde
         dev.clone(),
     )
 }
+
+/// How an LSTM's gate biases start when training from scratch (`train --lstm-init`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LstmInit {
+    /// PyTorch's: every weight and bias uniform in ±1/sqrt(hidden), so each forget gate starts
+    /// near 0.5 and a cell keeps about half of its content per step.
+    #[default]
+    Pytorch,
+    /// Chrono initialisation (Tallec and Ollivier, "Can recurrent neural networks warp
+    /// time?", ICLR 2018): forget-gate bias log(U(1, T_max - 1)) and input-gate bias its
+    /// negative, so the cells start with memory spans spread up to T_max steps. Why: with
+    /// forget gates near 0.5 the gradient through 40 steps is about 0.5^40, and a gaze LSTM
+    /// never learned to carry the plate from the green pick to the red grasp.
+    Chrono,
+}
+
+impl LstmInit {
+    pub const ALL: [LstmInit; 2] = [LstmInit::Pytorch, LstmInit::Chrono];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LstmInit::Pytorch => "pytorch",
+            LstmInit::Chrono => "chrono",
+        }
+    }
+}
+
+impl std::str::FromStr for LstmInit {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<LstmInit, String> {
+        LstmInit::ALL
+            .into_iter()
+            .find(|i| i.as_str() == s)
+            .ok_or_else(|| format!("unknown LSTM initialisation {s:?}: expected pytorch or chrono"))
+    }
+}
+
+/// Rewrites the input- and forget-gate biases of every LSTM in `params` after the chrono
+/// initialisation for dependencies up to `t_max` steps (gate order i, f, g, o, as PyTorch's).
+/// The whole bias goes into `bias_ih_l0`; those two gates of `bias_hh_l0` become 0, since
+/// the cell adds both. Seeded by (seed, tensor name), like every other initial value.
+/// Returns how many LSTMs were rewritten.
+pub fn chrono_lstm_gates(params: &Params, seed: u64, t_max: usize) -> Result<usize> {
+    let vars = params.sorted();
+    let mut rewritten = 0;
+    for (name, bias_ih) in &vars {
+        let Some(prefix) = name.strip_suffix("bias_ih_l0") else {
+            continue;
+        };
+        let hh_name = format!("{prefix}bias_hh_l0");
+        let Some((_, bias_hh)) = vars.iter().find(|(n, _)| *n == hh_name) else {
+            candle_core::bail!("{name} has no {hh_name} beside it");
+        };
+        let n4 = bias_ih.elem_count();
+        if n4 % 4 != 0 || bias_hh.elem_count() != n4 {
+            candle_core::bail!("{name}: expected two biases of 4 x hidden values");
+        }
+        let h = n4 / 4;
+        let mut ih: Vec<f32> = bias_ih.as_tensor().to_vec1()?;
+        let mut hh: Vec<f32> = bias_hh.as_tensor().to_vec1()?;
+        let mut rng = Rng::new(name_seed(seed, &format!("{name}#chrono")));
+        let hi = (t_max.max(3) - 1) as f64;
+        for k in 0..h {
+            let f = rng.uniform(1.0, hi).ln() as f32;
+            ih[h + k] = f;
+            ih[k] = -f;
+            hh[k] = 0.0;
+            hh[h + k] = 0.0;
+        }
+        let dev = bias_ih.device();
+        bias_ih.set(&Tensor::from_vec(ih, n4, dev)?)?;
+        bias_hh.set(&Tensor::from_vec(hh, n4, dev)?)?;
+        rewritten += 1;
+    }
+    Ok(rewritten)
+}

@@ -30,7 +30,7 @@ use gazeline_nn::io::{build, Model};
 use gazeline_nn::layers::Dropout;
 use gazeline_nn::DeviceSpec;
 use gazeline_nn::{Arch, Net};
-use init::{seeded_var_builder, Params};
+use init::{seeded_var_builder, LstmInit, Params};
 use optim::AdamW;
 
 const CHECKPOINT_DIR: &str = "checkpoint";
@@ -80,6 +80,10 @@ pub struct TrainOptions {
     /// sequence of gaze position inferred from the gaze predictor"), so that training sees the
     /// gaze the closed loop gives. Recorded in `config.json` (`training.policy_gaze`).
     pub policy_gaze: Option<PathBuf>,
+    /// LSTM only: the input- and forget-gate biases the run starts with (`init::LstmInit`),
+    /// also over `init`'s weights. Ignored when `--resume` finds a checkpoint. Recorded in
+    /// `config.json` through the command line.
+    pub lstm_init: LstmInit,
 }
 
 impl TrainOptions {
@@ -101,6 +105,7 @@ impl TrainOptions {
             init: None,
             extra_inputs: Vec::new(),
             policy_gaze: None,
+            lstm_init: LstmInit::Pytorch,
         }
     }
 }
@@ -272,6 +277,15 @@ fn init_from_model(dir: &Path, params: &Params, dev: &Device) -> Result<()> {
 pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSummary> {
     let dev = opts.device.open()?;
     tracing::info!("training on {}", opts.device);
+    if opts.lstm_init != LstmInit::Pytorch && opts.model.arch != Arch::Lstm {
+        return Err(Error::invalid(
+            input,
+            format!(
+                "the {} LSTM initialisation is for --arch lstm",
+                opts.lstm_init.as_str()
+            ),
+        ));
+    }
     let source = Source::detect(input)?;
     if opts.policy_gaze.is_some() && opts.model.net != Net::Policy {
         return Err(Error::invalid(
@@ -319,8 +333,17 @@ pub fn train(input: &Path, out: &Path, opts: &TrainOptions) -> Result<TrainSumma
     if opts.resume && ckpt_dir.join(STATE_FILE).is_file() {
         trainer.resume(&ckpt_dir, &params)?;
         resumed_from_epoch = Some(trainer.epochs_done);
-    } else if let Some(init) = &opts.init {
-        init_from_model(init, &params, &dev)?;
+    } else {
+        if let Some(init) = &opts.init {
+            init_from_model(init, &params, &dev)?;
+        }
+        // After --init too: a trained model's other weights, with memory gates that can hold
+        // the plate from the first frames to the red grasp (spans up to the longest episode).
+        if opts.lstm_init == LstmInit::Chrono {
+            let t_max = train_eps.iter().map(|e| e.state.len()).max().unwrap_or(0);
+            let n = init::chrono_lstm_gates(&params, opts.seed, t_max).map_err(cerr(input))?;
+            tracing::info!("chrono gate biases in {n} LSTM(s), T_max {t_max} frames");
+        }
     }
     let stopped = trainer.run_epochs(&train_eps, &val_eps, &ckpt_dir)?;
 
@@ -993,6 +1016,52 @@ mod tests {
                 assert_eq!(d, 0.0, "{n1}");
             }
         }
+        Ok(())
+    }
+
+    #[test]
+    fn chrono_initialisation_spreads_the_lstm_forget_gates_and_touches_nothing_else(
+    ) -> candle_core::Result<()> {
+        let dev = Device::Cpu;
+        let values = |p: &Params| -> candle_core::Result<Vec<(String, Vec<f32>)>> {
+            p.sorted()
+                .into_iter()
+                .map(|(n, v)| Ok((n, v.as_tensor().flatten_all()?.to_vec1::<f32>()?)))
+                .collect()
+        };
+        let (params, _) = tiny_model(Net::Gaze, Arch::Lstm, 5, &dev)?;
+        let before = values(&params)?;
+        assert_eq!(init::chrono_lstm_gates(&params, 5, 60)?, 1);
+        let after = values(&params)?;
+        let h = tiny(Net::Gaze, Arch::Lstm).d_model;
+        for ((name, b), (_, a)) in before.iter().zip(&after) {
+            if name.ends_with("lstm.bias_ih_l0") {
+                let f = &a[h..2 * h];
+                assert!(f.iter().all(|&x| (0.0..=59f32.ln()).contains(&x)), "{f:?}");
+                // Spread, not one span: some cells start with spans of tens of steps.
+                assert!(f.iter().any(|&x| x > 20f32.ln()), "{f:?}");
+                assert!(f.iter().any(|&x| x < 10f32.ln()), "{f:?}");
+                for k in 0..h {
+                    assert_eq!(a[k], -a[h + k], "input gate {k}");
+                }
+                assert_eq!(a[2 * h..], b[2 * h..], "cell and output gates unchanged");
+            } else if name.ends_with("lstm.bias_hh_l0") {
+                assert!(a[..2 * h].iter().all(|&x| x == 0.0));
+                assert_eq!(a[2 * h..], b[2 * h..]);
+            } else {
+                assert_eq!(a, b, "{name} changed");
+            }
+        }
+        // Seeded: the same seed gives the same biases, another seed others.
+        let (again, _) = tiny_model(Net::Gaze, Arch::Lstm, 5, &dev)?;
+        init::chrono_lstm_gates(&again, 5, 60)?;
+        assert_eq!(values(&again)?, after);
+        let (other, _) = tiny_model(Net::Gaze, Arch::Lstm, 5, &dev)?;
+        init::chrono_lstm_gates(&other, 6, 60)?;
+        assert_ne!(values(&other)?, after);
+        // A network without an LSTM has nothing to rewrite.
+        let (tf, _) = tiny_model(Net::Gaze, Arch::Transformer, 5, &dev)?;
+        assert_eq!(init::chrono_lstm_gates(&tf, 5, 60)?, 0);
         Ok(())
     }
 }
