@@ -277,8 +277,8 @@ fn out_of_range_val_and_fps_are_refused_before_anything_is_written() {
     );
 }
 
-/// `sim --binary-gripper` takes a closure: a value outside (0, 1] is refused before any model
-/// is loaded or any output written, naming the option and the value.
+/// `train --lstm-init chrono` sets an LSTM's gate biases: another arch is refused by name
+/// before any dataset is read.
 #[test]
 fn train_refuses_an_lstm_initialisation_for_another_arch() {
     let tmp = tempfile::tempdir().unwrap();
@@ -303,6 +303,8 @@ fn train_refuses_an_lstm_initialisation_for_another_arch() {
     assert!(!out.join("model.safetensors").exists());
 }
 
+/// `sim --binary-gripper` takes a closure: a value outside (0, 1] is refused before any model
+/// is loaded or any output written, naming the option and the value.
 #[test]
 fn sim_refuses_a_binary_gripper_threshold_outside_the_closure_range() {
     let tmp = tempfile::tempdir().unwrap();

@@ -125,7 +125,8 @@ pub fn seeded_var_builder(params: &Params, seed: u64, dev: &Device) -> VarBuilde
     )
 }
 
-/// How an LSTM's gate biases start when training from scratch (`train --lstm-init`).
+/// How an LSTM's gate biases start a run, from scratch or over `--init`'s weights
+/// (`train --lstm-init`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum LstmInit {
     /// PyTorch's: every weight and bias uniform in ±1/sqrt(hidden), so each forget gate starts
