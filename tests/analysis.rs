@@ -11,7 +11,7 @@ use std::process::Command;
 mod figure_checks;
 use figure_checks::check_figures;
 
-use gazeline::inspect::artifacts::inspect_rrd;
+use gazeline_inspect::artifacts::inspect_rrd;
 use gazeline_learn::analysis::{self, AnalyzeOptions};
 use gazeline_learn::eval::SplitFilter;
 use gazeline_learn::train::{train, TrainOptions};
@@ -207,7 +207,7 @@ fn shipped_models_load_and_record_how_they_were_made() {
         ("policy_nonseq", "policy", "nonseq"),
     ] {
         let dir = models.join(name);
-        let m = gazeline::inspect::artifacts::inspect_model(&dir)
+        let m = gazeline_inspect::artifacts::inspect_model(&dir)
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!((m.net.as_str(), m.arch.as_str()), (net, arch));
         let t = m.training.expect("training record");

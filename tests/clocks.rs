@@ -329,7 +329,7 @@ fn receive_times_in_a_bag_give_each_senders_clock() {
     }
     w.finish().unwrap();
     drop(w);
-    let toml_text = crate::formats::bag::session_toml("bag/run_0.mcap", "header_stamp", false)
+    let toml_text = crate::common::bag::session_toml("bag/run_0.mcap", "header_stamp", false)
         .replace("[robot]", "# the arm's controller\n[robot]");
     std::fs::write(dir.join("session.toml"), &toml_text).unwrap();
 

@@ -49,7 +49,7 @@ fn is_bookkeeping(rel: &Path) -> bool {
     let name = rel.file_name().and_then(|n| n.to_str()).unwrap_or("");
     name.starts_with(".gazeline-tmp-")
         || name == gazeline_base::lock::LOCK_FILE
-        || name == gazeline_formats::export::EXPORT_IN_PROGRESS_FILE
+        || name == gazeline_export::EXPORT_IN_PROGRESS_FILE
 }
 
 /// Run `args` until its `at`-th write point and SIGKILL it there. False when the command

@@ -1,5 +1,5 @@
-//! Tests of the binary and of `inspect`, which sit on top of every crate: one test binary, so a
-//! change elsewhere relinks it once. Each crate's own integration tests are in
+//! Tests of the binary, which sits on top of every crate: one test binary, so a change
+//! elsewhere relinks it once. Each crate's own integration tests are in
 //! `crates/<crate>/tests/<crate>.rs`.
 
 mod common;
@@ -9,10 +9,8 @@ mod analysis;
 mod cli;
 mod clocks;
 mod crash_safety;
-mod formats;
 #[cfg(feature = "hdf5")]
 mod hdf5_episode;
-mod inspect;
 mod sample_logs;
 mod segment_cli;
 mod verify;

@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use gazeline::inspect::{inspect, InspectReport};
+use gazeline_inspect::{inspect, InspectReport};
 use gazeline_readers::{detect, hdf5_episode, load_session, DetectedFormat};
 use gazeline_session::config::{Arm, ChannelOrder, Hdf5Images};
 use gazeline_session::{DropReason, TcpFrom};
@@ -191,7 +191,7 @@ fn pick_episode_reads_into_a_session_and_an_episode() {
     assert_eq!(s.robot.tcp, TcpFrom::ForwardKinematics);
     let q = s.robot.samples[0].joints_rad.unwrap();
     assert_eq!(q[0], 1.089f32 as f64);
-    let (tcp, _) = gazeline_base::geometry::ur5_forward_kinematics(q);
+    let (tcp, _) = gazeline_base::kinematics::ur5_forward_kinematics(q);
     assert_eq!(s.robot.samples[0].tcp_in_base_m, tcp);
     let grip: Vec<f64> = s.gripper.samples.iter().map(|g| g.raw).collect();
     assert_eq!(grip[0], -11.82f32 as f64);

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use gazeline::inspect::{inspect, InspectReport};
+use gazeline_inspect::{inspect, InspectReport};
 
 /// The command in sample_logs/README.md: `gazeline synth --out sample_logs --sessions 3 --seed 7`.
 const SESSIONS: usize = 3;

@@ -26,16 +26,11 @@ fn fixture(tmp: &Path) -> (PathBuf, PathBuf, PathBuf) {
     assert!(s.failures.is_empty(), "{:?}", s.failures);
     let mut outs = Vec::new();
     for format in [
-        gazeline_formats::export::ExportFormat::Shards,
-        gazeline_formats::export::ExportFormat::LerobotV3,
+        gazeline_export::ExportFormat::Shards,
+        gazeline_export::ExportFormat::LerobotV3,
     ] {
         let out = tmp.join(format.as_str());
-        gazeline_formats::export::run(
-            &ds,
-            &out,
-            &gazeline_formats::export::ExportOptions::new(format),
-        )
-        .unwrap();
+        gazeline_export::run(&ds, &out, &gazeline_export::ExportOptions::new(format)).unwrap();
         outs.push(out);
     }
     let lerobot = outs.pop().unwrap();

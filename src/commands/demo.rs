@@ -19,7 +19,7 @@ pub struct Args {
 
 pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
     let Args { out, sample_logs } = args;
-    let summary = gazeline::demo::run(&sample_logs, &out, progress)
+    let summary = gazeline_sim::demo::run(&sample_logs, &out, progress)
         .with_context(|| format!("running the demo into {}", out.display()))?;
     out!("{summary}");
     Ok(ExitCode::SUCCESS)

@@ -5,12 +5,11 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 
-use gazeline_formats::export::merge::ExportShard;
-use gazeline_formats::export::{
+use gazeline_export::{
     EncodeSettings, ExportFormat, ExportOptions, GazeNames, LerobotRelease, VideoCodec,
 };
 
-use super::shard::ShardArg;
+use gazeline_base::shard::{self, ShardArg};
 
 /// Export a dataset as training shards or a LeRobot dataset (v3.0 or v2.1).
 #[derive(clap::Args)]
@@ -86,7 +85,7 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
         shard,
         shard_count,
     } = args;
-    let shard = super::shard::resolve(shard, shard_count)?;
+    let shard = shard::resolve(shard, shard_count)?;
     let video = video.then(|| {
         let mut s = EncodeSettings::for_codec(video_codec);
         s.crf = crf.unwrap_or(s.crf);
@@ -96,7 +95,7 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
         }
         s
     });
-    if video.is_some() && !gazeline_formats::export::video_available() {
+    if video.is_some() && !gazeline_export::video_available() {
         anyhow::bail!(
             "--video needs the ffmpeg program (Debian/Ubuntu: apt install ffmpeg; macOS: brew install ffmpeg)"
         );
@@ -109,12 +108,12 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
         video_file_size_mb: video_file_size_mb.max(1),
         lerobot_release: lerobot_version.unwrap_or(LerobotRelease::default_for(format)),
         gaze_names,
-        shard: shard.map(|s| ExportShard { k: s.k, n: s.n }),
+        shard,
         ..ExportOptions::new(format)
     };
     let _lock = super::lock(&out, "export")?;
-    let summary = gazeline_formats::export::run(&dataset, &out, &opts)
+    let summary = gazeline_export::run(&dataset, &out, &opts)
         .with_context(|| format!("exporting {} as {format}", dataset.display()))?;
-    out!("{}", gazeline_formats::export::render_summary(&summary));
+    out!("{}", gazeline_export::render_summary(&summary));
     Ok(ExitCode::SUCCESS)
 }

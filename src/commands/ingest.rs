@@ -7,7 +7,7 @@ use anyhow::Context;
 
 use gazeline_pipeline::ingest::IngestOptions;
 
-use super::shard::ShardArg;
+use gazeline_base::shard::{self, ShardArg};
 use gazeline_pipeline::sync::{self, StallPolicy, SyncOptions};
 
 /// Convert sessions into a dataset of MCAP + Parquet episodes (with split and subtasks).
@@ -72,7 +72,7 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
         max_stall,
         stall,
     } = args;
-    let shard = super::shard::resolve(shard, shard_count)?;
+    let shard = shard::resolve(shard, shard_count)?;
     let opts = IngestOptions {
         sync: SyncOptions {
             fps,

@@ -19,7 +19,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let Args { path, json } = args;
-    let report = gazeline::inspect::inspect(&path)
+    let report = gazeline_inspect::inspect(&path)
         .with_context(|| format!("inspecting {}", path.display()))?;
     if json {
         outln!("{}", serde_json::to_string_pretty(&report)?);

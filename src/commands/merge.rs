@@ -3,8 +3,6 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Context;
-
 use gazeline_pipeline::merge::MergeOptions;
 
 /// Merge the shard folders of a sharded ingest (`ingest --shard`) into one dataset, or the shard
@@ -35,37 +33,13 @@ pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
         allow_failures,
         allow_missing_shards,
     } = args;
-    let export_shard = shards
-        .iter()
-        .any(|d| gazeline_formats::export::merge::is_export_shard(d));
-    let dataset_shard = shards
-        .iter()
-        .any(|d| gazeline_pipeline::merge::is_dataset_shard(d));
+    let opts = MergeOptions {
+        allow_failures,
+        allow_missing_shards,
+        progress,
+    };
     let _lock = super::lock(&out, "merge")?;
-    match (dataset_shard, export_shard) {
-        (true, true) => anyhow::bail!(
-            "the folders mix dataset shards (shard.json) and export shards ({}): merge one kind at a time",
-            gazeline_formats::export::merge::EXPORT_SHARD_FILE
-        ),
-        (false, true) => {
-            let opts = gazeline_formats::export::merge::ExportMergeOptions {
-                allow_missing_shards,
-                progress,
-            };
-            let summary = gazeline_formats::export::merge::merge_exports(&shards, &out, &opts)
-                .with_context(|| format!("merging export shards into {}", out.display()))?;
-            out!("{}", gazeline_formats::export::render_summary(&summary));
-        }
-        _ => {
-            let opts = MergeOptions {
-                allow_failures,
-                allow_missing_shards,
-                progress,
-            };
-            let summary = gazeline_pipeline::merge::merge_datasets(&shards, &out, &opts)
-                .with_context(|| format!("merging dataset shards into {}", out.display()))?;
-            out!("{}", gazeline_pipeline::merge::render_summary(&summary));
-        }
-    }
+    let merged = gazeline_pipeline::merge::run(&shards, &out, &opts)?;
+    out!("{}", merged.render());
     Ok(ExitCode::SUCCESS)
 }

@@ -11,7 +11,6 @@ pub mod inspect;
 pub mod merge;
 pub mod probe_hdf5;
 pub mod segment;
-pub mod shard;
 pub mod sim;
 pub mod split;
 pub mod synth;

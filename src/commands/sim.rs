@@ -1,14 +1,12 @@
 //! `gazeline sim`.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 
-use gazeline_sim::agent::ModelAgent;
-use gazeline_sim::report::{SimReport, SystemReport};
-use gazeline_sim::system::{run_system, SystemRun};
-use gazeline_sim::Config;
+use gazeline_sim::report::{FIGURE_FILE, FIGURE_SVG_FILE, REPORT_FILE};
+use gazeline_sim::study::{Exclusion, Study, StudyOptions, Systems};
 
 /// Run gaze + policy models in the closed-loop Replace task: success per subtask over seeded
 /// trials, each rollout an episode of a dataset.
@@ -64,151 +62,43 @@ pub struct Args {
     device: gazeline_nn::DeviceSpec,
 }
 
-/// One system to run: its name and model folders.
-struct Plan {
-    name: String,
-    gaze: PathBuf,
-    policy: PathBuf,
-    exclusion: bool,
-}
-
-fn plans(args: &Args) -> anyhow::Result<Vec<Plan>> {
-    let pairs: Vec<(String, PathBuf, PathBuf)> = match (&args.model, &args.policy, &args.models_dir)
-    {
-        (Some(g), Some(p), None) => {
-            let arch = gazeline_nn::ModelConfig::load(&gazeline_nn::io::config_path(p))
-                .with_context(|| format!("reading the policy {}", p.display()))?
-                .arch;
-            vec![(arch.as_str().to_string(), g.clone(), p.clone())]
-        }
-        (None, None, Some(dir)) => args
-            .archs
-            .iter()
-            .map(|a| {
-                let arch: gazeline_nn::Arch = a.parse().map_err(anyhow::Error::msg)?;
-                let name = arch.as_str();
-                Ok((
-                    name.to_string(),
-                    dir.join(format!("gaze_{name}")),
-                    dir.join(format!("policy_{name}")),
-                ))
-            })
-            .collect::<anyhow::Result<_>>()?,
+pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
+    let systems = match (args.model, args.policy, args.models_dir) {
+        (Some(gaze), Some(policy), None) => Systems::Pair { gaze, policy },
+        (None, None, Some(dir)) => Systems::ModelsDir {
+            dir,
+            archs: args.archs,
+        },
         _ => bail!("give either --model GAZE --policy POLICY, or --models-dir DIR [--archs ...]"),
     };
-    let mut out = Vec::new();
-    for (name, gaze, policy) in pairs {
-        for dir in [&gaze, &policy] {
-            if !dir.is_dir() {
-                bail!("{}: no such model folder", dir.display());
-            }
-        }
-        if args.compare_exclusion {
-            out.push(Plan {
-                name: name.clone(),
-                gaze: gaze.clone(),
-                policy: policy.clone(),
-                exclusion: true,
-            });
-            out.push(Plan {
-                name: format!("{name}-no-exclusion"),
-                gaze,
-                policy,
-                exclusion: false,
-            });
-        } else {
-            let name = if args.no_exclusion {
-                format!("{name}-no-exclusion")
-            } else {
-                name
-            };
-            out.push(Plan {
-                name,
-                gaze,
-                policy,
-                exclusion: !args.no_exclusion,
-            });
-        }
-    }
-    Ok(out)
-}
-
-pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
-    if args.trials == 0 {
-        bail!("--trials must be at least 1");
-    }
-    if !(args.time_limit > 0.0) {
-        bail!("--time-limit must be positive");
-    }
-    if let Some(c) = args.binary_gripper {
-        if !(c > 0.0 && c <= 1.0) {
-            bail!("--binary-gripper must be a closure in (0, 1], got {c}");
-        }
-    }
-    let plans = plans(&args)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let _lock = super::lock(&args.out, "sim")?;
-    let device = args.device.open().context("opening the device")?;
-    let mut systems: Vec<SystemReport> = Vec::new();
-    let mut config = Config::default();
-    for plan in &plans {
-        config = Config {
-            time_limit_s: args.time_limit,
-            exclusion: plan.exclusion,
-            threshold: args.threshold,
-            expert_labels: args.expert_labels,
-            binary_gripper_at: args.binary_gripper,
-            ..Config::default()
-        };
-        let agent = ModelAgent::load(
-            &plan.gaze,
-            &plan.policy,
-            device.clone(),
-            plan.exclusion,
-            args.threshold,
-        )
-        .with_context(|| {
-            format!(
-                "loading {} and {}",
-                plan.gaze.display(),
-                plan.policy.display()
-            )
-        })?;
-        let dir = args.out.join(&plan.name);
-        let run = SystemRun {
-            name: &plan.name,
-            gaze_model: display(&plan.gaze),
-            policy_model: display(&plan.policy),
-            seed: args.seed,
-            trials: args.trials,
-            config: &config,
-            progress,
-            keep_sessions: args.keep_sessions,
-        };
-        tracing::info!("{}: {} trials (seed {})", plan.name, args.trials, args.seed);
-        let report = run_system(&agent, &run, &dir)
-            .with_context(|| format!("simulating {} into {}", plan.name, dir.display()))?;
-        systems.push(report);
-    }
-    // The shared settings (everything but the exclusion switch, which each system records).
-    config.exclusion = !args.no_exclusion;
-    let report = SimReport::new(args.seed, args.trials, config, systems);
-    report
-        .write(&args.out)
-        .with_context(|| format!("writing the report into {}", args.out.display()))?;
+    let exclusion = match (args.compare_exclusion, args.no_exclusion) {
+        (true, _) => Exclusion::Compare,
+        (false, true) => Exclusion::Off,
+        (false, false) => Exclusion::On,
+    };
+    let study = Study::new(StudyOptions {
+        systems,
+        exclusion,
+        threshold: args.threshold,
+        trials: args.trials,
+        seed: args.seed,
+        time_limit_s: args.time_limit,
+        keep_sessions: args.keep_sessions,
+        expert_labels: args.expert_labels,
+        binary_gripper_at: args.binary_gripper,
+        device: args.device,
+        progress,
+    })?;
+    let out = args.out;
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let _lock = super::lock(&out, "sim")?;
+    let report = study.run(&out)?;
     out!("{}", report.table());
     outln!(
         "report: {}  figure: {} and {}",
-        args.out.join(gazeline_sim::report::REPORT_FILE).display(),
-        args.out.join(gazeline_sim::report::FIGURE_FILE).display(),
-        args.out
-            .join(gazeline_sim::report::FIGURE_SVG_FILE)
-            .display()
+        out.join(REPORT_FILE).display(),
+        out.join(FIGURE_FILE).display(),
+        out.join(FIGURE_SVG_FILE).display()
     );
     Ok(ExitCode::SUCCESS)
-}
-
-fn display(p: &Path) -> String {
-    p.display().to_string()
 }

@@ -95,20 +95,9 @@ fn lstm_init_parser() -> impl TypedValueParser<Value = LstmInit> {
 }
 
 pub fn run(args: Args, progress: bool) -> anyhow::Result<ExitCode> {
-    if !(args.state_noise_m.is_finite() && args.state_noise_m >= 0.0) {
-        anyhow::bail!(
-            "--state-noise-m {}: expected a standard deviation in metres, 0 or more",
-            args.state_noise_m
-        );
-    }
-    if args.state_noise_m > 0.0 && args.net != Net::Policy {
-        anyhow::bail!("--state-noise-m is for --net policy: the gaze predictor has no state input");
-    }
-    if args.policy_gaze.is_some() && args.net != Net::Policy {
-        anyhow::bail!("--policy-gaze is for --net policy: it sets the policy's gaze input");
-    }
-    let _lock = super::lock(&args.out, "train")?;
     let opts = options(&args, progress);
+    opts.check()?;
+    let _lock = super::lock(&args.out, "train")?;
     let summary = gazeline_learn::train::train(&args.input, &args.out, &opts)
         .with_context(|| format!("training on {}", args.input.display()))?;
     out!("{}", gazeline_learn::train::render_summary(&summary));

@@ -1,5 +1,7 @@
 //! Helpers shared by the integration tests.
 
+pub mod bag;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -16,6 +18,7 @@ pub fn repo_root() -> PathBuf {
 }
 
 /// Every file below `dir` (relative path -> bytes), for byte-identity checks.
+#[allow(dead_code)]
 pub fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     let mut out = BTreeMap::new();
     let mut stack = vec![dir.to_path_buf()];

@@ -27,6 +27,14 @@ pub enum Error {
     /// A request that makes no sense regardless of the files (bad flag combination).
     #[error("{0}")]
     Usage(String),
+    /// Another error, with what gazeline was doing when it happened; the chain of sources
+    /// (`{:#}` in anyhow) prints both, as `context: cause`.
+    #[error("{context}")]
+    Context {
+        context: String,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
 }
 
 /// The library's result type.
@@ -53,6 +61,30 @@ impl Error {
             path: path.as_ref().to_path_buf(),
             message: message.into(),
         }
+    }
+
+    /// `source`, with what was being done when it happened.
+    pub fn context(
+        context: impl Into<String>,
+        source: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
+        Error::Context {
+            context: context.into(),
+            source: Box::new(source),
+        }
+    }
+}
+
+/// Say what was being done when an error happened: `.context(|| format!("reading {}", p))`.
+pub trait ResultContext<T> {
+    fn context<C: Into<String>>(self, context: impl FnOnce() -> C) -> Result<T>;
+}
+
+impl<T, E: std::error::Error + Send + Sync + 'static> ResultContext<T>
+    for std::result::Result<T, E>
+{
+    fn context<C: Into<String>>(self, context: impl FnOnce() -> C) -> Result<T> {
+        self.map_err(|e| Error::context(context(), e))
     }
 }
 

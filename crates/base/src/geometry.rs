@@ -313,13 +313,6 @@ pub fn mat_vec(m: &[[f64; 3]; 3], v: Vec3) -> Vec3 {
     [dot(m[0], v), dot(m[1], v), dot(m[2], v)]
 }
 
-/// The tool flange in the UR5 base frame (the frame of RTDE `actual_TCP_pose` with a zero TCP
-/// offset) from the six joint angles (rad): [`UrModel::Ur5`](crate::kinematics::UrModel)'s
-/// chain. Returns `(tcp_in_base_m, base_from_tcp)`.
-pub fn ur5_forward_kinematics(q_rad: [f64; 6]) -> (Vec3, Quat) {
-    crate::kinematics::UrModel::Ur5.flange(q_rad)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -382,21 +375,6 @@ mod tests {
         let b = Quat::from_rotvec([0.0, 0.0, 1.0]);
         let h = a.slerp(b, 0.5).to_rotvec();
         assert!(close(&h, &[0.0, 0.0, 0.5], 1e-12));
-    }
-
-    #[test]
-    fn ur5_zero_pose_is_the_published_one() {
-        // All joints at 0: the arm lies straight out along -x; the pendant shows
-        // x = -817.25 mm, y = -191.45 mm, z = -5.491 mm (a2 + a3, -(d4 + d6), d1 - d5).
-        let (p, q) = ur5_forward_kinematics([0.0; 6]);
-        assert!(close(&p, &[-0.81725, -0.19145, -0.005491], 1e-12), "{p:?}");
-        // Joint 1 and joint 4/5 twists leave the flange rotated by +pi/2 about base x: tool z
-        // points along base -y, tool x along base +x.
-        let m = q.to_matrix();
-        let expected = [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]];
-        for (row, want) in m.iter().zip(&expected) {
-            assert!(close(row, want, 1e-12), "{m:?}");
-        }
     }
 
     #[test]

@@ -162,6 +162,13 @@ impl TcpOffset {
     }
 }
 
+/// The tool flange in the UR5 base frame (the frame of RTDE `actual_TCP_pose` with a zero TCP
+/// offset) from the six joint angles (rad): [`UrModel::Ur5`]'s chain. Returns
+/// `(tcp_in_base_m, base_from_tcp)`.
+pub fn ur5_forward_kinematics(q_rad: [f64; 6]) -> (Vec3, Quat) {
+    UrModel::Ur5.flange(q_rad)
+}
+
 /// The TCP in the base frame (the frame of RTDE `actual_TCP_pose`) of `model` with `offset`.
 pub fn forward_kinematics(model: UrModel, offset: &TcpOffset, q_rad: [f64; 6]) -> (Vec3, Quat) {
     offset.apply(model.flange(q_rad))
@@ -255,6 +262,25 @@ mod tests {
 
     fn random_q(rng: &mut Rng) -> [f64; 6] {
         std::array::from_fn(|_| rng.uniform(-3.0, 3.0))
+    }
+
+    fn close(a: &[f64], b: &[f64], tol: f64) -> bool {
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() < tol)
+    }
+
+    #[test]
+    fn ur5_zero_pose_is_the_published_one() {
+        // All joints at 0: the arm lies straight out along -x; the pendant shows
+        // x = -817.25 mm, y = -191.45 mm, z = -5.491 mm (a2 + a3, -(d4 + d6), d1 - d5).
+        let (p, q) = ur5_forward_kinematics([0.0; 6]);
+        assert!(close(&p, &[-0.81725, -0.19145, -0.005491], 1e-12), "{p:?}");
+        // Joint 1 and joint 4/5 twists leave the flange rotated by +pi/2 about base x: tool z
+        // points along base -y, tool x along base +x.
+        let m = q.to_matrix();
+        let expected = [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]];
+        for (row, want) in m.iter().zip(&expected) {
+            assert!(close(row, want, 1e-12), "{m:?}");
+        }
     }
 
     /// The zero pose with a zero TCP, from the table alone: the flange at (a2 + a3, -(d4 + d6),

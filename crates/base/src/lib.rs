@@ -11,6 +11,7 @@ pub mod kinematics;
 pub mod lock;
 pub mod progress;
 pub mod rng;
+pub mod shard;
 pub mod stats;
 pub mod video;
 

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use candle_core::Device;
-use gazeline_formats::export::{self, ExportFormat, ExportOptions};
+use gazeline_export::{self as export, ExportFormat, ExportOptions};
 use gazeline_learn::train::data::{load_dataset, LoadOptions, TrainEpisode};
 use gazeline_learn::train::{evaluate, train, TrainOptions};
 use gazeline_nn::io::{load, Model};

@@ -11,47 +11,19 @@ use rayon::prelude::*;
 
 use crate::report::{EpisodeReport, StreamAccount};
 use crate::segment::{self, Segmentation, TaskDef};
+use crate::shard_record::{write_shard_record, ShardRun};
 use crate::split::Side;
 use crate::sync::{self, SyncOptions, SyncReport};
 use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_base::shard::Shard;
 use gazeline_formats::dataset::{self, EpisodeEntry, SourceFile};
 use gazeline_formats::{frame_table, mcap};
 use gazeline_session::{Session, StreamReport, SESSION_FILE};
 
-/// A deterministic share of the sessions: `--shard K/N` (1-based K).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Shard {
-    pub k: u32,
-    pub n: u32,
-}
-
-impl std::str::FromStr for Shard {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        let (k, n) = s
-            .split_once('/')
-            .ok_or_else(|| format!("expected K/N like 2/8, got {s:?}"))?;
-        let k: u32 = k
-            .trim()
-            .parse()
-            .map_err(|_| format!("K in {s:?} is not a number"))?;
-        let n: u32 = n
-            .trim()
-            .parse()
-            .map_err(|_| format!("N in {s:?} is not a number"))?;
-        if n == 0 || k == 0 || k > n {
-            return Err(format!("need 1 <= K <= N in --shard K/N, got {s:?}"));
-        }
-        Ok(Shard { k, n })
-    }
-}
-
-impl Shard {
-    /// Whether the session `id` belongs to this shard (by hash, so adding sessions never moves
-    /// another session to a different shard).
-    pub fn contains(&self, id: &str) -> bool {
-        crate::split::rank_key(0x0053_4841_5244, id) % self.n as u64 == (self.k - 1) as u64
-    }
+/// Whether the session `id` belongs to `shard` (by hash, so adding sessions never moves
+/// another session to a different shard).
+pub fn session_in_shard(shard: Shard, id: &str) -> bool {
+    crate::split::rank_key(0x0053_4841_5244, id) % shard.n as u64 == (shard.k - 1) as u64
 }
 
 #[derive(Debug, Clone)]
@@ -174,7 +146,10 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
     for dir in sessions {
         match gazeline_session::SessionConfig::load(&dir) {
             Ok(cfg) => {
-                if opts.shard.is_some_and(|s| !s.contains(&cfg.session_id)) {
+                if opts
+                    .shard
+                    .is_some_and(|s| !session_in_shard(s, &cfg.session_id))
+                {
                     summary.skipped_by_shard += 1;
                 } else {
                     selected.push((dir, cfg));
@@ -272,7 +247,23 @@ pub fn run(inputs: &[PathBuf], out: &Path, opts: &IngestOptions) -> Result<Inges
         dataset::rebuild_manifest(out, &settings)?;
     }
     if let Some(shard) = opts.shard {
-        crate::merge::write_shard_record(out, shard, opts, &summary)?;
+        let sessions = summary
+            .episodes
+            .iter()
+            .map(|e| &e.session_id)
+            .collect::<std::collections::BTreeSet<_>>()
+            .len()
+            + summary.failures.len();
+        let run = ShardRun {
+            shard,
+            sync: &opts.sync,
+            hdf5_probe: opts.hdf5_probe_exe.is_some(),
+            split: ingest_split_settings(opts),
+            sessions: sessions as u64,
+            skipped_by_shard: summary.skipped_by_shard as u64,
+            failures: &summary.failures,
+        };
+        write_shard_record(out, &run)?;
     }
     Ok(summary)
 }

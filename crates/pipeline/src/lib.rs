@@ -14,6 +14,8 @@ pub mod receive_times;
 pub mod report;
 pub mod resegment;
 pub mod segment;
+pub mod session_clocks;
+pub mod shard_record;
 pub mod split;
 pub mod sync;
 pub mod verify;

@@ -30,98 +30,18 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::ingest::{IngestOptions, IngestSummary, Shard};
-use crate::sync::{StallPolicy, SyncOptions};
+use crate::shard_record::{
+    read_shard_record, to_json, FileHash, RecordedOptions, ShardIndex, ShardRecord,
+};
 use gazeline_base::error::{Error, IoContext, Result};
 use gazeline_base::fsutil::{sha256_file, write_atomic, write_bytes_atomic};
-use gazeline_formats::dataset::{self, DatasetManifest, SplitSettings};
+use gazeline_formats::dataset::{self, DatasetManifest};
 
-/// The `format` of `shard.json`.
-pub const SHARD_FORMAT: &str = "gazeline-ingest-shard/1";
 /// The `format` of `merge.json`.
 pub const MERGE_FORMAT: &str = "gazeline-merge/1";
 /// Written into the output before the first file is copied and removed after `merge.json`: a
 /// killed merge leaves it, and the next merge takes the folder over.
 pub const MERGE_IN_PROGRESS_FILE: &str = ".gazeline-merge-in-progress";
-
-/// `DATASET/shard.json` of a sharded ingest.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ShardRecord {
-    /// Always [`SHARD_FORMAT`].
-    pub format: String,
-    pub gazeline_version: String,
-    pub shard: ShardIndex,
-    /// The options that shape the episodes' bytes.
-    pub options: RecordedOptions,
-    /// The split the merge assigns over the whole (a shard assigns none).
-    pub split: SplitSettings,
-    /// Sessions this shard took, and those it left to the other shards.
-    pub sessions: u64,
-    pub skipped_by_shard: u64,
-    /// Sessions that failed in this shard (the merge refuses such a shard unless allowed).
-    pub failures: Vec<FailedSession>,
-    /// Every file of every episode in the folder, sorted by path.
-    pub files: Vec<FileHash>,
-}
-
-/// `K/N`, 1-based.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ShardIndex {
-    pub index: u32,
-    pub count: u32,
-}
-
-/// The ingest options recorded in `shard.json` ([`SyncOptions`] as data).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RecordedOptions {
-    pub fps: u32,
-    pub camera_tolerance_s: Option<f64>,
-    pub state_tolerance_s: Option<f64>,
-    pub max_stall_s: f64,
-    pub stall: StallPolicy,
-    pub gaze_window_s: f64,
-    pub gaze_fill_max_s: f64,
-    pub width_px: u32,
-    pub height_px: u32,
-    /// Whether HDF5 files were read in a child process first (no effect on the bytes).
-    pub hdf5_probe: bool,
-}
-
-impl RecordedOptions {
-    fn new(sync: &SyncOptions, hdf5_probe: bool) -> RecordedOptions {
-        RecordedOptions {
-            fps: sync.fps,
-            camera_tolerance_s: sync.camera_tolerance_s,
-            state_tolerance_s: sync.state_tolerance_s,
-            max_stall_s: sync.max_stall_s,
-            stall: sync.stall,
-            gaze_window_s: sync.gaze_window_s,
-            gaze_fill_max_s: sync.gaze_fill_max_s,
-            width_px: sync.width_px,
-            height_px: sync.height_px,
-            hdf5_probe,
-        }
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FailedSession {
-    pub dir: String,
-    pub error: String,
-}
-
-/// One file with its hash, the path relative to the dataset folder.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FileHash {
-    pub path: String,
-    pub sha256: String,
-    pub bytes: u64,
-}
 
 /// `DATASET/merge.json`: where the merged folder came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -158,101 +78,6 @@ pub struct MergeSummary {
     pub val: usize,
     pub duplicates: Vec<String>,
     pub bytes_copied: u64,
-}
-
-/// Write `shard.json` at the end of a sharded ingest: every episode now in the folder (this
-/// run's and earlier runs' of the same shard) with the hashes of its four files.
-pub fn write_shard_record(
-    out: &Path,
-    shard: Shard,
-    opts: &IngestOptions,
-    summary: &IngestSummary,
-) -> Result<()> {
-    let entries = dataset::load_episode_entries(out).unwrap_or_default();
-    let mut rel_paths: Vec<String> = entries
-        .iter()
-        .flat_map(|e| {
-            [
-                dataset::entry_rel_path(&e.id),
-                e.parquet.clone(),
-                e.mcap.clone(),
-                e.report.clone(),
-            ]
-        })
-        .collect();
-    rel_paths.sort();
-    let files = rel_paths
-        .par_iter()
-        .map(|rel| {
-            let (sha256, bytes) = sha256_file(&out.join(rel))?;
-            Ok(FileHash {
-                path: rel.clone(),
-                sha256,
-                bytes,
-            })
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let split = dataset::load_manifest(out)
-        .map(|m| m.split)
-        .unwrap_or_else(|_| crate::ingest::ingest_split_settings(opts));
-    let mut failures: Vec<FailedSession> = summary
-        .failures
-        .iter()
-        .map(|(dir, e)| FailedSession {
-            dir: dir.display().to_string(),
-            error: e.to_string(),
-        })
-        .collect();
-    failures.sort_by(|a, b| a.dir.cmp(&b.dir));
-    let record = ShardRecord {
-        format: SHARD_FORMAT.into(),
-        gazeline_version: env!("CARGO_PKG_VERSION").into(),
-        shard: ShardIndex {
-            index: shard.k,
-            count: shard.n,
-        },
-        options: RecordedOptions::new(&opts.sync, opts.hdf5_probe_exe.is_some()),
-        split,
-        sessions: (summary.episodes.iter().map(|e| &e.session_id))
-            .collect::<std::collections::BTreeSet<_>>()
-            .len() as u64
-            + summary.failures.len() as u64,
-        skipped_by_shard: summary.skipped_by_shard as u64,
-        failures,
-        files,
-    };
-    let path = out.join(dataset::SHARD_FILE);
-    write_bytes_atomic(&path, to_json(&path, &record)?.as_bytes())
-}
-
-/// Read a shard folder's `shard.json`.
-pub fn read_shard_record(dir: &Path) -> Result<ShardRecord> {
-    let path = dir.join(dataset::SHARD_FILE);
-    if !path.is_file() {
-        return Err(Error::invalid(
-            dir,
-            format!(
-                "no {}: not the output of `gazeline ingest --shard K/N` (or that run did not \
-                 finish: run it again)",
-                dataset::SHARD_FILE
-            ),
-        ));
-    }
-    let text = std::fs::read_to_string(&path).at(&path)?;
-    let record: ShardRecord = serde_json::from_str(&text).map_err(|e| {
-        Error::parse(
-            &path,
-            e.line() as u64,
-            format!("expected a {SHARD_FORMAT} shard record: {e}"),
-        )
-    })?;
-    if record.format != SHARD_FORMAT {
-        return Err(Error::invalid(
-            &path,
-            format!("format `{}`, expected `{SHARD_FORMAT}`", record.format),
-        ));
-    }
-    Ok(record)
 }
 
 /// Read `merge.json` of a merged folder.
@@ -528,7 +353,7 @@ fn options_fields(a: &RecordedOptions, b: &RecordedOptions) -> Vec<(&'static str
 
 /// Indices `1..=N` each exactly once (all of them unless allowed otherwise).
 fn check_indices(inputs: &[ShardIn], opts: &MergeOptions) -> Result<()> {
-    gazeline_formats::export::merge::check_shard_indices(
+    gazeline_base::shard::check_indices(
         "shard",
         inputs[0].record.shard.count,
         inputs
@@ -716,10 +541,54 @@ fn copy_checked(src: &Path, dst: &Path, expected: &FileHash) -> Result<u64> {
     Ok(bytes)
 }
 
-fn to_json<T: Serialize>(path: &Path, value: &T) -> Result<String> {
-    serde_json::to_string_pretty(value)
-        .map(|s| s + "\n")
-        .map_err(|e| Error::invalid(path, format!("does not serialize: {e}")))
+/// What [`run`] merged.
+#[derive(Debug)]
+pub enum Merged {
+    /// Dataset shards of `ingest --shard`.
+    Dataset(MergeSummary),
+    /// Export shards of `export --shard`.
+    Export(gazeline_export::ExportSummary),
+}
+
+impl Merged {
+    /// The one-screen summary.
+    pub fn render(&self) -> String {
+        match self {
+            Merged::Dataset(s) => render_summary(s),
+            Merged::Export(s) => gazeline_export::render_summary(s),
+        }
+    }
+}
+
+/// `gazeline merge`: dataset shards or export shards, told apart by the record each holds
+/// (`shard.json` or `export-shard.json`); a mix is refused.
+pub fn run(shards: &[PathBuf], out: &Path, opts: &MergeOptions) -> Result<Merged> {
+    let export_shard = shards
+        .iter()
+        .any(|d| gazeline_export::merge::is_export_shard(d));
+    let dataset_shard = shards.iter().any(|d| is_dataset_shard(d));
+    match (dataset_shard, export_shard) {
+        (true, true) => Err(Error::Usage(format!(
+            "the folders mix dataset shards (shard.json) and export shards ({}): merge one kind at a time",
+            gazeline_export::merge::EXPORT_SHARD_FILE
+        ))),
+        (false, true) => {
+            let opts = gazeline_export::merge::ExportMergeOptions {
+                allow_missing_shards: opts.allow_missing_shards,
+                progress: opts.progress,
+            };
+            gazeline_export::merge::merge_exports(shards, out, &opts)
+                .map(Merged::Export)
+                .map_err(|e| {
+                    Error::context(format!("merging export shards into {}", out.display()), e)
+                })
+        }
+        _ => merge_datasets(shards, out, opts)
+            .map(Merged::Dataset)
+            .map_err(|e| {
+                Error::context(format!("merging dataset shards into {}", out.display()), e)
+            }),
+    }
 }
 
 /// The one-screen summary of a dataset merge.

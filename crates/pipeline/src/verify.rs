@@ -14,8 +14,8 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde::Serialize;
 
 use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_export::{self as export, lerobot, shards};
 use gazeline_formats::dataset::{self, DatasetManifest, EpisodeEntry, Split};
-use gazeline_formats::export::{self, lerobot, shards};
 /// The MCAP check lives with the format; `verify` and the fuzz target run it.
 use gazeline_formats::mcap::check::check_mcap_bytes;
 

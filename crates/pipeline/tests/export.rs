@@ -1,7 +1,7 @@
 //! `gazeline export`: the written files' layout, schemas and metadata, checked with arrow
 //! against LeRobot's rules as `docs/export.md` states them (v3.0 and v2.1 layouts, `info.json`
-//! features, per-episode stats); determinism. `inspect` on exports is tested in the binary's
-//! tests (`tests/inspect.rs`).
+//! features, per-episode stats); determinism. `inspect` on exports is tested with the inspect
+//! crate (`crates/inspect/tests/reports.rs`).
 //! (The real-lerobot load is `scripts/check_lerobot_export.py`, see docs/export.md.)
 
 use crate::common::files_under;
@@ -12,8 +12,8 @@ use std::sync::OnceLock;
 use arrow::array::{Array, AsArray};
 use arrow::datatypes::{DataType, Float32Type, Int64Type};
 use arrow::record_batch::RecordBatch;
+use gazeline_export::{self as export, ExportFormat, ExportOptions};
 use gazeline_formats::dataset::{self, Split};
-use gazeline_formats::export::{self, ExportFormat, ExportOptions};
 use gazeline_pipeline::ingest::{self, IngestOptions};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use serde_json::Value;
@@ -706,7 +706,7 @@ fn psnr_against_source(video: &Path, episode_ids: &[String]) -> f64 {
 
 #[test]
 fn video_exports_lay_out_mp4_files_as_lerobot_and_state_their_pixel_error() {
-    if !gazeline_formats::export::video_available() {
+    if !gazeline_export::video_available() {
         eprintln!("SKIPPED: ffmpeg/ffprobe not installed (CI installs Debian's ffmpeg)");
         return;
     }

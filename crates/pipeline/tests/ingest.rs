@@ -82,7 +82,7 @@ fn shards_merged_by_copying_equal_one_run() {
     for k in 1..=2 {
         let part = tmp.path().join(format!("part{k}"));
         let opts = IngestOptions {
-            shard: Some(ingest::Shard { k, n: 2 }),
+            shard: Some(gazeline_base::shard::Shard { k, n: 2 }),
             ..IngestOptions::default()
         };
         let s = ingest::run(std::slice::from_ref(&sessions), &part, &opts).unwrap();

@@ -7,11 +7,13 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use gazeline_base::shard::Shard;
+use gazeline_export::merge::{merge_exports, ExportMergeOptions};
+use gazeline_export::{self as export, ExportFormat, ExportOptions};
 use gazeline_formats::dataset;
-use gazeline_formats::export::merge::{merge_exports, ExportMergeOptions, ExportShard};
-use gazeline_formats::export::{self, ExportFormat, ExportOptions};
-use gazeline_pipeline::ingest::{self, IngestOptions, Shard};
+use gazeline_pipeline::ingest::{self, IngestOptions};
 use gazeline_pipeline::merge::{self, merge_datasets, MergeOptions};
+use gazeline_pipeline::shard_record;
 use gazeline_pipeline::sync::SyncOptions;
 
 const SHARDS: u32 = 3;
@@ -174,9 +176,9 @@ fn an_episode_twice_with_other_bytes_is_refused() {
         report.replacen("\"episode\"", "\"episode\" ", 1),
     )
     .unwrap();
-    let settings = merge::read_shard_record(&two).unwrap().split;
+    let settings = shard_record::read_shard_record(&two).unwrap().split;
     dataset::rebuild_manifest(&two, &settings).unwrap();
-    let mut record = merge::read_shard_record(&two).unwrap();
+    let mut record = shard_record::read_shard_record(&two).unwrap();
     record.files = record_files(&two);
     std::fs::write(
         two.join(dataset::SHARD_FILE),
@@ -202,8 +204,8 @@ fn an_episode_twice_with_other_bytes_is_refused() {
 }
 
 /// The files of every episode in `dir`, hashed, as a sharded ingest records them.
-fn record_files(dir: &Path) -> Vec<merge::FileHash> {
-    let mut files: Vec<merge::FileHash> = dataset::load_episode_entries(dir)
+fn record_files(dir: &Path) -> Vec<shard_record::FileHash> {
+    let mut files: Vec<shard_record::FileHash> = dataset::load_episode_entries(dir)
         .unwrap()
         .iter()
         .flat_map(|e| {
@@ -216,7 +218,7 @@ fn record_files(dir: &Path) -> Vec<merge::FileHash> {
         })
         .map(|rel| {
             let (sha256, bytes) = dataset::sha256_file(&dir.join(&rel)).unwrap();
-            merge::FileHash {
+            shard_record::FileHash {
                 path: rel,
                 sha256,
                 bytes,
@@ -279,7 +281,7 @@ fn export_merge_equals_single(format: ExportFormat, base: ExportOptions) {
         .map(|k| {
             let dir = tmp.path().join(format!("part{k}"));
             let o = ExportOptions {
-                shard: Some(ExportShard { k, n: SHARDS }),
+                shard: Some(Shard { k, n: SHARDS }),
                 ..base.clone()
             };
             export::run(&f.single, &dir, &o).unwrap();
@@ -328,7 +330,7 @@ fn a_damaged_shard_export_file_is_refused() {
         .map(|k| {
             let dir = tmp.path().join(format!("part{k}"));
             let o = ExportOptions {
-                shard: Some(ExportShard { k, n: 2 }),
+                shard: Some(Shard { k, n: 2 }),
                 ..ExportOptions::new(ExportFormat::LerobotV3)
             };
             export::run(&f.single, &dir, &o).unwrap();

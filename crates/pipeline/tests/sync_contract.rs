@@ -7,7 +7,7 @@ use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 use arrow::array::{Array, BooleanArray, Float64Array};
-use gazeline_formats::export::{self, ExportFormat, ExportOptions};
+use gazeline_export::{self as export, ExportFormat, ExportOptions};
 use gazeline_formats::frame_table::{self, Images};
 use gazeline_pipeline::ingest::{self, IngestOptions};
 use gazeline_pipeline::sync::{StallPolicy, SyncOptions};

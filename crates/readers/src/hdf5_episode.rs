@@ -104,7 +104,7 @@ mod imp {
 mod imp {
     use super::*;
     use gazeline_base::error::IoContext;
-    use gazeline_base::geometry::ur5_forward_kinematics;
+    use gazeline_base::kinematics::ur5_forward_kinematics;
     use gazeline_session::{
         CameraFrame, DropReason, GazePoint, GazeSample, GripperSample, RobotSample, RobotTime,
         StreamReport, TcpFrom,

@@ -445,10 +445,6 @@ pub enum DetectedFormat {
     SessionFile,
     /// A folder with `dataset.json` (written by ingest).
     DatasetDir,
-    /// An export folder (training shards, LeRobot v2.x / v3.x), found from its metadata.
-    ExportDir {
-        export: gazeline_formats::export::ExportFormat,
-    },
     /// `frame_index,t_left_s,t_right_s`.
     CameraTimestamps,
     /// Tobii Pro Glasses 3 JSON lines; `gzip` when compressed.
@@ -512,7 +508,6 @@ impl DetectedFormat {
             DetectedFormat::SessionDir => "session folder".into(),
             DetectedFormat::SessionFile => "session.toml".into(),
             DetectedFormat::DatasetDir => "dataset folder".into(),
-            DetectedFormat::ExportDir { export } => format!("{export} export folder"),
             DetectedFormat::CameraTimestamps => "camera timestamp CSV".into(),
             DetectedFormat::TobiiG3 { gzip: true } => "Tobii Glasses 3 gazedata (gzip)".into(),
             DetectedFormat::TobiiG3 { gzip: false } => "Tobii Glasses 3 gazedata (plain)".into(),
@@ -562,9 +557,6 @@ pub fn detect(path: &Path) -> Result<DetectedFormat> {
         }
         if path.join(MANIFEST_FILE).is_file() {
             return Ok(DetectedFormat::DatasetDir);
-        }
-        if let Some(export) = gazeline_formats::export::detect(path) {
-            return Ok(DetectedFormat::ExportDir { export });
         }
         if path.join("metadata.yaml").is_file() {
             let files = ros2_bag::bag_files(path)?;

@@ -17,7 +17,8 @@ use mcap::records::Record;
 
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{Error, IoContext, Result};
-use gazeline_base::geometry::{ur5_forward_kinematics, Quat};
+use gazeline_base::geometry::Quat;
+use gazeline_base::kinematics::ur5_forward_kinematics;
 use gazeline_formats::cdr::{CdrError, CdrReader};
 use gazeline_formats::mcap::records::for_each_record;
 use gazeline_formats::ros2::msgs::{CompressedImage, JointState, PointStamped, PoseStamped};

@@ -13,7 +13,7 @@ use std::path::Path;
 use crate::lines::{parse_f64, CsvFile, CsvHeader};
 use gazeline_base::clock::ClockMap;
 use gazeline_base::error::{Error, Result};
-use gazeline_base::geometry::ur5_forward_kinematics;
+use gazeline_base::kinematics::ur5_forward_kinematics;
 use gazeline_session::config::TcpSource;
 use gazeline_session::{
     DropReason, FkCheck, GripperSample, GripperStream, RobotSample, RobotStream, RobotTime,

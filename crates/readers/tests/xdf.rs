@@ -297,7 +297,7 @@ fn robot_stream_with_joints_only_gets_its_tcp_by_kinematics() {
     .unwrap();
     assert_eq!(r.samples.len(), 20);
     assert_eq!(r.tcp, gazeline_session::TcpFrom::ForwardKinematics);
-    let (p5, _) = gazeline_base::geometry::ur5_forward_kinematics(q(5));
+    let (p5, _) = gazeline_base::kinematics::ur5_forward_kinematics(q(5));
     assert!((r.samples[5].tcp_in_base_m[0] - p5[0]).abs() < 1e-12);
     let t5 = 500.0 + 5.0 / 125.0;
     assert!((r.samples[5].t_device_s - (t5 - 400.0 + 25e-6 * t5)).abs() < 1e-7);

@@ -531,6 +531,40 @@ impl SessionConfig {
     }
 }
 
+/// Set `<table>.clock` for each `(table, clock)` in the `session.toml` at `path` (tables are
+/// dot-separated paths like `gaze` or `robot.gripper`), keeping every other line and comment
+/// as it is, then rename over it (`gazeline clocks --write`).
+pub fn write_clocks(path: &Path, clocks: &[(&str, ClockMap)]) -> Result<()> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| Error::context(format!("reading {}", path.display()), e))?;
+    let mut doc: toml_edit::DocumentMut = text
+        .parse()
+        .map_err(|e| Error::context(format!("parsing {}", path.display()), e))?;
+    for (table, c) in clocks {
+        let mut item = doc.as_item_mut();
+        for key in table.split('.') {
+            item = &mut item[key];
+        }
+        let t = item
+            .as_table_like_mut()
+            .ok_or_else(|| Error::invalid(path, format!("no [{table}] table")))?;
+        match t.get_mut("clock") {
+            Some(item) if item.is_table() => {
+                let t = item.as_table_mut().expect("a table");
+                t["offset_s"] = toml_edit::value(c.offset_s);
+                t["drift_ppm"] = toml_edit::value(c.drift_ppm);
+            }
+            _ => {
+                let mut clock = toml_edit::InlineTable::new();
+                clock.insert("offset_s", c.offset_s.into());
+                clock.insert("drift_ppm", c.drift_ppm.into());
+                t.insert("clock", toml_edit::Item::Value(clock.into()));
+            }
+        }
+    }
+    gazeline_base::fsutil::write_bytes_atomic(path, doc.to_string().as_bytes())
+}
+
 /// A text file that is not UTF-8: say where and what to do (UTF-16 editors write a BOM).
 pub(crate) fn not_utf8(file: &Path, bytes: &[u8], e: std::str::Utf8Error) -> Error {
     let valid = bytes.get(..e.valid_up_to()).unwrap_or_default();

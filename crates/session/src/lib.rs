@@ -287,7 +287,7 @@ pub struct FkCheck {
 impl FkCheck {
     /// Compare one row's `actual_TCP_pose` with the forward kinematics of its `actual_q`.
     pub fn add(&mut self, pose: &[f64; 6], q: [f64; 6]) {
-        let (p_fk, rot_fk) = gazeline_base::geometry::ur5_forward_kinematics(q);
+        let (p_fk, rot_fk) = gazeline_base::kinematics::ur5_forward_kinematics(q);
         let dp = geometry::norm(geometry::sub([pose[0], pose[1], pose[2]], p_fk));
         let rot = geometry::Quat::from_rotvec([pose[3], pose[4], pose[5]]);
         let d = rot.conj().compose(rot_fk).canonical();

@@ -10,7 +10,7 @@ use candle_core::{Device, Tensor};
 use image::RgbImage;
 
 use gazeline_base::error::Error;
-use gazeline_formats::export::images::global_image;
+use gazeline_export::images::global_image;
 use gazeline_learn::train::data::crop;
 use gazeline_nn::config::Net;
 use gazeline_nn::gaze::GazeStream;

@@ -23,11 +23,14 @@
 //! - [`record`]: rollouts written as an ingested dataset (MCAP + Parquet + `dataset.json`).
 //! - [`system`]: one system over N trials: run, write, ingest, summarize.
 //! - `rrd` (feature `rerun`): a Rerun recording per trial (gaze, attention, exclusions).
+//! - [`demo`]: `gazeline demo`, the whole flow on `sample_logs/` ending in a few closed-loop
+//!   trials; it lives here because this is the one crate above every stage it runs.
 //!
 //! Everything is a function of `(seed, trial index)` and the models: `--trials N --seed S`
 //! gives the same bytes on every run and thread count.
 
 pub mod agent;
+pub mod demo;
 pub mod env;
 pub mod expert;
 pub mod record;
@@ -35,6 +38,7 @@ pub mod report;
 pub mod rollout;
 #[cfg(feature = "rerun")]
 pub mod rrd;
+pub mod study;
 pub mod success;
 pub mod system;
 

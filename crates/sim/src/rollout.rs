@@ -9,7 +9,7 @@
 use rayon::prelude::*;
 
 use gazeline_base::error::Error;
-use gazeline_formats::export::images::decode_rgb8;
+use gazeline_export::images::decode_rgb8;
 use gazeline_synth::render::{encode_jpeg, DynamicState};
 
 use crate::agent::{Agent, Observation};

@@ -254,6 +254,15 @@ impl SessionPlan {
     pub fn session_seed(&self) -> u64 {
         self.session_seed
     }
+    /// The scene: plates, apples, the stereo rig.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// The arm's and gripper's path through the task.
+    pub fn trajectory(&self) -> &Trajectory {
+        &self.trajectory
+    }
 
     /// Session length (s): the camera covers [0, duration]; gaze and robot a little more.
     pub fn duration_s(&self) -> f64 {

@@ -414,7 +414,7 @@ fn write_outputs(
 fn decode(ep: &TrainEpisode, t: usize) -> Result<image::RgbImage> {
     let [w, h] = ep.frame_size;
     let bytes = ep.encoded.get(t).map(|e| &e[0][..]).unwrap_or(&[]);
-    gazeline_formats::export::images::decode_rgb8(bytes, w, h)
+    gazeline_export::images::decode_rgb8(bytes, w, h)
         .map_err(|e| Error::Usage(format!("episode {} frame {t}: {e}", ep.id)))
 }
 

@@ -13,9 +13,9 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rayon::prelude::*;
 
 use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_export::images::{decode_rgb8, global_image, GLOBAL_BYTES, GLOBAL_SIDE_PX};
+use gazeline_export::shards::{self, col};
 use gazeline_formats::dataset::{self, Split};
-use gazeline_formats::export::images::{decode_rgb8, global_image, GLOBAL_BYTES, GLOBAL_SIDE_PX};
-use gazeline_formats::export::shards::{self, col};
 use gazeline_formats::{frame_table, mcap};
 use gazeline_session::annotations::{Annotations, SceneFacts};
 

@@ -188,7 +188,7 @@ pub fn run(target: Target, bytes: &[u8]) -> Result<()> {
             let a = with_file(bytes, "frame.jpg", |p| {
                 gazeline_readers::load_image(p).map(drop)
             });
-            let b = gazeline_formats::export::images::analyze(bytes, 32, 32, true)
+            let b = gazeline_export::images::analyze(bytes, 32, 32, true)
                 .map(drop)
                 .map_err(|e| Error::invalid("<image>", e));
             a.and(b)
