@@ -33,7 +33,7 @@ use sha2::{Digest, Sha256};
 use crate::shard_record::{
     read_shard_record, to_json, FileHash, RecordedOptions, ShardIndex, ShardRecord,
 };
-use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_base::error::{Error, IoContext, Result, ResultContext};
 use gazeline_base::fsutil::{sha256_file, write_atomic, write_bytes_atomic};
 use gazeline_formats::dataset::{self, DatasetManifest};
 
@@ -579,15 +579,11 @@ pub fn run(shards: &[PathBuf], out: &Path, opts: &MergeOptions) -> Result<Merged
             };
             gazeline_export::merge::merge_exports(shards, out, &opts)
                 .map(Merged::Export)
-                .map_err(|e| {
-                    Error::context(format!("merging export shards into {}", out.display()), e)
-                })
+                .context(|| format!("merging export shards into {}", out.display()))
         }
         _ => merge_datasets(shards, out, opts)
             .map(Merged::Dataset)
-            .map_err(|e| {
-                Error::context(format!("merging dataset shards into {}", out.display()), e)
-            }),
+            .context(|| format!("merging dataset shards into {}", out.display())),
     }
 }
 

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use gazeline_base::kinematics::UrModel;
 
 use gazeline_base::clock::ClockMap;
-use gazeline_base::error::{Error, IoContext, Result};
+use gazeline_base::error::{Error, IoContext, Result, ResultContext};
 use gazeline_base::geometry::{Pinhole, PoseConfig};
 
 /// The file name of the session description inside a session folder.
@@ -535,11 +535,10 @@ impl SessionConfig {
 /// dot-separated paths like `gaze` or `robot.gripper`), keeping every other line and comment
 /// as it is, then rename over it (`gazeline clocks --write`).
 pub fn write_clocks(path: &Path, clocks: &[(&str, ClockMap)]) -> Result<()> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| Error::context(format!("reading {}", path.display()), e))?;
+    let text = std::fs::read_to_string(path).context(|| format!("reading {}", path.display()))?;
     let mut doc: toml_edit::DocumentMut = text
         .parse()
-        .map_err(|e| Error::context(format!("parsing {}", path.display()), e))?;
+        .context(|| format!("parsing {}", path.display()))?;
     for (table, c) in clocks {
         let mut item = doc.as_item_mut();
         for key in table.split('.') {

@@ -12,7 +12,7 @@ use crate::agent::ModelAgent;
 use crate::report::{SimReport, SystemReport};
 use crate::system::{run_system, SystemRun};
 use crate::{Config, Result, SimError};
-use gazeline_base::error::Error;
+use gazeline_base::error::{Error, ResultContext};
 use gazeline_nn::{Arch, DeviceSpec, ModelConfig};
 
 /// Which gaze and policy models to run.
@@ -95,10 +95,7 @@ impl Study {
     /// Run every system into `out/<system>/` and write the report into `out`.
     pub fn run(&self, out: &Path) -> Result<SimReport> {
         let o = &self.options;
-        let device = o
-            .device
-            .open()
-            .map_err(|e| Error::context("opening the device", e))?;
+        let device = o.device.open().context(|| "opening the device")?;
         let mut systems: Vec<SystemReport> = Vec::new();
         let mut config = Config::default();
         for plan in &self.systems {
@@ -170,7 +167,7 @@ fn plan_systems(o: &StudyOptions) -> Result<Vec<SystemPlan>> {
     let pairs: Vec<(String, PathBuf, PathBuf)> = match &o.systems {
         Systems::Pair { gaze, policy } => {
             let arch = ModelConfig::load(&gazeline_nn::io::config_path(policy))
-                .map_err(|e| Error::context(format!("reading the policy {}", policy.display()), e))?
+                .context(|| format!("reading the policy {}", policy.display()))?
                 .arch;
             vec![(arch.as_str().to_string(), gaze.clone(), policy.clone())]
         }
